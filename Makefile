@@ -1,0 +1,40 @@
+# Two commands do everything on a fresh machine (Debian 12, Python 3.11, pip, gcc, cmake):
+#   make demo   -- the main job on the embedded default
+#   make test   -- the test suite
+# Each creates what it needs when missing: the venv in .venv/ (pinned by
+# requirements/constraints.txt) and the colcon build in install/.
+
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+STAMP_VENV := $(VENV)/.installed
+STAMP_BUILD := install/.built
+# DDS stays on loopback; every run on a domain of its own (override: make test ROS_DOMAIN_ID=7).
+ROS_DOMAIN_ID ?= 42
+RUN := source tools/ros_env.sh && export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) MPLBACKEND=Agg &&
+
+.PHONY: demo test bench reproduce venv build clean
+
+$(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --disable-pip-version-check -q -r requirements/venv.txt -c requirements/constraints.txt
+	touch $@
+
+$(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(wildcard msg_defs/* msg_defs/srv/* msg_defs/msg/* config/* elbow_motor_program/*.py)
+	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/build_ros.sh
+	touch $@
+
+venv: $(STAMP_VENV)
+build: $(STAMP_BUILD)
+
+demo: $(STAMP_BUILD)
+	$(RUN) python -m elbow_motor_program.demo
+
+test: $(STAMP_BUILD)
+	$(RUN) python -m pytest -q tests
+
+bench: $(STAMP_BUILD)
+	$(RUN) python benchmarks/bench_planner.py
+
+clean:
+	rm -rf build install log

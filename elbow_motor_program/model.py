@@ -1,0 +1,117 @@
+"""The paper's equations (3)-(8), written once, generic over numpy and CasADi types.
+
+Every function here uses only arithmetic, so it accepts floats, numpy arrays or CasADi
+``SX``/``MX`` expressions, and a parameter object that is either a
+:class:`~elbow_motor_program.parameters.ModelParameters` or anything with the same attribute
+names holding symbols (the planner passes CasADi symbols so that one NLP serves every parameter
+set). The planner, the plant simulator and the analysis code all call these functions.
+"""
+
+import casadi
+import numpy as np
+
+#: Planner state order: x = [theta, theta_dot, beta, a_f, a_e, c] (controls: [beta_dot, N]).
+STATE_NAMES = ("theta", "theta_dot", "beta", "a_f", "a_e", "c")
+CONTROL_NAMES = ("beta_dot", "N")
+
+
+def muscle_inputs(theta, beta, c, p):
+    """Motoneuron-pool outputs u_f, u_e of eqs. (6a), (6b) with reciprocal inhibition."""
+    offset = beta - theta
+    return c * (0.5 + p.r_f * offset), c * (0.5 - p.r_e * offset)
+
+
+def muscle_stiffnesses(a_f, a_e, p):
+    """Muscle stiffnesses K_f, K_e of eq. (3) [N*m/rad]."""
+    return p.kappa_f * a_f, p.kappa_e * a_e
+
+
+def joint_torque(stiffness_f, stiffness_e, p):
+    """Net muscle torque T = T_f - T_e of eqs. (2), (4) [N*m]."""
+    return p.m_f * stiffness_f - p.m_e * stiffness_e + (p.b_f - p.b_e)
+
+
+def rates(theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque=0.0):
+    """Time derivatives of (theta, theta_dot, a_f, a_e, c): eqs. (3)-(8).
+
+    ``beta`` is the equilibrium angle [rad] and ``n`` the descending excitation N [-] at this
+    instant; ``external_torque`` [N*m] acts on the joint in the flexion direction.
+    """
+    u_f, u_e = muscle_inputs(theta, beta, c, p)
+    stiffness_f, stiffness_e = muscle_stiffnesses(a_f, a_e, p)
+    sigma = stiffness_f + stiffness_e
+    torque = joint_torque(stiffness_f, stiffness_e, p)
+    theta_ddot = (torque + external_torque - p.viscosity_ratio * sigma * theta_dot) / p.inertia
+    return (theta_dot, theta_ddot, (u_f - a_f) / p.tau_f, (u_e - a_e) / p.tau_e, (n - c) / p.tau_n)
+
+
+def state_derivative(x, u, p, external_torque=0.0):
+    """dx/dt of the planner state x = [theta, theta_dot, beta, a_f, a_e, c], u = [beta_dot, N]."""
+    theta, theta_dot, beta, a_f, a_e, c = (x[i] for i in range(6))
+    beta_dot, n = u[0], u[1]
+    d_theta, d_theta_dot, d_a_f, d_a_e, d_c = rates(
+        theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque)
+    return stack((d_theta, d_theta_dot, beta_dot, d_a_f, d_a_e, d_c))
+
+
+def rk4_step(x, u, h, p, external_torque=0.0):
+    """One classical Runge-Kutta step of length h with u (and the torque) held constant.
+
+    Returns the next state and the effort integral over the step, by the same RK4 weights.
+    With u = [beta_dot, N] constant, beta is exactly linear over the step.
+    """
+    k1 = state_derivative(x, u, p, external_torque)
+    x2 = x + 0.5 * h * k1
+    k2 = state_derivative(x2, u, p, external_torque)
+    x3 = x + 0.5 * h * k2
+    k3 = state_derivative(x3, u, p, external_torque)
+    x4 = x + h * k3
+    k4 = state_derivative(x4, u, p, external_torque)
+    x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    effort = (h / 6.0) * (effort_rate(x, u, p) + 2.0 * effort_rate(x2, u, p)
+                          + 2.0 * effort_rate(x3, u, p) + effort_rate(x4, u, p))
+    return x_next, effort
+
+
+def effort_rate(x, u, p):
+    """Integrand of the cost (1): sigma * beta_dot^2 [N*m*rad/s^2]."""
+    stiffness_f, stiffness_e = muscle_stiffnesses(x[3], x[4], p)
+    return (stiffness_f + stiffness_e) * u[0] ** 2
+
+
+def derived_signals(theta, beta, a_f, a_e, c, p):
+    """The signals users plot: u_f, u_e, K_f, K_e, sigma, torque (arrays in, arrays out)."""
+    u_f, u_e = muscle_inputs(theta, beta, c, p)
+    stiffness_f, stiffness_e = muscle_stiffnesses(a_f, a_e, p)
+    return {
+        "u_f": u_f,
+        "u_e": u_e,
+        "K_f": stiffness_f,
+        "K_e": stiffness_e,
+        "sigma": stiffness_f + stiffness_e,
+        "torque": joint_torque(stiffness_f, stiffness_e, p),
+    }
+
+
+def rest_state(theta, p):
+    """Posture at rest at ``theta`` (the boundary conditions (15) with the documented defaults):
+    theta_dot = 0, beta = theta, c = c_rest, a_f = a_e = c_rest / 2."""
+    return np.array([theta, 0.0, theta, 0.5 * p.c_rest, 0.5 * p.c_rest, p.c_rest])
+
+
+def static_joint_stiffness(c, p):
+    """Steady-state stiffness -dT/dtheta [N*m/rad] at co-activation c, spinal circuit included.
+
+    At steady state a_i = u_i, so T = c (m_f kappa_f (0.5 + r_f d) - m_e kappa_e (0.5 - r_e d)) + b_f - b_e
+    with d = beta - theta, and -dT/dtheta = c (m_f kappa_f r_f + m_e kappa_e r_e). It is not sigma:
+    the reflex loop, not the muscles' own stiffness, makes the restoring torque (valid while both
+    muscle inputs stay positive, i.e. within constraint (10)).
+    """
+    return c * (p.m_f * p.kappa_f * p.r_f + p.m_e * p.kappa_e * p.r_e)
+
+
+def stack(values):
+    """A column from scalars: a CasADi column if any value is symbolic, else a numpy array."""
+    if any(isinstance(v, (casadi.SX, casadi.MX, casadi.DM)) for v in values):
+        return casadi.vertcat(*values)
+    return np.array(values, dtype=float)

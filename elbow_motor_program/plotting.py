@@ -1,0 +1,48 @@
+"""Figures in the paper's layouts (matplotlib, Agg backend: no screen needed)."""
+
+from math import degrees
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+
+
+def program_figure(program, title=None):
+    """The six panels of the paper's Fig. 2 for one MotorProgram; returns the Figure."""
+    figure, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+    t = program.t
+    (a, b, c), (d, e, f) = axes
+    a.plot(t, program.theta, label="joint position θ")
+    a.plot(t, program.beta, ":", label="equilibrium β")
+    a.set_ylabel("joint position (rad)")
+    b.plot(t, program.theta_dot)
+    b.set_ylabel("joint velocity (rad/s)")
+    c.plot(t, program.torque)
+    c.set_ylabel("joint torque (N·m)")
+    d.plot(t, program.sigma, label="joint stiffness σ")
+    d.plot(t, program.K_f, "--", label="flexor K_f")
+    d.plot(t, program.K_e, ":", label="extensor K_e")
+    d.set_ylabel("stiffness (N·m/rad)")
+    e.plot(t, program.u_f, label="flexor u_f")
+    e.plot(t, -program.u_e, "--", label="extensor −u_e")
+    e.set_ylabel("muscle inputs (-)")
+    f.step(t, program.N, where="post")
+    f.set_ylabel("excitation pulse N (-)")
+    for letter, axis in zip("ABCDEF", axes.ravel()):
+        axis.set_xlabel("time (s)")
+        axis.set_title(letter, loc="left", fontweight="bold")
+        axis.grid(alpha=0.3)
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(fontsize=8)
+    request = program.request
+    figure.suptitle(title or (
+        f"{degrees(request.p0):.0f}° → {degrees(request.pf):.0f}°, P_h = {request.p_h:g}, "
+        f"t_f = {request.duration:.3f} s, J = {program.cost:.4g}"))
+    return figure
+
+
+def save(figure, path):
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
