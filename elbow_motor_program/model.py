@@ -46,7 +46,13 @@ def rates(theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque=0.0):
 
 
 def state_derivative(x, u, p, external_torque=0.0):
-    """dx/dt of the planner state x = [theta, theta_dot, beta, a_f, a_e, c], u = [beta_dot, N]."""
+    """dx/dt of the planner state x = [theta, theta_dot, beta, a_f, a_e, c], u = [beta_dot, N].
+
+    ``external_torque`` [N*m] is a value or a function of x (then evaluated at every RK4 stage,
+    as the plant's end stops need).
+    """
+    if callable(external_torque):
+        external_torque = external_torque(x)
     theta, theta_dot, beta, a_f, a_e, c = (x[i] for i in range(6))
     beta_dot, n = u[0], u[1]
     d_theta, d_theta_dot, d_a_f, d_a_e, d_c = rates(

@@ -144,6 +144,9 @@ class MotorProgram:
 
     SIGNALS = ("t", "beta", "N", "theta", "theta_dot", "u_f", "u_e", "K_f", "K_e", "sigma",
                "torque", "c", "a_f", "a_e")
+    #: Rows of :meth:`prediction`: the predicted movement and muscle signals (SI units).
+    PREDICTION_NAMES = ("theta", "theta_dot", "u_f", "u_e", "K_f", "K_e", "sigma", "torque", "c",
+                        "a_f", "a_e")
 
     @property
     def intervals(self):
@@ -157,6 +160,10 @@ class MotorProgram:
     def commands(self):
         """3 x K array: rows t [s], beta [rad], N [-]."""
         return np.vstack([self.t, self.beta, self.N])
+
+    def prediction(self):
+        """len(PREDICTION_NAMES) x K array of the predicted signals, rows in that order."""
+        return np.vstack([getattr(self, name) for name in self.PREDICTION_NAMES])
 
     def to_dict(self):
         """JSON-ready dictionary in SI units (arrays as lists)."""

@@ -1,0 +1,181 @@
+"""ROS 2 node ``motor_program``: the motor-program planning service.
+
+Service ``/motor_program/plan`` (elbow_motor_program_interfaces/srv/PlanMovement) returns the
+optimal beta(t), N(t) and the predicted movement. Programs are published, with a reliable,
+transient-local QoS (a late subscriber still gets the last one), on ``/motor_program/program``
+when the request asks to ``execute`` them, and every successful plan on
+``/motor_program/planned``. Solves run in a callback group of their own on a
+MultiThreadedExecutor, so parameter services stay responsive during a solve; solves are
+serialised (one IPOPT instance per grid), concurrent callers are answered in turn.
+"""
+
+import math
+import threading
+import time
+
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from std_msgs.msg import Float64MultiArray
+
+from elbow_motor_program_interfaces.srv import PlanMovement
+
+from .errors import InvalidInputError, check_range
+from .parameters import PARAMETER_SPECS
+from .planner import (MAX_DURATION, MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
+                      MotorProgramPlanner, MovementRequest, SolverOptions)
+from .ros_conversions import matrix_to_multiarray
+from .ros_parameters import (check_model_parameter_change, declare_model_parameters,
+                             float_descriptor, integer_descriptor, model_parameters_of)
+
+PROGRAM_TOPIC = "/motor_program/program"
+PLANNED_TOPIC = "/motor_program/planned"
+PLAN_SERVICE = "/motor_program/plan"
+
+#: A late-joining controller still receives the last program.
+PROGRAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+_SOLVER_PARAMETERS = ("tolerance", "max_iterations", "max_wall_time")
+
+
+class MotorProgramNode(Node):
+    """Answers PlanMovement requests with the core planner; thin: convert, validate, call."""
+
+    def __init__(self, **node_options):
+        super().__init__("motor_program", **node_options)
+        declare_model_parameters(self)
+        self.declare_parameter("intervals", 100, integer_descriptor(
+            "default number of transcription intervals (uniform grid)", MIN_INTERVALS, MAX_INTERVALS))
+        self.declare_parameter("default_duration", 0.25, float_descriptor(
+            "movement window t_f used when a request has duration = 0", "s", 0.05, MAX_DURATION))
+        self.declare_parameter("tolerance", SolverOptions.tolerance, float_descriptor(
+            "IPOPT convergence tolerance (tol)", "-", 1e-12, 1e-2))
+        self.declare_parameter("max_iterations", SolverOptions.max_iterations, integer_descriptor(
+            "IPOPT iteration limit (max_iter)", 10, 100000))
+        self.declare_parameter("max_wall_time", SolverOptions.max_wall_time, float_descriptor(
+            "IPOPT wall-time limit per solve (max_wall_time)", "s", 0.1, 600.0))
+        self.declare_parameter("warm_start", False, ParameterDescriptor(
+            description="warm-start each solve from the last successful program on the same grid "
+                        "(faster for neighbouring requests; off: every answer is reproducible)"))
+        self.add_on_set_parameters_callback(self._validate_parameters)
+
+        self._planners = {}
+        self._last_program = {}
+        self._solve_lock = threading.Lock()
+        self._program_publisher = self.create_publisher(Float64MultiArray, PROGRAM_TOPIC, PROGRAM_QOS)
+        self._planned_publisher = self.create_publisher(Float64MultiArray, PLANNED_TOPIC, PROGRAM_QOS)
+        self._service = self.create_service(
+            PlanMovement, PLAN_SERVICE, self._handle_plan,
+            callback_group=MutuallyExclusiveCallbackGroup())
+        self._planner(self.get_parameter("intervals").value)  # build the default grid up front
+        self.get_logger().info(f"ready: {PLAN_SERVICE}, programs on {PROGRAM_TOPIC}")
+
+    def _validate_parameters(self, parameters):
+        changes = {p.name: p.value for p in parameters if p.name in PARAMETER_SPECS}
+        reason = check_model_parameter_change(self, changes) if changes else None
+        if reason is None and any(p.name in _SOLVER_PARAMETERS for p in parameters):
+            with self._solve_lock:
+                self._planners.clear()  # solver options are fixed per IPOPT instance
+                self._last_program.clear()
+        return SetParametersResult(successful=reason is None, reason=reason or "")
+
+    def _planner(self, intervals):
+        if intervals not in self._planners:
+            options = SolverOptions(
+                tolerance=self.get_parameter("tolerance").value,
+                max_iterations=self.get_parameter("max_iterations").value,
+                max_wall_time=self.get_parameter("max_wall_time").value)
+            self._planners[intervals] = MotorProgramPlanner(intervals, options)
+        return self._planners[intervals]
+
+    def _handle_plan(self, request, response):
+        start = time.perf_counter()
+        inputs = (f"p0={request.p0:.4g} rad, pf={request.pf:.4g} rad, p_h={request.p_h:.3g}, "
+                  f"duration={request.duration:.3g} s")
+        try:
+            program = self._plan(request)
+        except InvalidInputError as error:
+            response.success, response.message = False, f"Bad request: {error}."
+            self.get_logger().warning(f"plan {inputs}: refused: {error}")
+            return response
+        except Exception as error:  # the node keeps serving whatever the planner raised
+            response.success = False
+            response.message = f"Internal error while planning: {type(error).__name__}: {error}"
+            self.get_logger().error(f"plan {inputs}: {response.message}")
+            return response
+        fill_response(response, program)
+        if program.success:
+            commands = matrix_to_multiarray(program.commands())
+            self._planned_publisher.publish(commands)
+            if request.execute:
+                self._program_publisher.publish(commands)
+        self.get_logger().info(
+            f"plan {inputs}: {'ok' if program.success else 'FAILED'} "
+            f"({program.solver.status}, {program.solver.iterations} it), J={program.cost:.4g}, "
+            f"solve {1000 * program.solver.wall_s:.0f} ms, total "
+            f"{1000 * (time.perf_counter() - start):.0f} ms"
+            f"{', published' if program.success and request.execute else ''}")
+        return response
+
+    def _plan(self, request):
+        duration = request.duration
+        if duration == 0.0:
+            duration = self.get_parameter("default_duration").value
+        intervals = request.intervals or self.get_parameter("intervals").value
+        intervals = int(check_range("intervals", intervals, MIN_INTERVALS, MAX_INTERVALS))
+        changes = {}
+        if request.ri_gain != 0.0:
+            spec = PARAMETER_SPECS["r_f"]
+            gain = check_range("ri_gain", request.ri_gain, spec.low, spec.high, unit=spec.unit)
+            changes = {"r_f": gain, "r_e": gain}
+        params = model_parameters_of(self, changes)
+        movement = MovementRequest(request.p0, request.pf, request.p_h, duration)
+        with self._solve_lock:
+            planner = self._planner(intervals)
+            warm = self._last_program.get(intervals) if self.get_parameter("warm_start").value else None
+            program = planner.plan(movement, params, warm_start=warm)
+            if program.success:
+                self._last_program[intervals] = program
+        return program
+
+
+def fill_response(response, program: MotorProgram):
+    """Copy a MotorProgram into a PlanMovement response."""
+    response.success = program.success
+    response.message = program.message
+    response.duration = program.request.duration
+    response.cost = float(program.cost)
+    response.commands = matrix_to_multiarray(program.commands())
+    response.prediction = matrix_to_multiarray(program.prediction())
+    response.prediction_names = list(MotorProgram.PREDICTION_NAMES)
+    response.solver_status = program.solver.status
+    response.iterations = program.solver.iterations
+    response.solve_time = program.solver.wall_s
+    response.final_error = math.radians(program.verification.final_error_deg)
+    response.max_deviation = math.radians(program.verification.max_deviation_deg)
+    response.active_bounds = list(program.solver.active_bounds)
+    return response
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MotorProgramNode()
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
