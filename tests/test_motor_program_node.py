@@ -1,0 +1,189 @@
+"""The motor_program service node, launch-free: real rclpy nodes, real DDS on loopback."""
+
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
+
+from elbow_motor_program import MotorProgram, MotorProgramPlanner, MovementRequest
+from elbow_motor_program.motor_program_node import (PLAN_SERVICE, PROGRAM_QOS, PROGRAM_TOPIC,
+                                                    MotorProgramNode)
+from elbow_motor_program.ros_conversions import multiarray_to_matrix
+from elbow_motor_program_interfaces.srv import PlanMovement
+
+from ros_helpers import call, spin_until, spinning
+
+D = math.radians
+REPO = Path(__file__).resolve().parents[1]
+
+
+def plan_request(p0=80.0, pf=116.0, p_h=1.0, duration=0.25, **fields):
+    request = PlanMovement.Request(p0=D(p0), pf=D(pf), p_h=p_h, duration=duration)
+    for name, value in fields.items():
+        setattr(request, name, value)
+    return request
+
+
+@pytest.fixture
+def server(ros_context):
+    """The service node and a client node, spinning on the test's own context."""
+    node = MotorProgramNode(context=ros_context)
+    client_node = Node("test_client", context=ros_context)
+    client = client_node.create_client(PlanMovement, PLAN_SERVICE)
+    with spinning(ros_context, node, client_node) as executor:
+        yield node, client_node, client, executor
+
+
+def test_default_request_matches_the_core(server, planner):
+    node, _, client, executor = server
+    response = call(executor, client, plan_request())
+    assert response.success, response.message
+    core = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
+    commands = multiarray_to_matrix(response.commands, rows=3)
+    np.testing.assert_allclose(commands, core.commands(), atol=1e-6)
+    assert [d.label for d in response.commands.layout.dim] == ["signal", "sample"]
+    assert response.commands.layout.dim[0].stride == 3 * 101
+    assert response.commands.layout.dim[1].stride == 101
+    assert list(response.prediction_names) == list(MotorProgram.PREDICTION_NAMES)
+    prediction = multiarray_to_matrix(response.prediction, rows=len(response.prediction_names))
+    np.testing.assert_allclose(prediction, core.prediction(), atol=1e-5)
+    assert response.cost == pytest.approx(core.cost, rel=1e-6)
+    assert response.duration == 0.25 and response.solver_status == "Solve_Succeeded"
+    assert response.iterations > 0 and 0 < response.solve_time < 5
+    assert response.final_error < D(0.1)
+    assert any("N(t) at its upper bound" in text for text in response.active_bounds)
+
+
+def test_extension_and_defaults_from_parameters(server):
+    node, _, client, executor = server
+    node.set_parameters([Parameter("default_duration", value=0.3)])
+    response = call(executor, client, plan_request(116.0, 80.0, duration=0.0, intervals=60))
+    assert response.success, response.message
+    assert response.duration == pytest.approx(0.3)
+    commands = multiarray_to_matrix(response.commands, rows=3)
+    assert commands.shape == (3, 61)
+    theta = multiarray_to_matrix(response.prediction, rows=11)[0]
+    assert theta[-1] == pytest.approx(D(80), abs=1e-6) and theta[0] == pytest.approx(D(116), abs=1e-6)
+
+
+@pytest.mark.parametrize("fields, text", [
+    ({"p0": math.nan}, "p0 = nan is not a finite number"),
+    ({"pf": D(200)}, "pf = 3.491 rad (200.0 deg) is outside the joint range"),
+    ({"p0": D(-10)}, "p0 = -0.1745 rad (-10.0 deg) is outside the joint range"),
+    ({"p_h": 0.0}, "p_h = 0 is outside the allowed range (0, 1]"),
+    ({"p_h": 1.01}, "p_h = 1.01 is outside the allowed range (0, 1]"),
+    ({"p_h": math.inf}, "p_h = inf is not a finite number"),
+    ({"duration": -0.2}, "duration = -0.2 s is outside the allowed range (0, 10] s"),
+    ({"duration": math.nan}, "duration = nan is not a finite number"),
+    ({"intervals": 3}, "intervals = 3 is outside the allowed range [10, 2000]"),
+    ({"ri_gain": -1.0}, "ri_gain = -1 1/rad is outside the allowed range [0.05, 20] 1/rad"),
+])
+def test_bad_requests_are_refused_with_the_reason(server, fields, text):
+    node, _, client, executor = server
+    request = plan_request()
+    for name, value in fields.items():
+        setattr(request, name, value)
+    response = call(executor, client, request)
+    assert not response.success
+    assert text in response.message
+    assert call(executor, client, plan_request(intervals=40)).success, "the node keeps serving"
+
+
+def test_infeasible_request_explains(server):
+    _, _, client, executor = server
+    response = call(executor, client, plan_request(p_h=0.2, duration=0.12))
+    assert not response.success
+    assert "IPOPT ended with" in response.message and response.solver_status != "Solve_Succeeded"
+
+
+def test_parameter_refusal_gives_a_reason(server):
+    node, _, _, _ = server
+    results = node.set_parameters([Parameter("inertia", value=-0.1)])
+    assert not results[0].successful and "out of range" in results[0].reason
+    results = node.set_parameters([Parameter("theta_min", value=2.0), Parameter("theta_max", value=1.0)])
+    assert not all(r.successful for r in results)
+    assert "theta_min = 2 rad must be below theta_max = 1 rad" in " ".join(r.reason for r in results)
+    assert node.get_parameter("inertia").value == 0.1
+
+
+def test_parameter_change_applies_to_the_next_request(server):
+    node, client_node, client, executor = server
+    from rclpy.parameter_client import AsyncParameterClient
+    parameters = AsyncParameterClient(client_node, "motor_program")
+    assert parameters.wait_for_services(timeout_sec=10)
+    future = parameters.set_parameters([Parameter("r_f", value=2.0), Parameter("r_e", value=2.0)])
+    executor.spin_until_future_complete(future, timeout_sec=10)
+    assert all(r.successful for r in future.result().results)
+    default = call(executor, client, plan_request())
+    per_request = call(executor, client, plan_request(ri_gain=1.0))
+    assert default.success and per_request.success
+    assert default.cost < 0.5 * per_request.cost, "RI gain 2 lowers J (Sect. 4.2)"
+
+
+def test_two_concurrent_clients_both_get_their_answers(ros_context):
+    node = MotorProgramNode(context=ros_context)
+    clients = [Node(f"client_{i}", context=ros_context) for i in range(2)]
+    with spinning(ros_context, node, *clients, threads=4) as executor:
+        handles = [c.create_client(PlanMovement, PLAN_SERVICE) for c in clients]
+        assert all(h.wait_for_service(timeout_sec=10) for h in handles)
+        futures = [handles[0].call_async(plan_request(80, 116)),
+                   handles[1].call_async(plan_request(100, 60, p_h=0.5, duration=0.4))]
+        assert spin_until(executor, lambda: all(f.done() for f in futures), timeout=30)
+        first, second = (f.result() for f in futures)
+    assert first.success and second.success
+    assert multiarray_to_matrix(first.prediction, rows=11)[0][-1] == pytest.approx(D(116), abs=1e-6)
+    assert multiarray_to_matrix(second.prediction, rows=11)[0][-1] == pytest.approx(D(60), abs=1e-6)
+
+
+def test_program_reaches_a_late_subscriber(server):
+    node, client_node, client, executor = server
+    assert call(executor, client, plan_request(execute=True)).success
+    received = []
+    client_node.create_subscription(Float64MultiArray, PROGRAM_TOPIC, received.append, PROGRAM_QOS)
+    assert spin_until(executor, lambda: received, timeout=10), "transient-local program not received"
+    commands = multiarray_to_matrix(received[-1], rows=3)
+    assert commands[1, -1] == pytest.approx(D(116), abs=1e-6) and commands[0, -1] == pytest.approx(0.25)
+
+
+def test_not_executed_programs_are_not_sent_to_the_plant(server):
+    node, client_node, client, executor = server
+    received = []
+    client_node.create_subscription(Float64MultiArray, PROGRAM_TOPIC, received.append, PROGRAM_QOS)
+    assert call(executor, client, plan_request(execute=False)).success
+    executor.spin_once(timeout_sec=0.5)
+    assert not received
+
+
+def test_installed_like_ros2_run(ros_context):
+    """What `ros2 run elbow_motor_program motor_program_server` relies on, then a real call
+    to the installed executable in its own process, and a clean stop on SIGINT."""
+    from ament_index_python.packages import get_package_prefix
+    prefix = Path(get_package_prefix("elbow_motor_program"))
+    executable = prefix / "lib" / "elbow_motor_program" / "motor_program_server"
+    assert executable.is_file() and os.access(executable, os.X_OK)
+    assert (prefix / "share" / "elbow_motor_program" / "config" / "motor_program.yaml").is_file()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_context.get_domain_id()))
+    process = subprocess.Popen(
+        [str(executable), "--ros-args", "--params-file",
+         str(prefix / "share" / "elbow_motor_program" / "config" / "motor_program.yaml")],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        client_node = Node("ros2_run_client", context=ros_context)
+        with spinning(ros_context, client_node) as executor:
+            client = client_node.create_client(PlanMovement, PLAN_SERVICE)
+            response = call(executor, client, plan_request(), timeout=30)
+            assert response.success, response.message
+    finally:
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=20)
+    assert process.returncode == 0, output
+    assert "plan p0=1.396 rad" in output and "Traceback" not in output
