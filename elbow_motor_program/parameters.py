@@ -6,6 +6,7 @@ place the ROS nodes take their parameter descriptors from.
 
 from dataclasses import asdict, dataclass, fields, replace
 import math
+from types import SimpleNamespace
 
 from .errors import InvalidInputError, check_range
 
@@ -107,3 +108,13 @@ class ModelParameters:
         """Upper bound of beta - theta in constraint (10): 1 / (2 r_e) [rad]."""
         return 1.0 / (2.0 * self.r_e)
 
+    def as_vector(self):
+        """The values in :meth:`names` order (the layout of :func:`symbolic_parameters`)."""
+        return [getattr(self, name) for name in self.names()]
+
+
+def symbolic_parameters(vector):
+    """A stand-in for ModelParameters whose fields are the entries of ``vector`` (a CasADi
+    column in :meth:`ModelParameters.names` order): the generic model code then builds one
+    CasADi function that serves every parameter set."""
+    return SimpleNamespace(**{name: vector[i] for i, name in enumerate(ModelParameters.names())})

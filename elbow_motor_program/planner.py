@@ -21,7 +21,7 @@ import numpy as np
 
 from . import model
 from .errors import InvalidInputError, check_range
-from .parameters import ModelParameters
+from .parameters import ModelParameters, symbolic_parameters
 from .verification import Verification, resimulate
 
 MIN_INTERVALS = 10
@@ -184,17 +184,6 @@ class MotorProgram:
         return data
 
 
-_PARAMETER_NAMES = ModelParameters.names()
-
-
-class _SymbolicParameters:
-    """CasADi symbols with the attribute names of ModelParameters, for the generic model code."""
-
-    def __init__(self, vector):
-        for index, name in enumerate(_PARAMETER_NAMES):
-            setattr(self, name, vector[index])
-
-
 class MotorProgramPlanner:
     """Builds the NLP once for a grid of ``intervals`` intervals and solves requests on it.
 
@@ -218,8 +207,8 @@ class MotorProgramPlanner:
         states = casadi.SX.sym("x", 6, n + 1)
         controls = casadi.SX.sym("u", 2, n)
         duration = casadi.SX.sym("t_f")
-        parameter_vector = casadi.SX.sym("model", len(_PARAMETER_NAMES))
-        p = _SymbolicParameters(parameter_vector)
+        parameter_vector = casadi.SX.sym("model", len(ModelParameters.names()))
+        p = symbolic_parameters(parameter_vector)
         x, u = casadi.SX.sym("x1", 6), casadi.SX.sym("u1", 2)
         h = casadi.SX.sym("h")
         x_next, effort = model.rk4_step(x, u, h, p)
@@ -260,8 +249,7 @@ class MotorProgramPlanner:
         ubx = np.concatenate([state_high.ravel(order="F"), control_high.ravel(order="F")])
         lbg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_min)])
         ubg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_max)])
-        parameter_values = np.concatenate([[request.duration],
-                                           [getattr(params, name) for name in _PARAMETER_NAMES]])
+        parameter_values = np.concatenate([[request.duration], params.as_vector()])
 
         warm = warm_start is not None and warm_start.decision is not None
         if warm and warm_start.intervals != n:

@@ -3,13 +3,15 @@
 import contextlib
 import time
 
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
 
 @contextlib.contextmanager
 def spinning(context, *nodes, threads=3):
-    """A MultiThreadedExecutor on ``context`` with ``nodes``; shut down and nodes destroyed on exit."""
-    executor = MultiThreadedExecutor(num_threads=threads, context=context)
+    """An executor on ``context`` with ``nodes`` (multi-threaded, or single-threaded with
+    ``threads=1``); shut down and nodes destroyed on exit."""
+    executor = (SingleThreadedExecutor(context=context) if threads == 1
+                else MultiThreadedExecutor(num_threads=threads, context=context))
     for node in nodes:
         executor.add_node(node)
     try:

@@ -1,0 +1,394 @@
+"""The plant simulator: the elbow model of eqs. (3)-(8) driven by descending commands.
+
+The simulator integrates the very equations the planner optimises (:func:`model.rk4_step`,
+compiled once per plant into one CasADi function called through a preallocated buffer) with a
+fixed step, 1 ms by default. Commands follow the planner's convention: beta is linear between
+samples, N[k] holds on [t_k, t_k+1). A fixed step that contains a command sample (or the start or
+end of a program, or a watchdog deadline) is integrated as sub-steps split at those instants, so
+the piecewise commands are followed exactly whatever the step.
+
+Safety, applied at every (sub-)step:
+
+* N is clamped to [0, 1].
+* beta - theta is clamped to constraint (10), [-1/(2 r_f), 1/(2 r_e)], against the joint angle
+  at the start of the (sub-)step: the muscle inputs u_f, u_e stay in [0, c].
+* The joint range [theta_min, theta_max] (0 to 160 deg, constraint (9)) is enforced by end stops:
+  a spring-damper (``stop_stiffness`` times the penetration, ``stop_damping`` times the
+  velocity) that only pushes out of the stop (never pulls), evaluated at every RK4 stage.
+* Non-finite commands and torques are rejected (the last valid command holds) and counted.
+
+Static joint stiffness. At steady state (theta_dot = 0, a_i = u_i, c = N) the net torque is
+``T = c [m_f kappa_f (0.5 + r_f d) - m_e kappa_e (0.5 - r_e d)] + b_f - b_e`` with
+``d = beta - theta``, so the posture resists a push with ``-dT/dtheta = c (m_f kappa_f r_f +
+m_e kappa_e r_e)`` (:func:`model.static_joint_stiffness`): 15 N*m/rad at rest with the defaults,
+not sigma = K_f + K_e = 25 N*m/rad. A constant external torque tau deflects the joint by
+tau / stiffness from beta, as long as |d| stays within (10); the largest torque the posture
+resists is therefore c m kappa (7.5 N*m at rest), beyond it the joint goes to its end stop.
+
+Command sources (the latest one wins): :meth:`PlantSimulator.load_program` (a planned program,
+then the final posture), :meth:`PlantSimulator.set_command` (streamed commands with an optional
+watchdog timeout, then the holding posture). The holding posture is beta = the last beta command,
+N = c_rest. The core never imports rclpy.
+"""
+
+from bisect import bisect_right
+from dataclasses import dataclass, fields
+import math
+
+import casadi
+import numpy as np
+
+from . import model
+from .errors import InvalidInputError, check_range
+from .parameters import ModelParameters, symbolic_parameters
+
+_KNOT_TOLERANCE = 1e-9  # s: command samples closer than this to a step boundary fall on it
+
+
+#: (unit, low, high) of every :class:`PlantOptions` field: the one place the node takes its
+#: parameter ranges from.
+OPTION_RANGES = {
+    "step": ("s", 1e-5, 0.01),
+    "stop_stiffness": ("N*m/rad", 10.0, 1e6),
+    "stop_damping": ("N*m*s/rad", 0.0, 1e4),
+}
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """Numerical and safety settings of the plant (SI units; ranges in :data:`OPTION_RANGES`).
+
+    Attributes:
+        step: fixed integration step [s] (RK4); 1 ms by default.
+        stop_stiffness: end-stop stiffness [N*m/rad]; 5000 holds the largest muscle torque
+            (c m kappa = 75 N*m at c = 1) within 0.9 deg of the limit.
+        stop_damping: end-stop damping [N*m*s/rad]; 40 is about 0.9 of critical damping with
+            the default inertia (2 sqrt(stiffness * I) = 45).
+    """
+
+    step: float = 0.001
+    stop_stiffness: float = 5000.0
+    stop_damping: float = 40.0
+
+    def __post_init__(self):
+        for name, (unit, low, high) in OPTION_RANGES.items():
+            value = check_range(name, getattr(self, name), low, high, unit=unit)
+            object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """Snapshot of the plant at time ``t`` [s] (angles in rad, torques in N*m).
+
+    ``beta`` and ``N`` are the commands applied after the safety clamps, ``beta_command`` the
+    equilibrium angle asked for; ``torque`` is the net muscle torque T of eq. (4) and
+    ``stop_torque`` the end stops' torque; ``mode`` is "hold", "waiting" (a program not yet
+    started), "program" or "stream".
+    """
+
+    t: float
+    theta: float
+    theta_dot: float
+    beta: float
+    beta_command: float
+    N: float
+    c: float
+    a_f: float
+    a_e: float
+    u_f: float
+    u_e: float
+    K_f: float
+    K_e: float
+    sigma: float
+    torque: float
+    external_torque: float
+    stop_torque: float
+    mode: str
+
+
+#: Numeric fields of :class:`PlantState`, the keys of :func:`execute_program`'s trajectory.
+SIGNALS = tuple(f.name for f in fields(PlantState) if f.name != "mode")
+
+
+class _Schedule:
+    """Commands over time: beta linear between the K knots, n[k] held on [t_k, t_k+1) (K - 1
+    values); the constant (beta, N) commands ``before`` the first knot and ``after`` the last
+    one, where N = None stands for the current c_rest. ``modes`` names the three spans; with
+    ``watchdog`` the last knot is a watchdog deadline."""
+
+    def __init__(self, times, beta, n, before, after, modes, watchdog=False):
+        self.times, self.beta, self.n = ([float(v) for v in values] for values in (times, beta, n))
+        self.before, self.after, self.modes, self.watchdog = before, after, modes, watchdog
+
+    def knots_inside(self, start, end):
+        """Knot times strictly inside (start, end), beyond the knot tolerance."""
+        times = self.times
+        return times[bisect_right(times, start + _KNOT_TOLERANCE):
+                     bisect_right(times, end - _KNOT_TOLERANCE)]
+
+    def piece(self, start, end):
+        """(beta just after start, beta just before end, N) on [start, end], which holds no
+        knot inside."""
+        middle = 0.5 * (start + end)
+        times = self.times
+        if middle < times[0]:
+            return self.before[0], self.before[0], self.before[1]
+        if middle >= times[-1]:
+            return self.after[0], self.after[0], self.after[1]
+        k = bisect_right(times, middle) - 1
+        slope = (self.beta[k + 1] - self.beta[k]) / (times[k + 1] - times[k])
+        return (self.beta[k] + slope * (start - times[k]),
+                self.beta[k] + slope * (end - times[k]), self.n[k])
+
+    def command_at(self, t):
+        """The (beta, N) command in force just after ``t``."""
+        beta, _, n = self.piece(t, t + 2.0 * _KNOT_TOLERANCE)
+        return beta, n
+
+    def mode_at(self, t):
+        if t < self.times[0] - _KNOT_TOLERANCE:
+            return self.modes[0]
+        if t >= self.times[-1] - _KNOT_TOLERANCE:
+            return self.modes[2]
+        return self.modes[1]
+
+    def deadline_in(self, start, end):
+        """Whether the watchdog deadline falls in the step [start, end)."""
+        return self.watchdog and start - _KNOT_TOLERANCE < self.times[-1] <= end - _KNOT_TOLERANCE
+
+
+def validate_commands(commands):
+    """(t, beta, N) float arrays of a 3 x K command array; raises InvalidInputError unless it
+    has 3 rows, K >= 2 finite samples and strictly increasing times."""
+    try:
+        array = np.asarray(commands, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInputError("commands are not a numeric array") from None
+    if array.ndim != 2 or array.shape[0] != 3 or array.shape[1] < 2:
+        raise InvalidInputError(
+            f"commands have shape {array.shape}; 3 x K (rows t, beta, N) with K >= 2 is required")
+    bad = np.flatnonzero(~np.isfinite(array).all(axis=0))
+    if bad.size:
+        raise InvalidInputError(f"commands hold non-finite values (first at sample {bad[0]})")
+    steps = np.diff(array[0])
+    if np.any(steps <= 0.0):
+        raise InvalidInputError(
+            f"command times must increase strictly (sample {int(np.argmax(steps <= 0.0)) + 1})")
+    return array[0].copy(), array[1].copy(), array[2].copy()
+
+
+def end_stop_torque(theta, theta_dot, p, stiffness, damping):
+    """End-stop torque [N*m] (floats or CasADi symbols): a spring-damper beyond a joint limit
+    of constraint (9), pushing out of the stop only, never pulling."""
+    below, above = p.theta_min - theta, theta - p.theta_max
+    lower = casadi.fmax(stiffness * below - damping * theta_dot, 0.0) * (below > 0)
+    upper = casadi.fmin(-stiffness * above - damping * theta_dot, 0.0) * (above > 0)
+    return lower + upper
+
+
+def _build_step_function():
+    """One CasADi function: RK4 step of the model plus end stops, inputs (x, u, h, parameter
+    vector, external torque, [stop stiffness, stop damping]), output the next state."""
+    x, u = casadi.SX.sym("x", 6), casadi.SX.sym("u", 2)
+    h, torque = casadi.SX.sym("h"), casadi.SX.sym("external_torque")
+    vector = casadi.SX.sym("parameters", len(ModelParameters.names()))
+    stops = casadi.SX.sym("stops", 2)
+    p = symbolic_parameters(vector)
+    def stage_torque(stage):
+        return torque + end_stop_torque(stage[0], stage[1], p, stops[0], stops[1])
+
+    x_next, _ = model.rk4_step(x, u, h, p, stage_torque)
+    return casadi.Function("plant_step", [x, u, h, vector, torque, stops], [x_next],
+                           ["x", "u", "h", "parameters", "external_torque", "stops"], ["x_next"])
+
+
+class PlantSimulator:
+    """The elbow plant with a fixed-step RK4 integrator and the safety measures of the module.
+
+    >>> plant = PlantSimulator(theta=math.radians(80))
+    >>> plant.set_external_torque(1.0)
+    >>> plant.advance_to(3.0)
+    3000
+    """
+
+    def __init__(self, params=ModelParameters(), options=PlantOptions(), theta=math.radians(90.0)):
+        self._function = _build_step_function()
+        buffer, self._evaluate = self._function.buffer()
+        self._x_in, self._u_in, self._h_in = np.zeros(6), np.zeros(2), np.zeros(1)
+        self._p_in, self._tau_in = np.zeros(len(ModelParameters.names())), np.zeros(1)
+        self._stops_in, self._x_out = np.zeros(2), np.zeros(6)
+        for index, array in enumerate((self._x_in, self._u_in, self._h_in, self._p_in,
+                                       self._tau_in, self._stops_in)):
+            buffer.set_arg(index, memoryview(array))
+        buffer.set_res(0, memoryview(self._x_out))
+        self._buffer = buffer  # the evaluator needs it alive
+        self.rejected_commands = 0
+        self.watchdog_timeouts = 0
+        self._options = None
+        self.params = params
+        self.options = options
+        self.reset(theta)
+
+    # -- configuration -------------------------------------------------------------------------
+    @property
+    def params(self):
+        return self._params
+
+    @params.setter
+    def params(self, params):
+        """New model parameters take effect from the next step."""
+        self._params = params
+        self._p_in[:] = params.as_vector()
+        self._offset_low, self._offset_high = params.beta_offset_min, params.beta_offset_max
+
+    @property
+    def options(self):
+        return self._options
+
+    @options.setter
+    def options(self, options):
+        """New options take effect from the next step (a new step size keeps the time)."""
+        if self._options is not None:
+            self._origin, self._steps = self.t, 0
+        self._options = options
+        self._stops_in[:] = (options.stop_stiffness, options.stop_damping)
+
+    # -- state ---------------------------------------------------------------------------------
+    def reset(self, theta, t=0.0):
+        """Rest posture at ``theta`` [rad] (boundary conditions (15)) at time ``t`` [s], holding
+        beta = theta, N = c_rest, no external torque."""
+        p = self._params
+        theta = check_range("theta", theta, p.theta_min, p.theta_max, unit="rad")
+        self._x = model.rest_state(theta, p)
+        self._origin, self._steps = float(t), 0
+        self._beta_command, self._n_applied = theta, p.c_rest
+        self._tau_in[0] = 0.0
+        self._schedule = self._hold(theta)
+
+    @property
+    def t(self):
+        """Simulated time [s]."""
+        return self._origin + self._steps * self._options.step
+
+    @property
+    def external_torque(self):
+        return float(self._tau_in[0])
+
+    @property
+    def mode(self):
+        return self._schedule.mode_at(self.t)
+
+    @property
+    def state(self):
+        """A :class:`PlantState` snapshot."""
+        p = self._params
+        theta, theta_dot, beta, a_f, a_e, c = (float(v) for v in self._x)
+        signals = model.derived_signals(theta, beta, a_f, a_e, c, p)
+        return PlantState(
+            t=self.t, theta=theta, theta_dot=theta_dot, beta=beta, beta_command=self._beta_command,
+            N=self._n_applied, c=c, a_f=a_f, a_e=a_e,
+            **{name: float(value) for name, value in signals.items()},
+            external_torque=self.external_torque,
+            stop_torque=float(end_stop_torque(theta, theta_dot, p, self._options.stop_stiffness,
+                                              self._options.stop_damping)),
+            mode=self.mode)
+
+    # -- inputs --------------------------------------------------------------------------------
+    def _hold(self, beta):
+        return _Schedule([self.t], [beta], [], (beta, None), (beta, None), ("hold",) * 3)
+
+    def _reject(self, message):
+        self.rejected_commands += 1
+        raise InvalidInputError(message + "; the last valid command holds")
+
+    def load_program(self, commands, start_time=None):
+        """Execute a 3 x K program (rows t [s], beta [rad], N [-]) with its times counted from
+        ``start_time`` [s] (default: now). Until then the current command holds; after its last
+        sample the final posture holds (beta = last beta, N = c_rest). Raises InvalidInputError
+        (and counts it) for a malformed program."""
+        try:
+            t, beta, n = validate_commands(commands)
+        except InvalidInputError as error:
+            self._reject(str(error))
+        start = self.t if start_time is None else float(start_time)
+        if not math.isfinite(start):
+            self._reject(f"start_time = {start_time} is not finite")
+        self._schedule = _Schedule(start + t, beta, n[:-1], self._schedule.command_at(self.t),
+                                   (float(beta[-1]), None), ("waiting", "program", "hold"))
+
+    def set_command(self, beta, n, timeout=None):
+        """Stream one command (beta [rad], N [-]) from now on. With ``timeout`` [s] it is a
+        watchdog: if no new command comes within ``timeout`` of simulated time, the plant holds
+        beta with N = c_rest (and counts a watchdog timeout). Non-finite values are rejected."""
+        beta, n = float(beta), float(n)
+        if not (math.isfinite(beta) and math.isfinite(n)):
+            self._reject(f"command (beta = {beta}, N = {n}) is not finite")
+        if timeout is None:
+            self._schedule = _Schedule([self.t], [beta], [], (beta, n), (beta, n),
+                                       ("stream",) * 3)
+            return
+        timeout = check_range("timeout", timeout, 0.0, math.inf, unit="s", low_open=True)
+        self._schedule = _Schedule([self.t, self.t + timeout], [beta, beta], [n], (beta, n),
+                                   (beta, None), ("stream", "stream", "hold"), watchdog=True)
+
+    def set_external_torque(self, torque):
+        """External torque on the joint [N*m], flexion positive, from the next step on."""
+        torque = float(torque)
+        if not math.isfinite(torque):
+            self._reject(f"external torque = {torque} N*m is not finite")
+        self._tau_in[0] = torque
+
+    # -- integration ---------------------------------------------------------------------------
+    def step(self):
+        """Integrate one fixed step (split at command samples inside it)."""
+        start = self.t
+        end = self._origin + (self._steps + 1) * self._options.step
+        schedule = self._schedule
+        knots = schedule.knots_inside(start, end)
+        if schedule.deadline_in(start, end):
+            self.watchdog_timeouts += 1
+        for a, b in zip([start, *knots], [*knots, end]):
+            self._integrate(a, b, *schedule.piece(a, b))
+        self._steps += 1
+
+    def _integrate(self, start, end, beta_start, beta_end, n):
+        x = self._x
+        theta = x[0]
+        low, high = self._offset_low, self._offset_high
+        applied_start = theta + min(max(beta_start - theta, low), high)
+        applied_end = theta + min(max(beta_end - theta, low), high)
+        n_applied = self._params.c_rest if n is None else min(max(n, 0.0), 1.0)
+        duration = end - start
+        x_in = self._x_in
+        x_in[:] = x
+        x_in[2] = applied_start
+        self._u_in[0] = (applied_end - applied_start) / duration
+        self._u_in[1] = n_applied
+        self._h_in[0] = duration
+        self._evaluate()
+        x[:] = self._x_out
+        self._beta_command, self._n_applied = beta_end, n_applied
+
+    def advance_to(self, t):
+        """Integrate whole fixed steps up to time ``t`` [s] (never past it); returns how many."""
+        count = int(math.floor((t - self.t) / self._options.step + 1e-9))
+        for _ in range(count):
+            self.step()
+        return max(count, 0)
+
+
+def execute_program(commands, params=ModelParameters(), options=PlantOptions(), theta0=None,
+                    duration=None, external_torque=0.0):
+    """Run a 3 x K program open loop from rest at ``theta0`` (default: its first beta) for
+    ``duration`` [s] (default: the program's last time); returns {signal: array} for every name
+    in :data:`SIGNALS`, sampled at every step from t = 0."""
+    t, beta, _ = validate_commands(commands)
+    plant = PlantSimulator(params, options, float(beta[0]) if theta0 is None else theta0)
+    plant.set_external_torque(external_torque)
+    plant.load_program(commands, start_time=0.0)
+    steps = int(round((t[-1] if duration is None else duration) / options.step))
+    samples = [plant.state]
+    for _ in range(steps):
+        plant.step()
+        samples.append(plant.state)
+    return {name: np.array([getattr(s, name) for s in samples]) for name in SIGNALS}

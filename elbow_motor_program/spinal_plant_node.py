@@ -1,0 +1,303 @@
+"""ROS 2 node ``spinal_plant``: the spinal circuit, muscles and forearm simulated in real time.
+
+Subscriptions:
+
+* ``/motor_program/program`` (std_msgs/Float64MultiArray, 3 x K, rows t [s], beta [rad], N [-];
+  reliable, transient local, depth 1, as the planner publishes it): executed from its arrival,
+  its times counted from the arrival (a program whose first time is 0.5 s starts 0.5 s after it
+  arrives); afterwards the final posture holds (beta = Pf, N = c_rest).
+* ``/spinal_plant/descending_command`` (std_msgs/Float64MultiArray, data [beta, N]): streamed
+  commands for external controllers; if none arrives for ``command_timeout`` seconds the plant
+  holds (beta = last beta, N = c_rest). The latest command source (program or stream) wins.
+* ``/spinal_plant/external_torque`` (std_msgs/Float64, N*m, flexion positive).
+
+Publications, every tick (``publish_rate``):
+
+* ``/joint_states`` (sensor_msgs/JointState): joint ``elbow``, position [rad], velocity [rad/s],
+  effort = net muscle torque T [N*m]; stamped with the simulated instant of the sample.
+* ``/spinal_plant/state`` (std_msgs/Float64MultiArray, 1-D, :data:`STATE_LAYOUT`):
+  beta, N, c, u_f, u_e, K_f, K_e, sigma, torque (applied commands after the safety clamps).
+
+Timing: each tick integrates whole fixed steps up to the node clock (a late tick catches up with
+extra steps; the step never stretches). A tick that comes more than 1.5 periods after the
+previous one is counted as late. With ``simulated_time_per_tick`` > 0 every tick advances the
+simulation by exactly that time instead (deterministic, faster or slower than real time).
+
+Malformed messages are rejected, counted (:attr:`SpinalPlantNode.rejected_messages`) and
+logged with a throttled warning; the node keeps running.
+"""
+
+import math
+import threading
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import SetParametersResult
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+from .errors import ElbowMotorProgramError, InvalidInputError, check_range
+from .parameters import PARAMETER_SPECS
+from .plant import OPTION_RANGES, PlantOptions, PlantSimulator
+from .ros_conversions import multiarray_to_matrix
+from .ros_parameters import (check_model_parameter_change, declare_model_parameters,
+                             float_descriptor, model_parameters_of)
+
+PROGRAM_TOPIC = "/motor_program/program"
+COMMAND_TOPIC = "/spinal_plant/descending_command"
+TORQUE_TOPIC = "/spinal_plant/external_torque"
+JOINT_STATES_TOPIC = "/joint_states"
+STATE_TOPIC = "/spinal_plant/state"
+JOINT_NAME = "elbow"
+
+#: Row order of ``/spinal_plant/state``.
+STATE_LAYOUT = ("beta", "N", "c", "u_f", "u_e", "K_f", "K_e", "sigma", "torque")
+
+#: Matches the planner's publisher: a late-joining plant still receives the last program.
+PROGRAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Beyond this lag behind the clock the simulation skips ahead instead of catching up [s].
+MAX_CATCH_UP = 0.5
+LATE_FACTOR = 1.5  # a tick later than this many periods after the previous one is late
+WARNING_THROTTLE = 1.0  # s
+
+#: Parameters besides the model's: (default, unit, low, high, description, read_only).
+#: Plant options take their ranges from plant.OPTION_RANGES.
+NODE_PARAMETERS = {
+    "initial_position": (math.radians(80.0), "rad", 0.0, math.pi,
+                         "joint angle of the rest posture at start-up", True),
+    "publish_rate": (200.0, "Hz", 1.0, 1000.0, "rate of the ticks: integrate, then publish", True),
+    "simulated_time_per_tick": (0.0, "s", 0.0, 1.0,
+                                "simulated time per tick; 0 follows the node clock (real time)",
+                                True),
+    "command_timeout": (0.1, "s", 0.001, 10.0,
+                        "watchdog on the streamed commands: hold after this silence", False),
+    "integration_step": (PlantOptions.step, *OPTION_RANGES["step"],
+                         "fixed RK4 step of the plant", False),
+    "end_stop_stiffness": (PlantOptions.stop_stiffness, *OPTION_RANGES["stop_stiffness"],
+                           "stiffness of the end stops at theta_min and theta_max", False),
+    "end_stop_damping": (PlantOptions.stop_damping, *OPTION_RANGES["stop_damping"],
+                         "damping of the end stops", False),
+}
+_OPTION_OF_PARAMETER = {"integration_step": "step", "end_stop_stiffness": "stop_stiffness",
+                        "end_stop_damping": "stop_damping"}
+
+
+class SpinalPlantNode(Node):
+    """The plant simulator as a node (see the module docstring for topics and timing)."""
+
+    def __init__(self, **node_options):
+        super().__init__("spinal_plant", **node_options)
+        declare_model_parameters(self)
+        for name, (default, unit, low, high, description, read_only) in NODE_PARAMETERS.items():
+            descriptor = float_descriptor(description, unit, low, high)
+            descriptor.read_only = read_only
+            self.declare_parameter(name, float(default), descriptor)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._lock = threading.Lock()
+        params = model_parameters_of(self)
+        initial_position = check_range("initial_position", self._value("initial_position"),
+                                       params.theta_min, params.theta_max, unit="rad")
+        self.plant = PlantSimulator(params, self._plant_options(), initial_position)
+        self.rejected_messages = 0
+        self.late_cycles = 0
+        self.skipped_time = 0.0
+        self._period = 1.0 / self._value("publish_rate")
+        self._time_per_tick = self._value("simulated_time_per_tick")
+        self._ticks = 0
+        self._origin_ns = None  # node-clock time of simulated t = 0: the first tick or input
+        self._last_tick_ns = None
+        self._reported_timeouts = 0
+
+        self._joint_state = JointState(name=[JOINT_NAME], position=[0.0], velocity=[0.0],
+                                       effort=[0.0])
+        self._state = Float64MultiArray()
+        self._state.layout.dim = [MultiArrayDimension(
+            label=",".join(STATE_LAYOUT), size=len(STATE_LAYOUT), stride=len(STATE_LAYOUT))]
+        self._joint_publisher = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+        self._state_publisher = self.create_publisher(Float64MultiArray, STATE_TOPIC, 10)
+        self.create_subscription(Float64MultiArray, PROGRAM_TOPIC, self._on_program, PROGRAM_QOS)
+        self.create_subscription(Float64MultiArray, COMMAND_TOPIC, self._on_command, 10)
+        self.create_subscription(Float64, TORQUE_TOPIC, self._on_torque, 10)
+        self.create_timer(self._period, self._tick)
+        mode = ("real time" if self._time_per_tick == 0.0
+                else f"{self._time_per_tick * 1000:g} ms of simulated time per tick")
+        self.get_logger().info(
+            f"started at {math.degrees(self.plant.state.theta):.1f} deg, "
+            f"{1000 * self.plant.options.step:g} ms RK4 step, publishing at "
+            f"{1 / self._period:g} Hz, {mode}")
+
+    # -- parameters ----------------------------------------------------------------------------
+    def _value(self, name):
+        return self.get_parameter(name).value
+
+    def _plant_options(self, changes=None):
+        values = {option: self._value(name) for name, option in _OPTION_OF_PARAMETER.items()}
+        values.update({_OPTION_OF_PARAMETER[name]: value for name, value in (changes or {}).items()
+                       if name in _OPTION_OF_PARAMETER})
+        return PlantOptions(**values)
+
+    def _validate_parameters(self, parameters):
+        """On-set callback: refuse a change that makes invalid model parameters or options."""
+        changes = {p.name: p.value for p in parameters}
+        try:
+            for name, value in changes.items():
+                if name in NODE_PARAMETERS:
+                    _, unit, low, high, _, _ = NODE_PARAMETERS[name]
+                    check_range(name, value, low, high, unit=unit)
+            self._plant_options(changes)
+        except InvalidInputError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        model_changes = {name: value for name, value in changes.items() if name in PARAMETER_SPECS}
+        reason = check_model_parameter_change(self, model_changes) if model_changes else None
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters):
+        """Post-set callback: the plant uses the new values from its next step."""
+        names = {p.name for p in parameters}
+        with self._lock:
+            if names & PARAMETER_SPECS.keys():
+                self.plant.params = model_parameters_of(self)
+            if names & _OPTION_OF_PARAMETER.keys():
+                self.plant.options = self._plant_options()
+
+    # -- inputs --------------------------------------------------------------------------------
+    def _reject(self, what, error):
+        self.rejected_messages += 1
+        self.get_logger().warning(
+            f"rejected {what} ({self.rejected_messages} rejected so far): {error}",
+            throttle_duration_sec=WARNING_THROTTLE)
+
+    def _follow_clock(self, now_ns=None):
+        """In real time, integrate whole steps up to the clock (so an input takes effect at its
+        arrival); skip ahead instead if the simulation is more than MAX_CATCH_UP behind."""
+        if self._time_per_tick > 0.0:
+            return
+        if now_ns is None:
+            now_ns = self.get_clock().now().nanoseconds
+        if self._origin_ns is None:
+            self._origin_ns = now_ns
+        lag = (now_ns - self._origin_ns) * 1e-9 - self.plant.t
+        if lag > MAX_CATCH_UP:
+            self.skipped_time += lag
+            self._origin_ns += int(lag * 1e9)
+            self.get_logger().warning(
+                f"simulation {lag:.3f} s behind the clock: skipped ahead without integrating",
+                throttle_duration_sec=WARNING_THROTTLE)
+            return
+        self.plant.advance_to((now_ns - self._origin_ns) * 1e-9)
+
+    def _on_program(self, message):
+        try:
+            commands = multiarray_to_matrix(message, rows=3)
+            with self._lock:
+                self._follow_clock()
+                self.plant.load_program(commands)
+        except InvalidInputError as error:
+            self._reject("program", error)
+            return
+        self.get_logger().info(
+            f"executing a program of {commands.shape[1]} samples over "
+            f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} deg")
+
+    def _on_command(self, message):
+        try:
+            if len(message.data) != 2:
+                raise InvalidInputError(
+                    f"descending command has {len(message.data)} values; [beta, N] is required")
+            with self._lock:
+                self._follow_clock()
+                self.plant.set_command(message.data[0], message.data[1],
+                                       timeout=self._value("command_timeout"))
+        except InvalidInputError as error:
+            self._reject("descending command", error)
+
+    def _on_torque(self, message):
+        try:
+            with self._lock:
+                self._follow_clock()
+                self.plant.set_external_torque(message.data)
+        except InvalidInputError as error:
+            self._reject("external torque", error)
+
+    # -- ticks ---------------------------------------------------------------------------------
+    def _tick(self):
+        now_ns = self.get_clock().now().nanoseconds
+        if self._origin_ns is None:
+            self._origin_ns = now_ns
+        interval_ns = now_ns - (self._last_tick_ns or now_ns)
+        self._last_tick_ns = now_ns
+        if interval_ns > LATE_FACTOR * self._period * 1e9:
+            self.late_cycles += 1
+            self.get_logger().warning(
+                f"late tick: {interval_ns * 1e-6:.1f} ms after the previous one "
+                f"({self.late_cycles} late so far); catching up",
+                throttle_duration_sec=WARNING_THROTTLE)
+        with self._lock:
+            self._ticks += 1
+            if self._time_per_tick > 0.0:
+                self.plant.advance_to(self._ticks * self._time_per_tick)
+            else:
+                self._follow_clock(now_ns)
+            state = self.plant.state
+            timeouts = self.plant.watchdog_timeouts
+        if timeouts != self._reported_timeouts:
+            self._reported_timeouts = timeouts
+            self.get_logger().warning(
+                f"no descending command for {self._value('command_timeout'):g} s: holding posture",
+                throttle_duration_sec=WARNING_THROTTLE)
+        self._publish(state)
+
+    def _publish(self, state):
+        seconds, nanoseconds = divmod(self._origin_ns + int(round(state.t * 1e9)), 1_000_000_000)
+        self._joint_state.header.stamp.sec = seconds
+        self._joint_state.header.stamp.nanosec = nanoseconds
+        self._joint_state.position[0] = state.theta
+        self._joint_state.velocity[0] = state.theta_dot
+        self._joint_state.effort[0] = state.torque
+        self._joint_publisher.publish(self._joint_state)
+        self._state.data = [getattr(state, name) for name in STATE_LAYOUT]
+        self._state_publisher.publish(self._state)
+
+    @property
+    def counters(self):
+        """Diagnostics: rejected messages, late ticks, skipped time [s], watchdog timeouts."""
+        return {"rejected_messages": self.rejected_messages, "late_cycles": self.late_cycles,
+                "skipped_time": self.skipped_time,
+                "watchdog_timeouts": self.plant.watchdog_timeouts}
+
+    def destroy_node(self):
+        """Destroy the node, then log the counters (to the console: rosout is gone by then)."""
+        result = super().destroy_node()
+        self.get_logger().info(f"stopped at t = {self.plant.t:.3f} s: {self.counters}")
+        return result
+
+
+def main(args=None):
+    """Run the node until Ctrl-C or an external shutdown; 1 on an invalid configuration."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SpinalPlantNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ElbowMotorProgramError as error:
+        rclpy.logging.get_logger("spinal_plant").fatal(f"invalid configuration: {error}")
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,185 @@
+"""The spinal_plant node in-process: programs, streamed commands, bad messages, parameters."""
+
+import contextlib
+import math
+import pathlib
+import time
+
+import pytest
+import rclpy
+import yaml
+
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+from elbow_motor_program import MovementRequest
+from elbow_motor_program.ros_conversions import matrix_to_multiarray
+from elbow_motor_program.spinal_plant_node import (
+    COMMAND_TOPIC, JOINT_STATES_TOPIC, PROGRAM_QOS, PROGRAM_TOPIC, STATE_LAYOUT, STATE_TOPIC,
+    TORQUE_TOPIC, SpinalPlantNode)
+from ros_helpers import spin_until, spinning
+
+D = math.radians
+CONFIG = pathlib.Path(__file__).resolve().parents[1] / "config" / "spinal_plant.yaml"
+#: 10 ms of simulated time per 2 ms tick: five times faster than real time, deterministic.
+FAST = [Parameter("publish_rate", value=500.0), Parameter("simulated_time_per_tick", value=0.01)]
+
+
+class Harness:
+    """The plant node and a probe node that publishes its inputs and records its outputs."""
+
+    def __init__(self, context, overrides):
+        self.plant = SpinalPlantNode(context=context, parameter_overrides=list(overrides))
+        self.probe = rclpy.create_node("probe", context=context)
+        self.joint_states, self.arrivals, self.states = [], [], []
+        self.probe.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_state, 50)
+        self.probe.create_subscription(Float64MultiArray, STATE_TOPIC, self.states.append, 50)
+        self.program = self.probe.create_publisher(Float64MultiArray, PROGRAM_TOPIC, PROGRAM_QOS)
+        self.command = self.probe.create_publisher(Float64MultiArray, COMMAND_TOPIC, 10)
+        self.torque = self.probe.create_publisher(Float64, TORQUE_TOPIC, 10)
+        self.executor = None
+
+    def _on_joint_state(self, message):
+        self.joint_states.append(message)
+        self.arrivals.append(self.probe.get_clock().now().nanoseconds)
+
+    def spin_until(self, condition, timeout=10.0):
+        return spin_until(self.executor, condition, timeout, step=0.01)
+
+    def wait_for_plant_subscriptions(self):
+        assert self.spin_until(lambda: all(
+            self.probe.count_subscribers(topic) >= 1
+            for topic in (PROGRAM_TOPIC, COMMAND_TOPIC, TORQUE_TOPIC)))
+
+    def state(self, name):
+        return self.states[-1].data[STATE_LAYOUT.index(name)]
+
+
+@contextlib.contextmanager
+def running(context, overrides=FAST):
+    """A Harness on a SingleThreadedExecutor (deterministic order, no thread hand-offs: the
+    node's timing is what is tested); executor shut down and nodes destroyed afterwards."""
+    harness = Harness(context, overrides)
+    with spinning(context, harness.plant, harness.probe, threads=1) as harness.executor:
+        yield harness
+
+
+@pytest.fixture
+def harness(ros_context):
+    with running(ros_context) as harness:
+        yield harness
+
+
+def test_program_in_joint_states_out_final_angle_reached(harness, planner):
+    program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
+    harness.wait_for_plant_subscriptions()
+    harness.program.publish(matrix_to_multiarray(program.commands()))
+    assert harness.spin_until(lambda: harness.plant.plant.mode == "program")
+    start = harness.plant.plant.t
+    assert harness.spin_until(lambda: harness.plant.plant.t > start + 0.5)
+
+    last = harness.joint_states[-1]
+    assert last.name == ["elbow"]
+    assert (len(last.position), len(last.velocity), len(last.effort)) == (1, 1, 1)
+    assert math.degrees(abs(last.position[0] - D(116))) < 0.5
+    positions = [m.position[0] for m in harness.joint_states]
+    assert any(D(85) < p < D(111) for p in positions)  # the movement was seen on the way
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in harness.joint_states]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    state = harness.states[-1]
+    assert len(state.data) == len(STATE_LAYOUT) == 9
+    assert state.layout.dim[0].label == ",".join(STATE_LAYOUT)
+    assert harness.state("beta") == pytest.approx(D(116), abs=1e-6)
+    assert harness.state("N") == pytest.approx(0.1)
+    assert harness.plant.rejected_messages == 0
+
+
+def test_watchdog_returns_to_holding_when_the_stream_stops(harness):
+    harness.wait_for_plant_subscriptions()
+    harness.command.publish(Float64MultiArray(data=[D(85), 0.5]))
+    assert harness.spin_until(lambda: harness.states and harness.state("N") == 0.5)
+    sent = harness.plant.plant.t
+    assert harness.spin_until(lambda: harness.state("N") == pytest.approx(0.1))
+    assert harness.plant.plant.t - sent >= 0.09  # 100 ms of simulated time, minus one tick
+    assert harness.plant.plant.mode == "hold"
+    assert harness.plant.counters["watchdog_timeouts"] == 1
+    assert harness.state("beta") == pytest.approx(D(85), abs=0.01)
+
+
+def test_bad_messages_are_counted_and_the_node_stays_alive(harness):
+    harness.wait_for_plant_subscriptions()
+    two_rows = matrix_to_multiarray([[0.0, 0.1], [1.0, 1.1]])
+    with_nan = matrix_to_multiarray([[0.0, 0.1], [1.0, math.nan], [0.1, 0.1]])
+    backwards = matrix_to_multiarray([[0.1, 0.0], [1.0, 1.1], [0.1, 0.1]])
+    bad_layout = Float64MultiArray(data=[0.0, 1.0, 0.1])
+    bad_layout.layout.dim = [MultiArrayDimension(size=3, stride=3)]
+    for count, message in enumerate((two_rows, with_nan, backwards, bad_layout), start=1):
+        harness.program.publish(message)  # one at a time: the program QoS keeps only the last
+        assert harness.spin_until(lambda: harness.plant.rejected_messages == count)
+    harness.command.publish(Float64MultiArray(data=[1.0, 0.2, 0.3]))
+    harness.command.publish(Float64MultiArray(data=[math.nan, 0.2]))
+    harness.torque.publish(Float64(data=math.inf))
+    assert harness.spin_until(lambda: harness.plant.rejected_messages == 7)
+    count = len(harness.joint_states)
+    assert harness.spin_until(lambda: len(harness.joint_states) > count + 5)  # still publishing
+    assert harness.plant.plant.mode == "hold"
+    assert harness.joint_states[-1].position[0] == pytest.approx(D(80), abs=1e-6)
+
+
+def test_external_torque_deflects_the_joint(harness):
+    harness.wait_for_plant_subscriptions()
+    harness.torque.publish(Float64(data=1.0))
+    assert harness.spin_until(lambda: harness.plant.plant.external_torque == 1.0)
+    assert harness.spin_until(
+        lambda: harness.joint_states and harness.joint_states[-1].position[0] > D(81))
+
+
+def test_out_of_range_parameters_are_refused_with_a_reason(harness):
+    result = harness.plant.set_parameters([Parameter("kappa_f", value=1e6)])[0]
+    assert not result.successful and "kappa_f" in result.reason and "5000" in result.reason
+    # cross-parameter check of the on-set callback: the range alone cannot catch this
+    result = harness.plant.set_parameters([Parameter("theta_min", value=3.0)])[0]
+    assert not result.successful
+    assert "theta_min = 3" in result.reason and "theta_max" in result.reason
+    result = harness.plant.set_parameters([Parameter("command_timeout", value=60.0)])[0]
+    assert not result.successful and "command_timeout" in result.reason
+    result = harness.plant.set_parameters([Parameter("publish_rate", value=100.0)])[0]
+    assert not result.successful  # read-only
+    assert harness.plant.plant.params.kappa_f == 250.0
+
+    results = harness.plant.set_parameters([Parameter("kappa_f", value=300.0),
+                                            Parameter("end_stop_stiffness", value=8000.0)])
+    assert all(r.successful for r in results)
+    assert harness.plant.plant.params.kappa_f == 300.0
+    assert harness.plant.plant.options.stop_stiffness == 8000.0
+
+
+def test_real_time_mode_catches_up_after_a_late_tick(ros_context):
+    with running(ros_context, overrides=[]) as harness:
+        assert harness.spin_until(lambda: len(harness.joint_states) >= 5)
+        before = len(harness.joint_states)
+        sleep_start = harness.probe.get_clock().now().nanoseconds
+        time.sleep(0.05)  # nothing spins: the next tick is late
+        assert harness.spin_until(lambda: harness.plant.late_cycles >= 1
+                                  and len(harness.joint_states) >= before + 3)
+        stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in harness.joint_states]
+        gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+        assert max(gaps) > 45e6  # the late tick integrated the missed 50 ms ...
+        lags = [arrival - stamp for arrival, stamp in zip(harness.arrivals, stamps)
+                if stamp > sleep_start]
+        assert lags and max(lags) < 10e6  # ... so the simulation kept up with the clock
+        assert harness.plant.plant.t == pytest.approx(round(harness.plant.plant.t, 3), abs=1e-9)
+
+
+def test_yaml_lists_every_parameter_and_loads(ros_context):
+    values = yaml.safe_load(CONFIG.read_text())["spinal_plant"]["ros__parameters"]
+    node = SpinalPlantNode(context=ros_context,
+                           cli_args=["--ros-args", "--params-file", str(CONFIG)])
+    try:
+        declared = set(node._parameters) - {"use_sim_time", "start_type_description_service"}
+        assert set(values) == declared
+        assert all(node.get_parameter(name).value == pytest.approx(value)
+                   for name, value in values.items())
+    finally:
+        node.destroy_node()
