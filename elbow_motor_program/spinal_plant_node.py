@@ -18,6 +18,10 @@ Publications, every tick (``publish_rate``):
 * ``/spinal_plant/state`` (std_msgs/Float64MultiArray, 1-D, :data:`STATE_LAYOUT`):
   beta, N, c, u_f, u_e, K_f, K_e, sigma, torque (applied commands after the safety clamps).
 
+Once a second: ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, status ``spinal_plant``) with
+the counters (late cycles, rejected messages, skipped time, watchdog timeouts), the command mode
+and the simulated time; level WARN while late cycles or rejections keep occurring.
+
 Timing: each tick integrates whole fixed steps up to the node clock (a late tick catches up with
 extra steps; the step never stretches). A tick that comes more than 1.5 periods after the
 previous one is counted as late. With ``simulated_time_per_tick`` > 0 every tick advances the
@@ -35,6 +39,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import SetParametersResult
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
@@ -50,6 +55,8 @@ COMMAND_TOPIC = "/spinal_plant/descending_command"
 TORQUE_TOPIC = "/spinal_plant/external_torque"
 JOINT_STATES_TOPIC = "/joint_states"
 STATE_TOPIC = "/spinal_plant/state"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+DIAGNOSTICS_PERIOD = 1.0  # s
 JOINT_NAME = "elbow"
 
 #: Row order of ``/spinal_plant/state``.
@@ -124,7 +131,10 @@ class SpinalPlantNode(Node):
         self.create_subscription(Float64MultiArray, PROGRAM_TOPIC, self._on_program, PROGRAM_QOS)
         self.create_subscription(Float64MultiArray, COMMAND_TOPIC, self._on_command, 10)
         self.create_subscription(Float64, TORQUE_TOPIC, self._on_torque, 10)
+        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._reported_counters = self.counters
         self.create_timer(self._period, self._tick)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         mode = ("real time" if self._time_per_tick == 0.0
                 else f"{self._time_per_tick * 1000:g} ms of simulated time per tick")
         self.get_logger().info(
@@ -265,6 +275,21 @@ class SpinalPlantNode(Node):
         self._joint_publisher.publish(self._joint_state)
         self._state.data = [getattr(state, name) for name in STATE_LAYOUT]
         self._state_publisher.publish(self._state)
+
+    def _publish_diagnostics(self):
+        counters = self.counters
+        worsening = any(counters[key] > self._reported_counters[key]
+                        for key in ("late_cycles", "rejected_messages", "skipped_time"))
+        self._reported_counters = counters
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if worsening else DiagnosticStatus.OK,
+            name="spinal_plant", hardware_id="simulated elbow",
+            message="late cycles or rejected inputs since the last report" if worsening else "ok",
+            values=[KeyValue(key=key, value=f"{value:g}") for key, value in counters.items()]
+            + [KeyValue(key="mode", value=self.plant.mode),
+               KeyValue(key="simulated_time", value=f"{self.plant.t:.6f}")])
+        self._diagnostics_publisher.publish(
+            DiagnosticArray(header=self._joint_state.header, status=[status]))
 
     @property
     def counters(self):

@@ -183,3 +183,19 @@ def test_yaml_lists_every_parameter_and_loads(ros_context):
                    for name, value in values.items())
     finally:
         node.destroy_node()
+
+
+def test_diagnostics_report_the_counters(harness):
+    from diagnostic_msgs.msg import DiagnosticArray
+    reports = []
+    harness.probe.create_subscription(DiagnosticArray, "/diagnostics", reports.append, 10)
+    bad = Float64MultiArray(data=[math.nan, 0.5])
+    harness.wait_for_plant_subscriptions()
+    harness.command.publish(bad)
+    assert harness.spin_until(lambda: harness.plant.rejected_messages == 1)
+    assert harness.spin_until(lambda: any(
+        {v.key: v.value for v in r.status[0].values}.get("rejected_messages") == "1" for r in reports),
+        timeout=5)
+    values = {v.key: v.value for v in reports[-1].status[0].values}
+    assert {"late_cycles", "skipped_time", "watchdog_timeouts", "mode", "simulated_time"} <= set(values)
+    assert reports[-1].status[0].name == "spinal_plant"
