@@ -36,5 +36,8 @@ test: $(STAMP_BUILD)
 bench: $(STAMP_BUILD)
 	$(RUN) python benchmarks/bench_planner.py
 
+reproduce: $(STAMP_BUILD)
+	$(RUN) python -m elbow_motor_program.reproduce
+
 clean:
 	rm -rf build install log

@@ -22,7 +22,6 @@ motor_program:
     theta_max: 2.792526803190927  # 160 deg [rad]
     # Planner
     intervals: 100        # transcription intervals
-    default_duration: 0.25  # t_f when a request has duration = 0 [s]
     tolerance: 1.0e-08    # IPOPT tol
     max_iterations: 1000  # IPOPT max_iter
     max_wall_time: 30.0   # IPOPT max_wall_time [s]

@@ -6,6 +6,8 @@ import math
 from pathlib import Path
 import sys
 
+from . import bag_commands, replay, reproduce
+from .analysis import scaled_duration
 from .errors import ElbowMotorProgramError
 from .parameters import ModelParameters
 from .planner import MotorProgramPlanner, MovementRequest
@@ -23,8 +25,9 @@ def _add_plan(subparsers):
                       help="final joint angle Pf in DEGREES (default 116)")
     plan.add_argument("--ph", type=float, default=FIG2["p_h"],
                       help="pulse height P_h, upper bound of N(t), in (0, 1] (default 1)")
-    plan.add_argument("--duration", type=float, default=FIG2["duration"],
-                      help="movement window t_f in SECONDS (default 0.25)")
+    plan.add_argument("--duration", type=_duration, default=FIG2["duration"],
+                      help="movement window t_f in SECONDS, or 'auto': chosen by velocity scaling "
+                           "against the Fig. 2 movement (Sect. 4.4; default 0.25)")
     plan.add_argument("--intervals", type=int, default=100,
                       help="transcription intervals (default 100)")
     plan.add_argument("--ri-gain", type=float, default=None,
@@ -35,13 +38,28 @@ def _add_plan(subparsers):
     plan.set_defaults(run=_run_plan)
 
 
+def _duration(text):
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds nor 'auto': {text!r}") from None
+
+
 def _run_plan(args):
     params = ModelParameters()
     if args.ri_gain is not None:
         params = params.replace(r_f=args.ri_gain, r_e=args.ri_gain)
-    request = MovementRequest(math.radians(args.p0), math.radians(args.pf), args.ph, args.duration)
     planner = MotorProgramPlanner(args.intervals)
-    program = planner.plan(request, params)
+    p0, pf = math.radians(args.p0), math.radians(args.pf)
+    if args.duration == "auto":
+        scaled = scaled_duration(planner, p0, pf, args.ph, params)
+        program = scaled.program
+        print(f"duration {program.request.duration:.3f} s chosen by velocity scaling: scaling "
+              f"error {scaled.fit.error:.4f} after {scaled.solves} solves")
+    else:
+        program = planner.plan(MovementRequest(p0, pf, args.ph, args.duration), params)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "program.json").write_text(json.dumps(program.to_dict(), indent=1))
     written = [args.out / "program.json"]
@@ -65,6 +83,9 @@ def build_parser():
         description="Minimal-effort motor programs for the elbow (angles in degrees at this CLI).")
     subparsers = parser.add_subparsers(dest="command", required=True)
     _add_plan(subparsers)
+    reproduce.add_parser(subparsers)
+    replay.add_parser(subparsers)
+    bag_commands.add_parser(subparsers)
     return parser
 
 

@@ -4,9 +4,21 @@ Service ``/motor_program/plan`` (elbow_motor_program_interfaces/srv/PlanMovement
 optimal beta(t), N(t) and the predicted movement. Programs are published, with a reliable,
 transient-local QoS (a late subscriber still gets the last one), on ``/motor_program/program``
 when the request asks to ``execute`` them, and every successful plan on
-``/motor_program/planned``. Solves run in a callback group of their own on a
+``/motor_program/planned``. Every request is published on ``/motor_program/plan/request`` when
+it arrives and its response on ``/motor_program/plan/response`` before it is returned
+(PlanMovement_Request / _Response messages, reliable, volatile), so recorders and monitors see
+the calls; these are DDS payloads a recorder stores as they are (Jazzy's service introspection
+would need them re-serialised with ``serialize_message``, which pads with uninitialised
+bytes). Solves run in a callback group of their own on a
 MultiThreadedExecutor, so parameter services stay responsive during a solve; solves are
 serialised (one IPOPT instance per grid), concurrent callers are answered in turn.
+
+A request with ``duration = 0`` has its duration chosen by velocity scaling (Sect. 4.4 of the
+paper, :func:`elbow_motor_program.analysis.scaled_duration`): the t_f whose velocity profile,
+normalised by eqs. (16)-(17), best superimposes on the reference movement (Fig. 2: 36 deg in
+0.22 s at P_h = 1); the response's ``duration`` is the one chosen. The reference is planned and
+the warm-start solver built at start-up, so such a request takes 0.3-0.6 s
+(``benchmarks/bench_scaling.py``).
 """
 
 import math
@@ -23,9 +35,10 @@ from std_msgs.msg import Float64MultiArray
 
 from elbow_motor_program_interfaces.srv import PlanMovement
 
+from .analysis import scaled_duration, warm_up
 from .errors import InvalidInputError, check_range
 from .parameters import PARAMETER_SPECS
-from .planner import (MAX_DURATION, MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
+from .planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
                       MotorProgramPlanner, MovementRequest, SolverOptions)
 from .ros_conversions import matrix_to_multiarray
 from .ros_parameters import (check_model_parameter_change, declare_model_parameters,
@@ -34,6 +47,8 @@ from .ros_parameters import (check_model_parameter_change, declare_model_paramet
 PROGRAM_TOPIC = "/motor_program/program"
 PLANNED_TOPIC = "/motor_program/planned"
 PLAN_SERVICE = "/motor_program/plan"
+REQUEST_TOPIC = PLAN_SERVICE + "/request"
+RESPONSE_TOPIC = PLAN_SERVICE + "/response"
 
 #: A late-joining controller still receives the last program.
 PROGRAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -50,8 +65,6 @@ class MotorProgramNode(Node):
         declare_model_parameters(self)
         self.declare_parameter("intervals", 100, integer_descriptor(
             "default number of transcription intervals (uniform grid)", MIN_INTERVALS, MAX_INTERVALS))
-        self.declare_parameter("default_duration", 0.25, float_descriptor(
-            "movement window t_f used when a request has duration = 0", "s", 0.05, MAX_DURATION))
         self.declare_parameter("tolerance", SolverOptions.tolerance, float_descriptor(
             "IPOPT convergence tolerance (tol)", "-", 1e-12, 1e-2))
         self.declare_parameter("max_iterations", SolverOptions.max_iterations, integer_descriptor(
@@ -68,10 +81,13 @@ class MotorProgramNode(Node):
         self._solve_lock = threading.Lock()
         self._program_publisher = self.create_publisher(Float64MultiArray, PROGRAM_TOPIC, PROGRAM_QOS)
         self._planned_publisher = self.create_publisher(Float64MultiArray, PLANNED_TOPIC, PROGRAM_QOS)
+        self._request_publisher = self.create_publisher(PlanMovement.Request, REQUEST_TOPIC, 10)
+        self._response_publisher = self.create_publisher(PlanMovement.Response, RESPONSE_TOPIC, 10)
         self._service = self.create_service(
-            PlanMovement, PLAN_SERVICE, self._handle_plan,
+            PlanMovement, PLAN_SERVICE, self._serve,
             callback_group=MutuallyExclusiveCallbackGroup())
-        self._planner(self.get_parameter("intervals").value)  # build the default grid up front
+        # Build the default grid, its reference movement and warm-start solver up front.
+        warm_up(self._planner(self.get_parameter("intervals").value), model_parameters_of(self))
         self.get_logger().info(f"ready: {PLAN_SERVICE}, programs on {PROGRAM_TOPIC}")
 
     def _validate_parameters(self, parameters):
@@ -91,6 +107,13 @@ class MotorProgramNode(Node):
                 max_wall_time=self.get_parameter("max_wall_time").value)
             self._planners[intervals] = MotorProgramPlanner(intervals, options)
         return self._planners[intervals]
+
+    def _serve(self, request, response):
+        """Publish the request, answer it, publish the response."""
+        self._request_publisher.publish(request)
+        response = self._handle_plan(request, response)
+        self._response_publisher.publish(response)
+        return response
 
     def _handle_plan(self, request, response):
         start = time.perf_counter()
@@ -115,16 +138,14 @@ class MotorProgramNode(Node):
                 self._program_publisher.publish(commands)
         self.get_logger().info(
             f"plan {inputs}: {'ok' if program.success else 'FAILED'} "
-            f"({program.solver.status}, {program.solver.iterations} it), J={program.cost:.4g}, "
+            f"({program.solver.status}, {program.solver.iterations} it), "
+            f"t_f={program.request.duration:.3g} s, J={program.cost:.4g}, "
             f"solve {1000 * program.solver.wall_s:.0f} ms, total "
             f"{1000 * (time.perf_counter() - start):.0f} ms"
             f"{', published' if program.success and request.execute else ''}")
         return response
 
     def _plan(self, request):
-        duration = request.duration
-        if duration == 0.0:
-            duration = self.get_parameter("default_duration").value
         intervals = request.intervals or self.get_parameter("intervals").value
         intervals = int(check_range("intervals", intervals, MIN_INTERVALS, MAX_INTERVALS))
         changes = {}
@@ -133,11 +154,19 @@ class MotorProgramNode(Node):
             gain = check_range("ri_gain", request.ri_gain, spec.low, spec.high, unit=spec.unit)
             changes = {"r_f": gain, "r_e": gain}
         params = model_parameters_of(self, changes)
-        movement = MovementRequest(request.p0, request.pf, request.p_h, duration)
         with self._solve_lock:
             planner = self._planner(intervals)
             warm = self._last_program.get(intervals) if self.get_parameter("warm_start").value else None
-            program = planner.plan(movement, params, warm_start=warm)
+            if request.duration == 0.0:
+                scaled = scaled_duration(planner, request.p0, request.pf, request.p_h, params,
+                                         warm_start=warm)
+                program = scaled.program
+                program.message += (f" Duration {program.request.duration:.3f} s chosen by velocity"
+                                    f" scaling (scaling error {scaled.fit.error:.4f},"
+                                    f" {scaled.solves} solves).")
+            else:
+                movement = MovementRequest(request.p0, request.pf, request.p_h, request.duration)
+                program = planner.plan(movement, params, warm_start=warm)
             if program.success:
                 self._last_program[intervals] = program
         return program

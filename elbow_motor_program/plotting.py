@@ -46,3 +46,20 @@ def save(figure, path):
     figure.savefig(path, dpi=110)
     plt.close(figure)
 
+
+def panel_grid(rows, columns, title, size=(13, 7)):
+    """A figure of panels lettered A, B, ... as in the paper, time on every x axis (relabel
+    where not); returns the figure and the flat list of axes."""
+    figure, axes = plt.subplots(rows, columns, figsize=size, constrained_layout=True, squeeze=False)
+    axes = list(axes.ravel())
+    for letter, axis in zip("ABCDEFGHIJKL", axes):
+        axis.set_title(letter, loc="left", fontweight="bold")
+        axis.set_xlabel("time (s)")
+        axis.grid(alpha=0.3)
+    figure.suptitle(title)
+    return figure, axes
+
+
+def family_colours(count):
+    """``count`` colours for a family of curves (one per parameter value)."""
+    return plt.cm.viridis([0.9 * i / max(count - 1, 1) for i in range(count)])

@@ -15,6 +15,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
 from elbow_motor_program import MotorProgram, MotorProgramPlanner, MovementRequest
+from elbow_motor_program.analysis import scaled_duration
 from elbow_motor_program.motor_program_node import (PLAN_SERVICE, PROGRAM_QOS, PROGRAM_TOPIC,
                                                     MotorProgramNode)
 from elbow_motor_program.ros_conversions import multiarray_to_matrix
@@ -63,12 +64,14 @@ def test_default_request_matches_the_core(server, planner):
     assert any("N(t) at its upper bound" in text for text in response.active_bounds)
 
 
-def test_extension_and_defaults_from_parameters(server):
-    node, _, client, executor = server
-    node.set_parameters([Parameter("default_duration", value=0.3)])
+def test_extension_with_the_duration_chosen_by_velocity_scaling(server):
+    _, _, client, executor = server
     response = call(executor, client, plan_request(116.0, 80.0, duration=0.0, intervals=60))
     assert response.success, response.message
-    assert response.duration == pytest.approx(0.3)
+    core = scaled_duration(MotorProgramPlanner(60), D(116), D(80), 1.0)
+    assert response.duration == pytest.approx(core.program.request.duration, abs=1e-9)
+    assert response.duration == pytest.approx(0.22, abs=0.01), "P_h = 1: the reference's duration"
+    assert "chosen by velocity scaling" in response.message
     commands = multiarray_to_matrix(response.commands, rows=3)
     assert commands.shape == (3, 61)
     theta = multiarray_to_matrix(response.prediction, rows=11)[0]

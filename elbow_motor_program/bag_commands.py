@@ -1,0 +1,232 @@
+"""The ``reindex`` and ``export`` subcommands (no ROS).
+
+``export BAG --csv DIR`` writes one CSV per topic (times in s from the bag's first message,
+SI units in the column names) and, for topics of 2-D arrays (programs) and plan responses,
+one CSV per message; ``export BAG --plot FILE`` draws the run (joint angle and equilibrium
+angle, velocity, excitation and co-activation, torques) with the program arrivals marked.
+"""
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .bag import BagReader, reindex
+from .errors import LogError
+from .replay import UNITS, parameter_value
+from .ros_conversions import multiarray_to_matrix
+
+#: Row names of the 3 x K programs.
+PROGRAM_ROWS = ("t", "beta", "N")
+#: Units of the PlanMovement fields (the plant's signals are in replay.UNITS).
+FIELD_UNITS = {"p0": "rad", "pf": "rad", "p_h": "-", "duration": "s", "ri_gain": "1/rad",
+               "cost": "N*m*rad/s", "solve_time": "s", "final_error": "rad",
+               "max_deviation": "rad"}
+#: The 1-D Float64MultiArray topics without a layout label, and their values.
+NAMED_VALUES = {"/spinal_plant/descending_command": ("beta", "N")}
+
+
+def _column(name):
+    key = name.rsplit(".", 1)[-1]
+    unit = UNITS.get(key) or FIELD_UNITS.get(key)
+    return f"{name} [{unit}]" if unit else name
+
+
+def _slug(topic):
+    return topic.strip("/").replace("/", "__") or "root"
+
+
+def _flat(value, prefix=""):
+    """{column: value} of a decoded message: nested fields dotted, arrays indexed."""
+    if hasattr(value, "__dataclass_fields__"):
+        result = {}
+        for name in value.__dataclass_fields__:
+            if name != "__msgtype__":
+                result.update(_flat(getattr(value, name), f"{prefix}{name}."))
+        return result
+    key = prefix[:-1]
+    if isinstance(value, (list, tuple, np.ndarray)):
+        if len(value) and hasattr(value[0], "__dataclass_fields__"):
+            result = {}
+            for index, item in enumerate(value):
+                result.update(_flat(item, f"{key}[{index}]."))
+            return result
+        return {f"{key}[{index}]": item for index, item in enumerate(np.asarray(value).tolist())}
+    return {key: value}
+
+
+def _stamp(header):
+    return header.stamp.sec + 1e-9 * header.stamp.nanosec
+
+
+def _rows(reader, topic, folder, start):
+    """CSV rows of one topic (dicts), writing per-message files into ``folder`` on the way."""
+    type_name, rows = reader.topics[topic].type, []
+    for number, message in enumerate(reader.messages([topic])):
+        decoded = reader.decode(message)
+        row = {"time [s]": round((message.log_time - start) * 1e-9, 9)}
+        if type_name == "sensor_msgs/msg/JointState":
+            row["stamp [s]"] = _stamp(decoded.header)
+            for i, joint in enumerate(decoded.name):
+                for field in ("position", "velocity", "effort"):
+                    values = getattr(decoded, field)
+                    if i < len(values):
+                        row[f"{joint}.{field} [{UNITS[field]}]"] = float(values[i])
+        elif type_name == "std_msgs/msg/Float64MultiArray" and len(decoded.layout.dim) == 2:
+            matrix = multiarray_to_matrix(decoded)
+            names = PROGRAM_ROWS if matrix.shape[0] == len(PROGRAM_ROWS) else [
+                f"row{i}" for i in range(matrix.shape[0])]
+            path = folder / f"{_slug(topic)}_{number:03d}.csv"
+            _write_csv(path, [dict(zip(map(_column, names), column)) for column in matrix.T])
+            row.update({"samples": matrix.shape[1], "file": path.name})
+        elif type_name == "std_msgs/msg/Float64MultiArray":
+            label = decoded.layout.dim[0].label.split(",") if decoded.layout.dim else []
+            names = label if len(label) == len(decoded.data) else NAMED_VALUES.get(topic, ())
+            if len(names) != len(decoded.data):
+                names = [f"data[{i}]" for i in range(len(decoded.data))]
+            row.update(zip(map(_column, names), map(float, decoded.data)))
+        elif type_name == "rcl_interfaces/msg/ParameterEvent":
+            for kind in ("new_parameters", "changed_parameters", "deleted_parameters"):
+                for parameter in getattr(decoded, kind):
+                    rows.append({**row, "node": decoded.node, "change": kind.split("_")[0],
+                                 "name": parameter.name,
+                                 "value": parameter_value(parameter.value)})
+            continue
+        elif type_name.endswith("srv/PlanMovement_Response"):
+            flat = _flat(decoded)
+            row.update({_column(key): value for key, value in flat.items()
+                        if not key.startswith(("commands.", "prediction.", "prediction_names"))})
+            if decoded.prediction.data.size:
+                prediction = multiarray_to_matrix(decoded.prediction)
+                commands = multiarray_to_matrix(decoded.commands)
+                path = folder / f"{_slug(topic)}_{number:03d}.csv"
+                names = ["t", *decoded.prediction_names][:prediction.shape[0] + 1]
+                _write_csv(path, [dict(zip(map(_column, names), values))
+                                  for values in np.vstack([commands[0], prediction]).T])
+                row["file"] = path.name
+        else:
+            row.update({_column(key): value for key, value in _flat(decoded).items()})
+        rows.append(row)
+    return rows
+
+
+def _write_csv(path, rows):
+    columns = list(dict.fromkeys(key for row in rows for key in row))
+    try:
+        with open(path, "w", newline="") as stream:
+            writer = csv.DictWriter(stream, columns)
+            writer.writeheader()
+            writer.writerows(rows)
+    except OSError as error:
+        raise LogError(f"cannot write {path}: {error.strerror}") from None
+
+
+def export_csv(bag, folder):
+    """Write the CSV files of a bag into ``folder``; returns their paths."""
+    reader, folder = BagReader(bag), Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise LogError(f"cannot create {folder}: {error.strerror}") from None
+    written = []
+    for topic in sorted(reader.topics):
+        rows = _rows(reader, topic, folder, reader.start_time)
+        if rows:
+            path = folder / f"{_slug(topic)}.csv"
+            _write_csv(path, rows)
+            written.append(path)
+    return written
+
+
+def export_plot(bag, path):
+    """Draw the recorded run into ``path`` (PNG, PDF, ... by its suffix)."""
+    from .plotting import plt, save
+    reader = BagReader(bag)
+    start = reader.start_time
+    series = {}
+    for message in reader.messages(["/joint_states", "/spinal_plant/state",
+                                    "/spinal_plant/external_torque", "/motor_program/program"]):
+        decoded = reader.decode(message)
+        seconds = (message.log_time - start) * 1e-9
+        if message.topic == "/joint_states" and len(decoded.position):
+            series.setdefault("joint", []).append(
+                (seconds, decoded.position[0], decoded.velocity[0], decoded.effort[0]))
+        elif message.topic == "/spinal_plant/state" and decoded.layout.dim:
+            names = decoded.layout.dim[0].label.split(",")
+            series.setdefault("state", []).append((seconds, dict(zip(names, decoded.data))))
+        elif message.topic == "/spinal_plant/external_torque":
+            series.setdefault("torque", []).append((seconds, decoded.data))
+        elif message.topic == "/motor_program/program":
+            series.setdefault("programs", []).append(seconds)
+    if "joint" not in series:
+        raise LogError(f"{reader.path} holds no /joint_states to plot")
+    figure, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True, constrained_layout=True)
+    t, theta, theta_dot, effort = np.array(series["joint"]).T
+    state_t = [seconds for seconds, _ in series.get("state", [])]
+
+    def state(name):
+        return [values.get(name, math.nan) for _, values in series.get("state", [])]
+
+    axes[0].plot(t, theta, label="joint position θ")
+    axes[0].plot(state_t, state("beta"), ":", label="equilibrium β")
+    axes[0].set_ylabel("angle (rad)")
+    axes[1].plot(t, theta_dot)
+    axes[1].set_ylabel("velocity (rad/s)")
+    axes[2].step(state_t, state("N"), where="post", label="excitation N")
+    axes[2].plot(state_t, state("c"), "--", label="co-activation c")
+    axes[2].set_ylabel("(-)")
+    axes[3].plot(t, effort, label="muscle torque T")
+    if "torque" in series:
+        torque_t, torque = np.array(series["torque"]).T
+        axes[3].step(torque_t, torque, where="post", label="external torque")
+    axes[3].set_ylabel("torque (N·m)")
+    axes[3].set_xlabel(f"time from the first message (s), {reader.path.name}")
+    for axis in axes:
+        for arrival in series.get("programs", []):
+            axis.axvline(arrival, color="grey", alpha=0.4)
+        axis.grid(alpha=0.3)
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(fontsize=8)
+    save(figure, path)
+    return Path(path)
+
+
+def _run_reindex(args):
+    report = reindex(args.bag)
+    if report.was_complete:
+        print(f"{report.mcap_path} was complete; metadata.yaml rewritten "
+              f"({report.messages} messages in {report.chunks} chunks)")
+    else:
+        print(f"recovered {report.mcap_path}: {report.messages} messages in {report.chunks} "
+              f"chunks, dropped {report.dropped_bytes} bytes of incomplete tail; summary, footer "
+              f"and metadata.yaml written")
+    return 0
+
+
+def _run_export(args):
+    if args.csv is None and args.plot is None:
+        raise LogError("nothing to export: give --csv DIR and/or --plot FILE")
+    if args.csv is not None:
+        written = export_csv(args.bag, args.csv)
+        print(f"wrote {len(written)} topic files to {args.csv}")
+    if args.plot is not None:
+        print(f"wrote {export_plot(args.bag, args.plot)}")
+    return 0
+
+
+def add_parser(subparsers):
+    """The ``reindex`` and ``export`` subcommands."""
+    parser = subparsers.add_parser(
+        "reindex", help="repair a bag whose recorder was killed",
+        description="Drop the incomplete tail of the bag's MCAP file, append its summary and "
+                    "footer, and rewrite metadata.yaml (like ros2 bag reindex, plus the repair).")
+    parser.add_argument("bag", help="bag folder (or its .mcap file)")
+    parser.set_defaults(run=_run_reindex)
+    parser = subparsers.add_parser(
+        "export", help="export a bag to CSV files and/or a figure",
+        description="Export a recorded run: one CSV per topic (SI units) and/or a plot.")
+    parser.add_argument("bag", help="bag folder (or its .mcap file)")
+    parser.add_argument("--csv", type=Path, metavar="DIR", help="folder for the CSV files")
+    parser.add_argument("--plot", type=Path, metavar="FILE", help="figure file (.png, .pdf, ...)")
+    parser.set_defaults(run=_run_export)

@@ -1,0 +1,168 @@
+"""ROS 2 node ``motor_program_recorder``: records a run of the chain as a rosbag2 bag (MCAP).
+
+Each start creates one bag folder ``run_YYYY_MM_DD-HH_MM_SS`` inside ``output_dir`` (logged).
+Topics (parameter ``topics``) are subscribed as their publishers appear, with their discovered
+type and a QoS adapted to the publishers (reliable / transient local only if all of them are),
+and stored as the DDS payloads arrive (raw CDR; log time = reception time, publish time =
+the source timestamp, sequence = the publisher's sequence number). The parameters in force of
+the nodes in ``parameter_nodes`` are fetched whenever such a node appears and published (and
+so recorded) on ``/recorder/parameters`` as rcl_interfaces/ParameterEvent snapshots
+(transient local); later changes come with ``/parameter_events``.
+
+Chunks are written at least every ``max_chunk_duration`` seconds (see elbow_motor_program.bag),
+so after a crash the bag is readable up to its last chunk; SIGINT and SIGTERM close it
+properly. A folder that cannot be created or a file system with less than ``min_free_space``
+bytes free stops the node at start with the path and the reason.
+"""
+
+from functools import partial
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import Parameter, ParameterDescriptor, ParameterEvent
+from rcl_interfaces.srv import GetParameters, ListParameters
+
+from .bag import BagWriter, new_bag_path
+from .bag_ros import message_class, qos_to_metadata, recording_qos
+from .errors import ElbowMotorProgramError, LogError
+
+PARAMETERS_TOPIC = "/recorder/parameters"
+DEFAULT_TOPICS = [
+    "/motor_program/plan/request", "/motor_program/plan/response", "/motor_program/program",
+    "/motor_program/planned", "/joint_states", "/spinal_plant/state",
+    "/spinal_plant/descending_command", "/spinal_plant/external_torque", "/parameter_events",
+    PARAMETERS_TOPIC,
+]
+DEFAULT_PARAMETER_NODES = ["/motor_program", "/spinal_plant"]
+DISCOVERY_PERIOD = 0.1  # s
+PARAMETERS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+_SEQUENCE_MASK = 0xFFFFFFFF  # MCAP sequence numbers are 32 bits
+
+
+def _read_only(description):
+    return ParameterDescriptor(description=description, read_only=True)
+
+
+class RecorderNode(Node):
+    """Subscribes the chain's topics as they appear and writes them to a bag."""
+
+    def __init__(self, **node_options):
+        super().__init__("motor_program_recorder", **node_options)
+        declare = self.declare_parameter
+        output_dir = declare("output_dir", "bags", _read_only(
+            "folder in which each run gets a bag folder of its own")).value
+        self._pending = list(declare("topics", DEFAULT_TOPICS, _read_only(
+            "topics to record (subscribed when a publisher appears)")).value)
+        nodes = declare("parameter_nodes", DEFAULT_PARAMETER_NODES, _read_only(
+            "nodes whose parameters are snapshotted on /recorder/parameters")).value
+        duration = declare("max_chunk_duration", 0.5, _read_only(
+            "longest time a message waits in memory before its chunk is written [s]")).value
+        self.bag = BagWriter(
+            new_bag_path(output_dir),
+            chunk_size=declare("chunk_size", 768 * 1024, _read_only(
+                "largest uncompressed chunk [bytes]")).value,
+            max_chunk_duration=duration,
+            compression=declare("compression", "none", _read_only(
+                "chunk compression: none, zstd or lz4")).value,
+            min_free_space=declare("min_free_space", 64 * 2**20, _read_only(
+                "free space required at start [bytes]")).value)
+        self._parameter_publisher = self.create_publisher(
+            ParameterEvent, PARAMETERS_TOPIC, PARAMETERS_QOS)
+        # Two clients per node, not rclpy's AsyncParameterClient (six): every client is in
+        # the executor's wait set, which is rebuilt for every message received.
+        self._parameter_clients = {
+            name: (self.create_client(ListParameters, f"{name}/list_parameters"),
+                   self.create_client(GetParameters, f"{name}/get_parameters"))
+            for name in nodes}
+        self._snapshotted = set()
+        self.create_timer(DISCOVERY_PERIOD, self._discover)
+        self.create_timer(duration / 4, self.bag.poll)
+        self.get_logger().info(f"recording to {self.bag.path}")
+
+    def _discover(self):
+        for topic in list(self._pending):
+            publishers = self.get_publishers_info_by_topic(topic)
+            types = {info.topic_type for info in publishers}
+            if len(types) != 1:
+                continue  # no publisher yet (or conflicting types: wait for them to settle)
+            type_name = types.pop()
+            offered = [info.qos_profile for info in publishers]
+            channel = self.bag.add_topic(topic, type_name,
+                                         offered_qos=[qos_to_metadata(p) for p in offered])
+            self.create_subscription(message_class(type_name), topic,
+                                     partial(self._record, channel), recording_qos(offered),
+                                     raw=True)
+            self._pending.remove(topic)
+            self.get_logger().info(f"recording {topic} ({type_name})")
+        for name, (lister, getter) in self._parameter_clients.items():
+            if not (lister.service_is_ready() and getter.service_is_ready()):
+                self._snapshotted.discard(name)  # snapshot again when the node comes back
+            elif name not in self._snapshotted:
+                self._snapshotted.add(name)
+                future = lister.call_async(ListParameters.Request())
+                future.add_done_callback(partial(self._on_names, name))
+
+    def _record(self, channel, data, info):
+        self.bag.write(channel, data, info["received_timestamp"] or time.time_ns(),
+                       info["source_timestamp"],
+                       (info["publication_sequence_number"] or 0) & _SEQUENCE_MASK)
+
+    def _on_names(self, name, future):
+        result = future.result()
+        if result is None:
+            self._snapshotted.discard(name)
+            return
+        names = list(result.result.names)
+        future = self._parameter_clients[name][1].call_async(GetParameters.Request(names=names))
+        future.add_done_callback(partial(self._on_values, name, names))
+
+    def _on_values(self, name, names, future):
+        result = future.result()
+        if result is None:
+            self._snapshotted.discard(name)
+            return
+        self._parameter_publisher.publish(ParameterEvent(
+            stamp=self.get_clock().now().to_msg(), node=name,
+            new_parameters=[Parameter(name=n, value=v) for n, v in zip(names, result.values)]))
+        self.get_logger().info(f"parameters of {name}: {len(names)} recorded")
+
+    def destroy_node(self):
+        """Close the bag (summary, footer, metadata.yaml) and the node, then log the outcome
+        (to the console: rosout is gone by then)."""
+        try:
+            self.bag.close()
+            outcome = (f"closed {self.bag.path}: {self.bag.message_count} messages, "
+                       f"{self.bag.mcap_path.stat().st_size / 1e6:.2f} MB")
+        except (LogError, OSError) as error:
+            outcome = (f"bag {self.bag.path} not closed properly: {error}; "
+                       f"`elbow-motor-program reindex` recovers it")
+        result = super().destroy_node()
+        self.get_logger().info(outcome)
+        return result
+
+
+def main(args=None):
+    """Record until Ctrl-C, SIGTERM or an external shutdown; 1 if the bag cannot be written."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ElbowMotorProgramError as error:
+        rclpy.logging.get_logger("motor_program_recorder").fatal(f"recording failed: {error}")
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

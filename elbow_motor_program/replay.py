@@ -1,0 +1,381 @@
+"""The ``replay`` subcommand: a bag back onto ROS topics, or re-executed offline in the plant.
+
+Live (default): :mod:`elbow_motor_program.bag_player_node` republishes the recorded messages
+with their original relative timing (the only path of this module that imports rclpy).
+
+Offline (``--offline``, no ROS): the recorded run is re-executed in
+:class:`~elbow_motor_program.plant.PlantSimulator` with the parameters the ``spinal_plant`` node
+had (its snapshot on ``/recorder/parameters``, then the changes on ``/parameter_events``) and
+compared with the recorded ``/joint_states`` and ``/spinal_plant/state``. Plant time is the
+joint-state stamps' time. The simulation starts at rest at a joint sample shortly before the
+first input. Every input (programs, descending commands, external torques, parameter changes)
+takes effect on an integration step near its reception (reception times are mapped onto the
+stamps by interpolation); which step exactly the bag does not hold, since the plant takes an
+input on the step its own clock is in when the callback runs. So each input, in order, is put
+on the step, among those within the ticks around its reception and nearest first, that
+reproduces the recorded joint states up to the next input to :data:`EXACT` (each try re-runs the
+simulation from the start, about 4 us per simulated step). With the same parameters the run is
+then reproduced to rounding error; the largest differences are reported. The integration step
+is assumed fixed during the run.
+"""
+
+from dataclasses import dataclass, replace
+import math
+
+import numpy as np
+
+from .bag import BagReader
+from .errors import LogError
+from .parameters import PARAMETER_SPECS, ModelParameters
+from .plant import PlantOptions, PlantSimulator
+from .ros_conversions import multiarray_to_matrix
+
+# The spinal_plant node's interface (spinal_plant_node imports rclpy, so it is not imported).
+PLANT_NODE = "/spinal_plant"
+JOINT = "elbow"
+PROGRAM_TOPIC = "/motor_program/program"
+JOINT_STATES_TOPIC = "/joint_states"
+STATE_TOPIC = "/spinal_plant/state"
+COMMAND_TOPIC = "/spinal_plant/descending_command"
+TORQUE_TOPIC = "/spinal_plant/external_torque"
+PARAMETERS_TOPIC = "/recorder/parameters"
+PARAMETER_EVENTS_TOPIC = "/parameter_events"
+#: The node's plant-option parameters and the PlantOptions fields they set.
+PLANT_OPTIONS = {"integration_step": "step", "end_stop_stiffness": "stop_stiffness",
+                 "end_stop_damping": "stop_damping"}
+DEFAULT_COMMAND_TIMEOUT = 0.1  # s, the node's default watchdog on streamed commands
+#: An input step that reproduces the recording to this much (rad, rad/s, N*m) is the plant's.
+EXACT = 1e-9
+#: Joint velocity below which the plant counts as at rest before the first input [rad/s].
+REST_VELOCITY = 1e-6
+_SEARCH_MARGIN = 2  # steps tried beyond the ticks that bracket a program's reception
+_TAIL = 0.1  # s: a program's search window extends this far beyond its end
+
+
+@dataclass(frozen=True)
+class _Input:
+    log_time: int  # ns
+    kind: str  # "program", "command", "torque" or "parameters"
+    value: object
+
+
+@dataclass(frozen=True)
+class ProgramReplay:
+    """One re-executed program: reception [s from the bag's start], its start on the plant's
+    clock relative to the reception [s], samples compared, largest |theta difference| [rad]."""
+
+    received: float
+    start_offset: float
+    samples: int
+    max_theta_error: float
+
+
+@dataclass(frozen=True)
+class OfflineReport:
+    """Result of :func:`replay_offline`; ``max_errors`` maps a signal to its largest
+    |recorded - re-executed| (SI units): theta, theta_dot, torque from /joint_states and the
+    rows of /spinal_plant/state (prefixed ``state.``). ``first_unmatched``: (kind, reception
+    [s from the bag's start]) of the first input no step reproduced, or None."""
+
+    programs: list
+    inputs: dict
+    samples: int
+    parameters_source: str
+    max_errors: dict
+    first_unmatched: tuple = None
+
+    @property
+    def max_theta_error(self):
+        return self.max_errors["theta"]
+
+
+_PARAMETER_FIELDS = {1: "bool_value", 2: "integer_value", 3: "double_value", 4: "string_value",
+                     5: "byte_array_value", 6: "bool_array_value", 7: "integer_array_value",
+                     8: "double_array_value", 9: "string_array_value"}
+
+
+def parameter_value(value):
+    """The Python value of a decoded rcl_interfaces/ParameterValue (None if not set)."""
+    field = _PARAMETER_FIELDS.get(value.type)
+    result = getattr(value, field) if field else None
+    return result.tolist() if isinstance(result, np.ndarray) else result
+
+
+class _Recording:
+    """The plant's inputs and outputs in a bag."""
+
+    def __init__(self, reader):
+        self.path = reader.path
+        joint, self.states, self.inputs, self.snapshot = [], [], [], None
+        topics = [PROGRAM_TOPIC, JOINT_STATES_TOPIC, STATE_TOPIC, COMMAND_TOPIC, TORQUE_TOPIC,
+                  PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC]
+        for message in reader.messages(topics):
+            decoded = reader.decode(message)
+            topic, log_time = message.topic, message.log_time
+            if topic == JOINT_STATES_TOPIC and JOINT in decoded.name:
+                i = list(decoded.name).index(JOINT)
+                stamp = decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec
+                joint.append((log_time, stamp, decoded.position[i], decoded.velocity[i],
+                              decoded.effort[i]))
+            elif topic == STATE_TOPIC:
+                names = decoded.layout.dim[0].label.split(",") if decoded.layout.dim else []
+                if len(names) == len(decoded.data):
+                    self.states.append((log_time, dict(zip(names, map(float, decoded.data)))))
+            elif topic == PROGRAM_TOPIC:
+                program = multiarray_to_matrix(decoded, rows=3)
+                self.inputs.append(_Input(log_time, "program", program))
+            elif topic == COMMAND_TOPIC and len(decoded.data) == 2:
+                self.inputs.append(_Input(log_time, "command", tuple(map(float, decoded.data))))
+            elif topic == TORQUE_TOPIC:
+                self.inputs.append(_Input(log_time, "torque", float(decoded.data)))
+            elif topic in (PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC) and decoded.node == PLANT_NODE:
+                values = {p.name: parameter_value(p.value)
+                          for p in [*decoded.new_parameters, *decoded.changed_parameters]}
+                if topic == PARAMETERS_TOPIC and self.snapshot is None:
+                    self.snapshot = values
+                elif self.snapshot is not None:
+                    self.inputs.append(_Input(log_time, "parameters", values))
+        if not joint:
+            raise LogError(f"{self.path} holds no {JOINT_STATES_TOPIC} of joint {JOINT!r}")
+        self.log, self.stamp, self.theta, self.theta_dot, self.torque = (
+            np.array(column) for column in zip(*joint))
+        if np.any(np.diff(self.stamp) <= 0):
+            raise LogError(f"{self.path}: the {JOINT_STATES_TOPIC} stamps do not increase")
+
+    def stamp_of(self, log_time):
+        """Reception time mapped onto the plant's clock, and the stamps of the samples around it."""
+        after = int(np.searchsorted(self.log, log_time))
+        before = max(after - 1, 0)
+        after = min(after, len(self.log) - 1)
+        span = self.log[after] - self.log[before]
+        ratio = (self.stamp[after] - self.stamp[before]) / span if span > 0 else 1.0
+        return (self.stamp[before] + (log_time - self.log[before]) * ratio,
+                self.stamp[before], self.stamp[after])
+
+
+def _configure(values, params, options):
+    """ModelParameters and PlantOptions with the node parameter ``values`` applied."""
+    model = {name: value for name, value in values.items() if name in PARAMETER_SPECS}
+    plant = {PLANT_OPTIONS[name]: value for name, value in values.items() if name in PLANT_OPTIONS}
+    return params.replace(**model) if model else params, replace(options, **plant)
+
+
+class _Rerun:
+    """Re-executions of a recording with inputs placed on chosen steps."""
+
+    def __init__(self, recording):
+        self.recording = recording
+        params, options = ModelParameters(), PlantOptions()
+        if recording.snapshot is not None:
+            params, options = _configure(recording.snapshot, params, options)
+        self.params, self.options = params, options
+        self.command_timeout = (recording.snapshot or {}).get("command_timeout",
+                                                              DEFAULT_COMMAND_TIMEOUT)
+        self.step_ns = options.step * 1e9
+        inputs = recording.inputs
+        if not any(i.kind != "parameters" for i in inputs):
+            raise LogError(f"{recording.path} holds no input of the plant (no {PROGRAM_TOPIC}, "
+                           f"{COMMAND_TOPIC} or {TORQUE_TOPIC})")
+        first = recording.stamp_of(inputs[0].log_time)[1]
+        origin = max(int(np.searchsorted(recording.stamp, first)) - 2, 0)
+        if abs(recording.theta_dot[origin]) > REST_VELOCITY:
+            raise LogError(
+                f"{recording.path}: the plant is not at rest before the first input "
+                f"(theta_dot = {recording.theta_dot[origin]:.3g} rad/s at "
+                f"{(recording.stamp[origin] - recording.stamp[0]) * 1e-9:.3f} s); offline replay "
+                f"needs the run from a rest posture")
+        self.origin = origin
+        self.s0 = recording.stamp[origin]
+        self.plant = PlantSimulator(params, options, float(recording.theta[origin]))
+        self.sample_steps = np.rint((recording.stamp - self.s0) / self.step_ns).astype(np.int64)
+
+    def steps(self, stamp):
+        return int(round((stamp - self.s0) / self.step_ns))
+
+    def candidates(self, entry):
+        """Steps on which ``entry`` may have been applied, the likeliest first."""
+        estimate, before, after = self.recording.stamp_of(entry.log_time)
+        low = max(self.steps(before) - _SEARCH_MARGIN, 0)
+        high = self.steps(after) + _SEARCH_MARGIN
+        target = (estimate - self.s0) / self.step_ns
+        return sorted(range(low, high + 1), key=lambda k: (abs(k - target), k))
+
+    def run(self, steps, inputs, first, last):
+        """PlantStates at the joint samples ``first``..``last`` (indices), inputs[i] applied
+        at step ``steps[i]``."""
+        plant, step = self.plant, self.options.step
+        plant.params, plant.options = self.params, self.options
+        plant.reset(float(self.recording.theta[self.origin]))
+        timeout, states = self.command_timeout, []
+        pending = iter(zip(steps, inputs))
+        upcoming = next(pending, None)
+        for index in range(first, last + 1):
+            k = self.sample_steps[index]
+            while upcoming is not None and upcoming[0] <= k:
+                plant.advance_to(upcoming[0] * step)
+                timeout = self._apply(upcoming[1], timeout)
+                upcoming = next(pending, None)
+            plant.advance_to(k * step)
+            states.append(plant.state)
+        return states
+
+    def _apply(self, entry, timeout):
+        plant = self.plant
+        if entry.kind == "program":
+            plant.load_program(entry.value)
+        elif entry.kind == "command":
+            plant.set_command(*entry.value, timeout=timeout)
+        elif entry.kind == "torque":
+            plant.set_external_torque(entry.value)
+        else:
+            plant.params, plant.options = _configure(entry.value, plant.params, plant.options)
+            timeout = entry.value.get("command_timeout", timeout)
+        return timeout
+
+    def mismatch(self, states, first):
+        """Largest |recorded - re-executed| of theta, theta_dot and torque (in rad, rad/s and
+        N*m: all at rounding level when the inputs are on the plant's steps) at the samples
+        from ``first``. The torque tells the step of an input at the next sample already."""
+        if not states:
+            return math.inf
+        window = slice(first, first + len(states))
+        recording = self.recording
+        return max(float(np.max(np.abs(recorded[window] - [getattr(s, name) for s in states])))
+                   for name, recorded in (("theta", recording.theta),
+                                          ("theta_dot", recording.theta_dot),
+                                          ("torque", recording.torque)))
+
+
+def replay_offline(path):
+    """Re-execute the run recorded in bag ``path`` in the plant simulator; an OfflineReport."""
+    recording = _Recording(BagReader(path))
+    rerun = _Rerun(recording)
+    inputs, steps, windows, unmatched = recording.inputs, [], [], None
+    last_sample = len(recording.stamp) - 1
+    for position, entry in enumerate(inputs):
+        span = entry.value[0, -1] if entry.kind == "program" else 0.0
+        following = (rerun.candidates(inputs[position + 1])[0] if position + 1 < len(inputs)
+                     else None)
+        candidates = ([k for k in rerun.candidates(entry) if not steps or k >= steps[-1]]
+                      or steps[-1:])
+        if unmatched is not None:  # the run differs from here on: no step can match any more
+            candidates = candidates[:1]
+        best = None
+        for k in candidates:
+            end = k + int((span + _TAIL) / rerun.options.step)
+            if following is not None:
+                end = max(min(end, following), k + 1)
+            first = int(np.searchsorted(rerun.sample_steps, k, side="right"))
+            last = min(int(np.searchsorted(rerun.sample_steps, end, side="right")) - 1, last_sample)
+            error = rerun.mismatch(rerun.run(steps + [k], inputs[:position + 1], first, last),
+                                   first)
+            if best is None or error < best[0]:
+                best = (error, k, first, last)
+            if error < EXACT:
+                break
+        steps.append(best[1])
+        windows.append((position, best[2], best[3]))
+        if unmatched is None and best[0] >= EXACT:
+            unmatched = position
+    states = rerun.run(steps, inputs, rerun.origin, last_sample)
+    return _report(recording, rerun, steps, windows, states, unmatched)
+
+
+def _report(recording, rerun, steps, windows, states, unmatched):
+    origin = rerun.origin
+    simulated = {name: np.array([getattr(s, name) for s in states])
+                 for name in ("theta", "theta_dot", "torque")}
+    recorded = {"theta": recording.theta[origin:], "theta_dot": recording.theta_dot[origin:],
+                "torque": recording.torque[origin:]}
+    errors = {name: float(np.max(np.abs(recorded[name] - simulated[name]))) for name in recorded}
+    sample_logs = recording.log[origin:]
+    for log_time, rows in recording.states:
+        # A tick publishes its joint state, then its state: pair with the last joint state.
+        index = int(np.searchsorted(sample_logs, log_time, side="right")) - 1
+        if index < 0:
+            continue
+        for name, value in rows.items():
+            if hasattr(states[index], name):
+                key = f"state.{name}"
+                errors[key] = max(errors.get(key, 0.0), abs(value - getattr(states[index], name)))
+    programs = []
+    start_ns = recording.log[0]
+    for position, first, last in windows:
+        entry = recording.inputs[position]
+        if entry.kind != "program":
+            continue
+        estimate = recording.stamp_of(entry.log_time)[0]
+        window = slice(first - origin, last - origin + 1)
+        programs.append(ProgramReplay(
+            (entry.log_time - start_ns) * 1e-9,
+            (rerun.s0 + steps[position] * rerun.step_ns - estimate) * 1e-9,
+            last - first + 1,
+            float(np.max(np.abs(recorded["theta"][window] - simulated["theta"][window])))))
+    source = ("/recorder/parameters snapshot of /spinal_plant" if recording.snapshot is not None
+              else "defaults (no parameter snapshot of /spinal_plant in the bag)")
+    kinds = {}
+    for entry in recording.inputs:
+        kinds[entry.kind] = kinds.get(entry.kind, 0) + 1
+    first_unmatched = None if unmatched is None else (
+        recording.inputs[unmatched].kind,
+        (recording.inputs[unmatched].log_time - start_ns) * 1e-9)
+    return OfflineReport(programs, kinds, len(states), source, errors, first_unmatched)
+
+
+#: SI units of the plant's signals and of the values on its topics.
+UNITS = {"t": "s", "theta": "rad", "theta_dot": "rad/s", "beta": "rad", "N": "-", "c": "-",
+         "a_f": "-", "a_e": "-", "u_f": "-", "u_e": "-", "K_f": "N*m/rad", "K_e": "N*m/rad",
+         "sigma": "N*m/rad", "torque": "N*m", "position": "rad", "velocity": "rad/s",
+         "effort": "N*m"}
+
+
+def _run(args):
+    if not args.offline:
+        from .bag_player_node import main as play
+        return play(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
+                    delay=args.delay, wait_for=args.wait_for or ())
+    report = replay_offline(args.bag)
+    inputs = ", ".join(f"{kind} {count}" for kind, count in report.inputs.items())
+    print(f"offline replay of {args.bag}: inputs ({inputs}), {report.samples} joint states "
+          f"compared; plant parameters: {report.parameters_source}")
+    for number, program in enumerate(report.programs, 1):
+        print(f"  program {number} received at {program.received:.3f} s: started "
+              f"{1000 * program.start_offset:+.1f} ms from its reception, {program.samples} "
+              f"samples, largest |d theta| = {program.max_theta_error:.2e} rad")
+    print("largest |recorded - re-executed|: " + ", ".join(
+        f"{name} {value:.2e} {UNITS.get(name.split('.')[-1], '')}".rstrip()
+        for name, value in report.max_errors.items()))
+    print(f"  (theta: {math.degrees(report.max_theta_error):.2e} deg)")
+    if report.first_unmatched is not None:
+        kind, received = report.first_unmatched
+        print(f"  the {kind} received at {received:.3f} s is the first input that no step "
+              f"reproduces: the run differs from there on")
+    ok = report.max_theta_error <= args.tolerance
+    print("matches the recording" if ok else
+          f"DIFFERS from the recording by more than {args.tolerance:g} rad")
+    return 0 if ok else 1
+
+
+def add_parser(subparsers):
+    """The ``replay`` subcommand."""
+    parser = subparsers.add_parser(
+        "replay", help="republish a bag on ROS topics, or re-execute it offline",
+        description="Republish a recorded run with its original timing (like ros2 bag play), "
+                    "or with --offline re-execute its programs in the plant simulator without "
+                    "ROS and compare with the recorded joint states.")
+    parser.add_argument("bag", help="bag folder (or its .mcap file)")
+    parser.add_argument("--rate", type=float, default=1.0,
+                        help="playback speed factor (default 1: real time)")
+    parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")
+    parser.add_argument("--loop", action="store_true", help="replay again and again")
+    parser.add_argument("--wait-for", nargs="+", metavar="TOPIC",
+                        help="start once these topics have subscribers (e.g. the controller's "
+                             "/joint_states): discovery can take seconds")
+    parser.add_argument("--delay", type=float, default=0.5,
+                        help="seconds to wait before playing, after --wait-for (default 0.5)")
+    parser.add_argument("--offline", action="store_true",
+                        help="re-execute in the plant simulator instead (no ROS)")
+    parser.add_argument("--tolerance", type=float, default=1e-6,
+                        help="--offline: largest accepted |theta difference| in rad "
+                             "(default 1e-6); exit status 1 beyond it")
+    parser.set_defaults(run=_run)

@@ -1,0 +1,192 @@
+"""The recorder node: the whole chain in-process, then the installed executable and signals."""
+
+import contextlib
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rcl_interfaces.msg import ParameterEvent  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+
+from elbow_motor_program.bag import BagReader, reindex  # noqa: E402
+from elbow_motor_program.motor_program_node import PLAN_SERVICE, MotorProgramNode  # noqa: E402
+from elbow_motor_program.recorder_node import (DEFAULT_TOPICS, PARAMETERS_QOS,  # noqa: E402
+                                               PARAMETERS_TOPIC, RecorderNode)
+from elbow_motor_program.replay import parameter_value  # noqa: E402
+from elbow_motor_program.ros_conversions import multiarray_to_matrix  # noqa: E402
+from elbow_motor_program.spinal_plant_node import SpinalPlantNode  # noqa: E402
+from elbow_motor_program_interfaces.srv import PlanMovement  # noqa: E402
+
+from ros_helpers import call, spin_until  # noqa: E402
+from test_bag import assert_same  # noqa: E402
+
+
+@contextlib.contextmanager
+def single_threaded(context, *nodes):
+    """A SingleThreadedExecutor with ``nodes`` (rclpy's MultiThreadedExecutor, shut down while
+    200 Hz timers fire, leaves tasks that hit its destroyed guard condition)."""
+    executor = SingleThreadedExecutor(context=context)
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        yield executor
+    finally:
+        executor.shutdown(timeout_sec=5.0)
+        for node in nodes:
+            node.destroy_node()
+
+
+def contiguous(sequences):
+    return list(sequences) == list(range(sequences[0], sequences[0] + len(sequences)))
+
+
+def test_chain_is_recorded_completely(ros_context, tmp_path):
+    recorder = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter("output_dir", value=str(tmp_path)), Parameter("max_chunk_duration", value=0.1)])
+    server = MotorProgramNode(context=ros_context)
+    plant = SpinalPlantNode(context=ros_context)
+    probe = Node("probe", context=ros_context)
+    command = probe.create_publisher(Float64MultiArray, "/spinal_plant/descending_command", 10)
+    torque = probe.create_publisher(Float64, "/spinal_plant/external_torque", 10)
+    client = probe.create_client(PlanMovement, PLAN_SERVICE)
+    snapshots = []
+    probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
+    with single_threaded(ros_context, recorder, server, plant, probe) as executor:
+        assert spin_until(executor, lambda: all(recorder.bag.topic(t) for t in DEFAULT_TOPICS),
+                          timeout=15)
+        assert spin_until(executor, lambda: len(snapshots) == 2, timeout=10)
+        spin_until(executor, lambda: False, timeout=0.3)  # let the subscriptions match
+        request = PlanMovement.Request(p0=math.radians(80), pf=math.radians(116), p_h=1.0,
+                                       duration=0.25, execute=True)
+        response = call(executor, client, request)
+        assert response.success
+        spin_until(executor, lambda: False, timeout=0.5)
+        plant.set_parameters([Parameter("command_timeout", value=0.2)])
+        torque.publish(Float64(data=0.5))
+        for beta in (2.0, 2.05, 2.1):
+            command.publish(Float64MultiArray(data=[beta, 0.2]))
+            spin_until(executor, lambda: False, timeout=0.05)
+        spin_until(executor, lambda: False, timeout=0.3)
+    path = recorder.bag.path
+    assert path.parent == tmp_path and path.name.startswith("run_")
+
+    reader = BagReader(path)
+    assert reader.complete
+    messages = {}
+    for message in reader.messages():
+        messages.setdefault(message.topic, []).append(message)
+    decoded = {topic: [reader.decode(m) for m in items] for topic, items in messages.items()}
+    assert_same(request, decoded["/motor_program/plan/request"][0])
+    assert_same(response, decoded["/motor_program/plan/response"][0])
+    program = multiarray_to_matrix(decoded["/motor_program/program"][0], rows=3)
+    assert program.tolist() == multiarray_to_matrix(response.commands, rows=3).tolist()
+    assert [list(m.data) for m in decoded["/spinal_plant/descending_command"]] == [
+        [2.0, 0.2], [2.05, 0.2], [2.1, 0.2]]
+    assert [m.data for m in decoded["/spinal_plant/external_torque"]] == [0.5]
+    snapshots = {e.node: {p.name: parameter_value(p.value) for p in e.new_parameters}
+                 for e in decoded["/recorder/parameters"]}
+    assert snapshots["/spinal_plant"]["inertia"] == 0.1
+    assert snapshots["/motor_program"]["intervals"] == 100
+    changes = [(e.node, p.name, parameter_value(p.value)) for e in decoded["/parameter_events"]
+               for p in e.changed_parameters]
+    assert ("/spinal_plant", "command_timeout", 0.2) in changes
+    joint_states = messages["/joint_states"]
+    assert len(joint_states) > 100  # 200 Hz, with ticks delayed by the solve
+    assert contiguous([m.sequence for m in joint_states]), "a joint state was lost"
+    assert contiguous([m.sequence for m in messages["/spinal_plant/state"]])
+    assert max(s.position[0] for s in decoded["/joint_states"]) > math.radians(110)
+
+
+@pytest.fixture
+def recorder_process(ros_context, tmp_path):
+    """Start the installed recorder executable on the test's domain: a function of extra
+    ``--ros-args`` returning the Popen."""
+    from ament_index_python.packages import get_package_prefix
+    executable = (Path(get_package_prefix("elbow_motor_program")) / "lib" / "elbow_motor_program"
+                  / "motor_program_recorder")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_context.get_domain_id()))
+    processes = []
+
+    def start(*parameters):
+        arguments = [str(executable), "--ros-args", "-p", f"output_dir:={tmp_path}",
+                     "-p", "max_chunk_duration:=0.1", "-p", "parameter_nodes:=['/none']"]
+        for parameter in parameters:
+            arguments += ["-p", parameter]
+        processes.append(subprocess.Popen(arguments, env=env, stdout=subprocess.PIPE,
+                                          stderr=subprocess.STDOUT, text=True))
+        return processes[-1]
+
+    yield start
+    for process in processes:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+
+
+def publish_joint_states(ros_context, count, rate=1000.0):
+    """Wait for a subscriber of /joint_states, publish ``count`` messages at ``rate`` [Hz]."""
+    node = Node("publisher", context=ros_context)
+    publisher = node.create_publisher(JointState, "/joint_states", 10)
+    deadline = time.monotonic() + 15
+    while node.count_subscribers("/joint_states") == 0:
+        assert time.monotonic() < deadline, "the recorder never subscribed"
+        time.sleep(0.05)
+    time.sleep(0.3)  # let the subscription match
+    start = time.monotonic()
+    for i in range(count):
+        message = JointState(name=["elbow"], position=[i * 1e-3], velocity=[0.0], effort=[0.0])
+        message.header.stamp.nanosec = i
+        publisher.publish(message)
+        while time.monotonic() < start + (i + 1) / rate:
+            pass
+    time.sleep(0.3)
+    node.destroy_node()
+
+
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_executable_closes_the_bag_on_signals(ros_context, recorder_process, tmp_path, stop):
+    process = recorder_process()
+    publish_joint_states(ros_context, 500)
+    process.send_signal(stop)
+    output, _ = process.communicate(timeout=20)
+    assert process.returncode == 0, output
+    assert "recording to " in output and "closed " in output and "Traceback" not in output
+    (bag,) = tmp_path.iterdir()
+    reader = BagReader(bag)
+    assert reader.complete
+    stamps = [reader.decode(m).header.stamp.nanosec for m in reader.messages(["/joint_states"])]
+    assert stamps == list(range(500)), "messages lost at 1 kHz"
+
+
+def test_sigkilled_executable_leaves_a_recoverable_bag(ros_context, recorder_process, tmp_path):
+    process = recorder_process()
+    publish_joint_states(ros_context, 300)
+    process.send_signal(signal.SIGKILL)
+    process.communicate(timeout=20)
+    (bag,) = tmp_path.iterdir()
+    reader = BagReader(bag)
+    assert not reader.complete
+    stamps = [reader.decode(m).header.stamp.nanosec for m in reader.messages(["/joint_states"])]
+    assert stamps == list(range(300)), "the last chunk was written 0.3 s before the kill"
+    assert reindex(bag).messages == 300 and BagReader(bag).complete
+
+
+@pytest.mark.parametrize("parameter, text", [
+    ("output_dir:=/proc/version/bags", "cannot create bag folder /proc/version/bags/run_"),
+    ("min_free_space:=4611686018427387904", "MB free on the file system of"),
+], ids=["folder under a file", "full file system"])
+def test_unusable_output_is_an_error_at_start(recorder_process, parameter, text):
+    process = recorder_process(parameter)
+    output, _ = process.communicate(timeout=20)
+    assert process.returncode == 1, output
+    assert "recording failed: " in output and text in output and "Traceback" not in output

@@ -1,0 +1,161 @@
+"""The reproduction of Figs. 2-7 (the QUICK set): its files, and the paper's claims in numbers.
+
+The claims are asserted on the computed movements directly (not through the report's verdicts),
+so a change that breaks the science fails here.
+"""
+
+import math
+from pathlib import Path
+import re
+
+import numpy as np
+import pytest
+
+from elbow_motor_program import analysis, reproduce
+from elbow_motor_program.cli import build_parser
+
+D = math.radians
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduction")
+    results, found, total = reproduce.reproduce(out, reproduce.QUICK)
+    return out, results, found, total
+
+
+@pytest.fixture(scope="module")
+def results(run):
+    return run[1]
+
+
+def increasing(values):
+    return bool(np.all(np.diff(values) > 0))
+
+
+def test_report_and_figures_are_written(run):
+    out, results, found, total = run
+    report = (out / "reproduction.md").read_text()
+    for number in range(2, 8):
+        figure = out / "figures" / f"fig{number}.png"
+        assert figure.stat().st_size > 20_000
+        assert f"![Fig. {number}](figures/fig{number}.png)" in report
+    for claim in found:
+        assert claim.paper.replace("|", "\\|") in report
+    assert f"{results.solves} solves" in report
+    assert re.search(r"total \d+\.\d s", report)
+    assert total < 60 and results.solves > 50
+    assert {claim.verdict for claim in found} <= {reproduce.CONFIRMED, reproduce.PARTLY,
+                                                  reproduce.NOT_CONFIRMED}
+    for row in (line for line in report.splitlines() if line.startswith("| ") and "---" not in line):
+        assert len(re.findall(r"(?<!\\)\|", row)) == 4, f"a table row with stray pipes: {row}"
+
+
+def test_every_program_succeeded_and_verifies(results):
+    ok, worst, count = reproduce._verification(results)
+    assert ok and worst < 0.1 and count > 20
+
+
+def test_fig2_fast_movement(results):
+    ref = results.reference
+    assert ref.request == analysis.REFERENCE
+    assert analysis.bell_shaped(ref)
+    acceleration, deceleration = analysis.phase_durations(ref)
+    assert acceleration < deceleration
+    assert ref.torque.max() > 3 * -ref.torque.min() > 0
+    bounds = " ".join(ref.solver.active_bounds)
+    assert "beta leads theta by the maximum" in bounds and "beta lags theta by the maximum" in bounds
+    assert analysis.triphasic_bursts(ref) is not None and analysis.pulses(ref) == 3
+    assert ref.sigma.max() > 3 * ref.sigma[0]
+    assert 0.2 < results.shortest.infeasible < results.shortest.duration < 0.205
+    slow = results.ph_sweep[0]
+    assert slow.request.p_h == 1.0 and analysis.beta_overshoot(slow) < analysis.beta_overshoot(ref)
+
+
+def test_fig3_ri_gain(results):
+    sweep = results.ri_sweep
+    gains = [p.parameters.r_f for p in sweep]
+    assert gains == sorted(gains)
+    assert not increasing([p.cost for p in sweep]) and increasing([-p.cost for p in sweep])
+    base = sweep[gains.index(1.0)]
+    for gain, program in zip(gains, sweep):
+        assert np.degrees(np.max(np.abs(program.theta - base.theta))) < 2.0
+        drift = gain * (program.beta - program.theta) - (base.beta - base.theta)
+        assert np.max(np.abs(drift)) < 0.2, "r (beta - theta) nearly invariant"
+    assert increasing([-np.max(np.abs(p.beta - p.theta)) for p in sweep]), "excursion ~ 1/r"
+
+
+def test_fig4_pulse_height(results):
+    sweep = sorted(results.ph_sweep, key=lambda p: p.request.p_h)
+    assert all(analysis.triphasic_bursts(p) and analysis.bell_shaped(p) and analysis.pulses(p) == 3
+               for p in sweep)
+    assert increasing([-p.cost for p in sweep]), "J falls as P_h rises"
+    assert increasing([p.sigma.max() for p in sweep])
+    assert increasing([analysis.peak_acceleration(p) for p in sweep])
+    assert increasing([analysis.agonist_inputs(p)[0].max() for p in sweep])
+    assert analysis.co_contraction(sweep[-1]) > 1.5 * analysis.co_contraction(sweep[0])
+    pulse_times = [analysis.pulse_time(p) for p in sweep]
+    assert np.all(np.diff(pulse_times) <= 0) and pulse_times[0] > 2 * pulse_times[-1]
+
+
+def test_fig5_best_scaling_pulse_height(results):
+    ref, sweep = results.reference, results.ph_sweep
+    errors = {p.request.p_h: analysis.scaling_error(p, ref).error for p in sweep}
+    tuned = results.fig5
+    assert 0.3 <= tuned.program.request.p_h <= 0.5, "paper: about 0.3; ours: about 0.4"
+    assert tuned.fit.error < min(errors[1.0], errors[0.2])
+    parts = [analysis.phase_errors(p, ref, analysis.scaling_error(p, ref)) for p in sweep]
+    assert np.ptp([a for a, _ in parts]) > 2 * np.ptp([d for _, d in parts]), \
+        "deceleration phases line up; the differences are in the acceleration phase"
+    ratios = [np.divide(*analysis.phase_durations(p)) for p in sweep]
+    assert ratios[-1] > ratios[0], "the rising edge turns counterclockwise as P_h falls"
+
+
+def test_fig6_pulse_height_tuned_per_duration(results):
+    programs = [s.program for s in results.fig6]
+    heights = [p.request.p_h for p in programs]
+    assert heights[0] == 1.0 and increasing([-h for h in heights])
+    for scaled, untuned in zip(results.fig6, results.fast_sweep):
+        assert scaled.fit.error <= analysis.scaling_error(untuned, results.reference).error + 1e-9
+        assert scaled.fit.error < 0.03
+    assert increasing([-analysis.agonist_inputs(p)[0].max() for p in programs]), \
+        "agonist activation grows with speed"
+    assert increasing([-analysis.peak_velocity(p) for p in programs])
+    assert all(analysis.triphasic_bursts(p) for p in programs)
+
+
+def test_fig7_duration_tuned_per_amplitude(results):
+    programs = [s.program for s in results.fig7]
+    durations = [p.request.duration for p in programs]
+    assert [round(math.degrees(analysis.amplitude(p))) for p in programs] == [24, 48, 72]
+    assert all(s.fit.error < 0.03 for s in results.fig7)
+    # Exact amplitude scaling: the same tuned duration until (10) is active (72 deg), then longer.
+    assert abs(durations[0] - durations[1]) < 0.015
+    assert durations[2] > durations[1] + 0.02
+    assert any(s.startswith("beta leads") for s in programs[2].solver.active_bounds)
+    accelerations = [analysis.peak_acceleration(p) for p in programs]
+    assert accelerations[1] / accelerations[0] == pytest.approx(2.0, rel=0.1), \
+        "not the same initial acceleration: it scales with the distance"
+    assert increasing([analysis.agonist_inputs(p)[0].max() for p in programs])
+
+
+def test_amplitude_scaling_pair(results):
+    small, large = results.scaling_pair
+    assert np.max(np.abs(large.N - small.N)) < 1e-4
+    assert large.cost == pytest.approx(4 * small.cost, rel=1e-6)
+
+
+def test_verdicts(run):
+    """Fig. 2 is reproduced in full; only the two Fig. 7 claims our model contradicts fail."""
+    found = run[2]
+    assert all(c.verdict == reproduce.CONFIRMED for c in found if c.figure == "Fig. 2")
+    refuted = {c.paper for c in found if c.verdict == reproduce.NOT_CONFIRMED}
+    assert refuted <= {"All movements have the same rate of initial acceleration (fixed pulse "
+                       "amplitude).",
+                       "The duration of the excitation pulses increases with the distance."}
+    assert all(c.why for c in found if c.verdict != reproduce.CONFIRMED), "every difference explained"
+
+
+def test_cli_registers_the_reproduce_command(tmp_path):
+    args = build_parser().parse_args(["reproduce", "--out", str(tmp_path), "--quick"])
+    assert args.run is reproduce._run and args.out == Path(tmp_path) and args.quick
