@@ -136,7 +136,8 @@ def run_planner(window_start, duration):
     import rclpy
     from elbow_motor_program import MotorProgramPlanner, MovementRequest
     from elbow_motor_program.ros_conversions import matrix_to_multiarray
-    from elbow_motor_program.spinal_plant_node import PROGRAM_QOS, PROGRAM_TOPIC
+    from elbow_motor_program.ros_qos import PROGRAM_QOS
+    from elbow_motor_program.topics import PROGRAM_TOPIC
     from std_msgs.msg import Float64MultiArray
 
     rclpy.init()

@@ -85,7 +85,8 @@ def run_client(processes, request_fields, timeout=60.0):
 
     from elbow_motor_program_interfaces.srv import PlanMovement
 
-    from .motor_program_node import PLAN_SERVICE, PROGRAM_QOS, PROGRAM_TOPIC
+    from .ros_qos import PROGRAM_QOS
+    from .topics import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_SERVICE, PROGRAM_TOPIC
 
     context = rclpy.context.Context()
     rclpy.init(context=context)
@@ -103,11 +104,11 @@ def run_client(processes, request_fields, timeout=60.0):
             if status.name == "spinal_plant":
                 diagnostics.update({v.key: v.value for v in status.values})
 
-    node.create_subscription(JointState, "/joint_states", on_joint_state, 100)
+    node.create_subscription(JointState, JOINT_STATES_TOPIC, on_joint_state, 100)
     node.create_subscription(Float64MultiArray, PROGRAM_TOPIC,
                              lambda _: arrivals.append(node.get_clock().now().nanoseconds * 1e-9),
                              PROGRAM_QOS)
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10)
     client = node.create_client(PlanMovement, PLAN_SERVICE)
 
     def spin_until(condition, what):
@@ -121,7 +122,7 @@ def run_client(processes, request_fields, timeout=60.0):
     try:
         spin_until(client.service_is_ready, "the service /motor_program/plan")
         spin_until(lambda: joint_states, "joint states from spinal_plant")
-        spin_until(lambda: node.count_subscribers("/joint_states") >= 2
+        spin_until(lambda: node.count_subscribers(JOINT_STATES_TOPIC) >= 2
                    and node.count_subscribers(PROGRAM_TOPIC) >= 3, "the recorder's subscriptions")
         future = client.call_async(PlanMovement.Request(execute=True, **request_fields))
         spin_until(future.done, "the plan response")

@@ -25,11 +25,8 @@ import math
 import threading
 import time
 
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from std_msgs.msg import Float64MultiArray
 
@@ -41,18 +38,12 @@ from .parameters import PARAMETER_SPECS
 from .planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
                       MotorProgramPlanner, MovementRequest, SolverOptions)
 from .ros_conversions import matrix_to_multiarray
+from .ros_main import run_node
+from .ros_qos import PROGRAM_QOS
 from .ros_parameters import (check_model_parameter_change, declare_model_parameters,
                              float_descriptor, integer_descriptor, model_parameters_of)
-
-PROGRAM_TOPIC = "/motor_program/program"
-PLANNED_TOPIC = "/motor_program/planned"
-PLAN_SERVICE = "/motor_program/plan"
-REQUEST_TOPIC = PLAN_SERVICE + "/request"
-RESPONSE_TOPIC = PLAN_SERVICE + "/response"
-
-#: A late-joining controller still receives the last program.
-PROGRAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from .topics import (PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PLAN_SERVICE, PLANNED_TOPIC,
+                     PROGRAM_TOPIC)
 
 _SOLVER_PARAMETERS = ("tolerance", "max_iterations", "max_wall_time")
 
@@ -81,8 +72,8 @@ class MotorProgramNode(Node):
         self._solve_lock = threading.Lock()
         self._program_publisher = self.create_publisher(Float64MultiArray, PROGRAM_TOPIC, PROGRAM_QOS)
         self._planned_publisher = self.create_publisher(Float64MultiArray, PLANNED_TOPIC, PROGRAM_QOS)
-        self._request_publisher = self.create_publisher(PlanMovement.Request, REQUEST_TOPIC, 10)
-        self._response_publisher = self.create_publisher(PlanMovement.Response, RESPONSE_TOPIC, 10)
+        self._request_publisher = self.create_publisher(PlanMovement.Request, PLAN_REQUEST_TOPIC, 10)
+        self._response_publisher = self.create_publisher(PlanMovement.Response, PLAN_RESPONSE_TOPIC, 10)
         self._service = self.create_service(
             PlanMovement, PLAN_SERVICE, self._serve,
             callback_group=MutuallyExclusiveCallbackGroup())
@@ -191,20 +182,9 @@ def fill_response(response, program: MotorProgram):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MotorProgramNode()
-        executor = MultiThreadedExecutor(num_threads=2)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Serve until Ctrl-C, SIGTERM or an external shutdown (solves on a second thread)."""
+    return run_node(MotorProgramNode, "motor_program", args, threads=2)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

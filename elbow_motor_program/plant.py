@@ -52,6 +52,11 @@ OPTION_RANGES = {
     "stop_stiffness": ("N*m/rad", 10.0, 1e6),
     "stop_damping": ("N*m*s/rad", 0.0, 1e4),
 }
+#: The spinal_plant node's parameters that set PlantOptions fields.
+OPTION_PARAMETERS = {"integration_step": "step", "end_stop_stiffness": "stop_stiffness",
+                     "end_stop_damping": "stop_damping"}
+#: Default watchdog on streamed commands [s]: the plant holds after this silence.
+COMMAND_TIMEOUT = 0.1
 
 
 @dataclass(frozen=True)

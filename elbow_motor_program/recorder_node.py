@@ -18,28 +18,25 @@ bytes free stops the node at start with the path and the reason.
 from functools import partial
 import time
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import Parameter, ParameterDescriptor, ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
 
 from .bag import BagWriter, new_bag_path
 from .bag_ros import message_class, qos_to_metadata, recording_qos
-from .errors import ElbowMotorProgramError, LogError
+from .errors import LogError
+from .ros_main import run_node
+from .ros_qos import PARAMETERS_QOS
+from .topics import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC,
+                     PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PLANNED_TOPIC, PLANNER_NODE,
+                     PLANT_NODE, PROGRAM_TOPIC, STATE_TOPIC, TORQUE_TOPIC)
 
-PARAMETERS_TOPIC = "/recorder/parameters"
 DEFAULT_TOPICS = [
-    "/motor_program/plan/request", "/motor_program/plan/response", "/motor_program/program",
-    "/motor_program/planned", "/joint_states", "/spinal_plant/state",
-    "/spinal_plant/descending_command", "/spinal_plant/external_torque", "/parameter_events",
-    PARAMETERS_TOPIC,
+    PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PROGRAM_TOPIC, PLANNED_TOPIC, JOINT_STATES_TOPIC,
+    STATE_TOPIC, COMMAND_TOPIC, TORQUE_TOPIC, PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC,
 ]
-DEFAULT_PARAMETER_NODES = ["/motor_program", "/spinal_plant"]
+DEFAULT_PARAMETER_NODES = [PLANNER_NODE, PLANT_NODE]
 DISCOVERY_PERIOD = 0.1  # s
-PARAMETERS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 _SEQUENCE_MASK = 0xFFFFFFFF  # MCAP sequence numbers are 32 bits
 
 
@@ -147,21 +144,7 @@ class RecorderNode(Node):
 
 def main(args=None):
     """Record until Ctrl-C, SIGTERM or an external shutdown; 1 if the bag cannot be written."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ElbowMotorProgramError as error:
-        rclpy.logging.get_logger("motor_program_recorder").fatal(f"recording failed: {error}")
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(RecorderNode, "motor_program_recorder", args)
 
 
 if __name__ == "__main__":

@@ -27,23 +27,11 @@ import numpy as np
 from .bag import BagReader
 from .errors import LogError
 from .parameters import PARAMETER_SPECS, ModelParameters
-from .plant import PlantOptions, PlantSimulator
+from .plant import COMMAND_TIMEOUT, OPTION_PARAMETERS, PlantOptions, PlantSimulator
 from .ros_conversions import multiarray_to_matrix
+from .topics import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PARAMETER_EVENTS_TOPIC,
+                     PARAMETERS_TOPIC, PLANT_NODE, PROGRAM_TOPIC, STATE_TOPIC, TORQUE_TOPIC)
 
-# The spinal_plant node's interface (spinal_plant_node imports rclpy, so it is not imported).
-PLANT_NODE = "/spinal_plant"
-JOINT = "elbow"
-PROGRAM_TOPIC = "/motor_program/program"
-JOINT_STATES_TOPIC = "/joint_states"
-STATE_TOPIC = "/spinal_plant/state"
-COMMAND_TOPIC = "/spinal_plant/descending_command"
-TORQUE_TOPIC = "/spinal_plant/external_torque"
-PARAMETERS_TOPIC = "/recorder/parameters"
-PARAMETER_EVENTS_TOPIC = "/parameter_events"
-#: The node's plant-option parameters and the PlantOptions fields they set.
-PLANT_OPTIONS = {"integration_step": "step", "end_stop_stiffness": "stop_stiffness",
-                 "end_stop_damping": "stop_damping"}
-DEFAULT_COMMAND_TIMEOUT = 0.1  # s, the node's default watchdog on streamed commands
 #: An input step that reproduces the recording to this much (rad, rad/s, N*m) is the plant's.
 EXACT = 1e-9
 #: Joint velocity below which the plant counts as at rest before the first input [rad/s].
@@ -112,8 +100,8 @@ class _Recording:
         for message in reader.messages(topics):
             decoded = reader.decode(message)
             topic, log_time = message.topic, message.log_time
-            if topic == JOINT_STATES_TOPIC and JOINT in decoded.name:
-                i = list(decoded.name).index(JOINT)
+            if topic == JOINT_STATES_TOPIC and JOINT_NAME in decoded.name:
+                i = list(decoded.name).index(JOINT_NAME)
                 stamp = decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec
                 joint.append((log_time, stamp, decoded.position[i], decoded.velocity[i],
                               decoded.effort[i]))
@@ -136,7 +124,7 @@ class _Recording:
                 elif self.snapshot is not None:
                     self.inputs.append(_Input(log_time, "parameters", values))
         if not joint:
-            raise LogError(f"{self.path} holds no {JOINT_STATES_TOPIC} of joint {JOINT!r}")
+            raise LogError(f"{self.path} holds no {JOINT_STATES_TOPIC} of joint {JOINT_NAME!r}")
         self.log, self.stamp, self.theta, self.theta_dot, self.torque = (
             np.array(column) for column in zip(*joint))
         if np.any(np.diff(self.stamp) <= 0):
@@ -156,7 +144,7 @@ class _Recording:
 def _configure(values, params, options):
     """ModelParameters and PlantOptions with the node parameter ``values`` applied."""
     model = {name: value for name, value in values.items() if name in PARAMETER_SPECS}
-    plant = {PLANT_OPTIONS[name]: value for name, value in values.items() if name in PLANT_OPTIONS}
+    plant = {OPTION_PARAMETERS[name]: value for name, value in values.items() if name in OPTION_PARAMETERS}
     return params.replace(**model) if model else params, replace(options, **plant)
 
 
@@ -170,7 +158,7 @@ class _Rerun:
             params, options = _configure(recording.snapshot, params, options)
         self.params, self.options = params, options
         self.command_timeout = (recording.snapshot or {}).get("command_timeout",
-                                                              DEFAULT_COMMAND_TIMEOUT)
+                                                              COMMAND_TIMEOUT)
         self.step_ns = options.step * 1e9
         inputs = recording.inputs
         if not any(i.kind != "parameters" for i in inputs):

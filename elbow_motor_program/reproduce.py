@@ -251,7 +251,7 @@ def draw_figures(results, directory):
 
     from .plotting import panel_grid
     figure, (left, right) = panel_grid(1, 2, (
-        f"Fig. 5: Fig. 4's movements normalised by eqs. (16)-(17) against Fig. 2"), (12, 4.5))
+        "Fig. 5: Fig. 4's movements normalised by eqs. (16)-(17) against Fig. 2"), (12, 4.5))
     shown = [p for p in r.ph_sweep if p.request.p_h in FIG5_SHOWN] or r.ph_sweep
     _normalised(left, reference, shown, [scaling_error(p, reference) for p in shown],
                 [f"P_h = {p.request.p_h:g}" for p in shown])

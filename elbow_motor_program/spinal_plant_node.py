@@ -34,37 +34,25 @@ logged with a throttled warning; the node keeps running.
 import math
 import threading
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import SetParametersResult
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from .errors import ElbowMotorProgramError, InvalidInputError, check_range
+from .errors import InvalidInputError, check_range
 from .parameters import PARAMETER_SPECS
-from .plant import OPTION_RANGES, PlantOptions, PlantSimulator
+from .plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, OPTION_RANGES, PlantOptions,
+                    PlantSimulator)
 from .ros_conversions import multiarray_to_matrix
+from .ros_main import run_node
+from .ros_qos import PROGRAM_QOS
 from .ros_parameters import (check_model_parameter_change, declare_model_parameters,
                              float_descriptor, model_parameters_of)
+from .topics import (COMMAND_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC,
+                     PROGRAM_TOPIC, STATE_LAYOUT, STATE_TOPIC, TORQUE_TOPIC)
 
-PROGRAM_TOPIC = "/motor_program/program"
-COMMAND_TOPIC = "/spinal_plant/descending_command"
-TORQUE_TOPIC = "/spinal_plant/external_torque"
-JOINT_STATES_TOPIC = "/joint_states"
-STATE_TOPIC = "/spinal_plant/state"
-DIAGNOSTICS_TOPIC = "/diagnostics"
 DIAGNOSTICS_PERIOD = 1.0  # s
-JOINT_NAME = "elbow"
-
-#: Row order of ``/spinal_plant/state``.
-STATE_LAYOUT = ("beta", "N", "c", "u_f", "u_e", "K_f", "K_e", "sigma", "torque")
-
-#: Matches the planner's publisher: a late-joining plant still receives the last program.
-PROGRAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 #: Beyond this lag behind the clock the simulation skips ahead instead of catching up [s].
 MAX_CATCH_UP = 0.5
@@ -80,7 +68,7 @@ NODE_PARAMETERS = {
     "simulated_time_per_tick": (0.0, "s", 0.0, 1.0,
                                 "simulated time per tick; 0 follows the node clock (real time)",
                                 True),
-    "command_timeout": (0.1, "s", 0.001, 10.0,
+    "command_timeout": (COMMAND_TIMEOUT, "s", 0.001, 10.0,
                         "watchdog on the streamed commands: hold after this silence", False),
     "integration_step": (PlantOptions.step, *OPTION_RANGES["step"],
                          "fixed RK4 step of the plant", False),
@@ -89,8 +77,6 @@ NODE_PARAMETERS = {
     "end_stop_damping": (PlantOptions.stop_damping, *OPTION_RANGES["stop_damping"],
                          "damping of the end stops", False),
 }
-_OPTION_OF_PARAMETER = {"integration_step": "step", "end_stop_stiffness": "stop_stiffness",
-                        "end_stop_damping": "stop_damping"}
 
 
 class SpinalPlantNode(Node):
@@ -147,9 +133,9 @@ class SpinalPlantNode(Node):
         return self.get_parameter(name).value
 
     def _plant_options(self, changes=None):
-        values = {option: self._value(name) for name, option in _OPTION_OF_PARAMETER.items()}
-        values.update({_OPTION_OF_PARAMETER[name]: value for name, value in (changes or {}).items()
-                       if name in _OPTION_OF_PARAMETER})
+        values = {option: self._value(name) for name, option in OPTION_PARAMETERS.items()}
+        values.update({OPTION_PARAMETERS[name]: value for name, value in (changes or {}).items()
+                       if name in OPTION_PARAMETERS})
         return PlantOptions(**values)
 
     def _validate_parameters(self, parameters):
@@ -175,7 +161,7 @@ class SpinalPlantNode(Node):
         with self._lock:
             if names & PARAMETER_SPECS.keys():
                 self.plant.params = model_parameters_of(self)
-            if names & _OPTION_OF_PARAMETER.keys():
+            if names & OPTION_PARAMETERS.keys():
                 self.plant.options = self._plant_options()
 
     # -- inputs --------------------------------------------------------------------------------
@@ -306,22 +292,8 @@ class SpinalPlantNode(Node):
 
 
 def main(args=None):
-    """Run the node until Ctrl-C or an external shutdown; 1 on an invalid configuration."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SpinalPlantNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ElbowMotorProgramError as error:
-        rclpy.logging.get_logger("spinal_plant").fatal(f"invalid configuration: {error}")
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the node until Ctrl-C, SIGTERM or an external shutdown; 1 on an invalid configuration."""
+    return run_node(SpinalPlantNode, "spinal_plant", args)
 
 
 if __name__ == "__main__":

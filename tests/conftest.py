@@ -1,29 +1,21 @@
 """Shared fixtures. DDS stays on loopback; every ROS test gets its own Context and domain."""
 
-import itertools
 import os
 
 import pytest
 
+from ros_helpers import next_domain
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", "42")
 os.environ.setdefault("MPLBACKEND", "Agg")
-
-_domains = itertools.count()
-
-
-def _next_domain():
-    """Domain ids cycle through 200 values from the run's ROS_DOMAIN_ID (kept within 1..200)."""
-    base = int(os.environ["ROS_DOMAIN_ID"])
-    return 1 + (base + next(_domains)) % 200
-
 
 @pytest.fixture
 def ros_context():
     """An initialised rclpy Context on a domain of its own; shut down after the test."""
     import rclpy
     context = rclpy.context.Context()
-    rclpy.init(context=context, domain_id=_next_domain())
+    rclpy.init(context=context, domain_id=next_domain())
     try:
         yield context
     finally:

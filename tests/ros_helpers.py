@@ -1,9 +1,20 @@
 """Helpers for launch-free integration tests: executors on a test's own Context, bounded spins."""
 
 import contextlib
+import itertools
+import os
 import time
 
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+
+
+_domains = itertools.count()
+
+
+def next_domain():
+    """A ROS domain id of its own for each test: cycles through 200 values from the run's
+    ROS_DOMAIN_ID (kept within 1..200)."""
+    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + next(_domains)) % 200
 
 
 @contextlib.contextmanager

@@ -26,18 +26,17 @@ from elbow_motor_program.bag import (DEFINITION_SEPARATOR, BagReader, BagWriter,
                                      qos_profile, reindex, type_hash)
 from elbow_motor_program.errors import LogError
 
-rclpy = pytest.importorskip("rclpy")
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
 
-from elbow_motor_program.ros_conversions import matrix_to_multiarray  # noqa: E402
-from elbow_motor_program_interfaces.srv import PlanMovement  # noqa: E402
+from elbow_motor_program.ros_conversions import matrix_to_multiarray
+from elbow_motor_program_interfaces.srv import PlanMovement
 
-from ros_helpers import spin_until, spinning  # noqa: E402
+from ros_helpers import spin_until, spinning
 
 REPO = Path(__file__).resolve().parents[1]
 SRV = "elbow_motor_program_interfaces/srv/PlanMovement"

@@ -5,19 +5,18 @@ import os
 from pathlib import Path
 import signal
 import subprocess
-import sys
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
 from elbow_motor_program import MotorProgram, MotorProgramPlanner, MovementRequest
 from elbow_motor_program.analysis import scaled_duration
-from elbow_motor_program.motor_program_node import (PLAN_SERVICE, PROGRAM_QOS, PROGRAM_TOPIC,
-                                                    MotorProgramNode)
+from elbow_motor_program.motor_program_node import MotorProgramNode
+from elbow_motor_program.ros_qos import PROGRAM_QOS
+from elbow_motor_program.topics import PLAN_SERVICE, PROGRAM_TOPIC
 from elbow_motor_program.ros_conversions import multiarray_to_matrix
 from elbow_motor_program_interfaces.srv import PlanMovement
 

@@ -1,6 +1,5 @@
 """The recorder node: the whole chain in-process, then the installed executable and signals."""
 
-import contextlib
 import math
 import os
 from pathlib import Path
@@ -9,41 +8,24 @@ import subprocess
 import time
 
 import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.msg import ParameterEvent
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
 
-rclpy = pytest.importorskip("rclpy")
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rcl_interfaces.msg import ParameterEvent  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+from elbow_motor_program.bag import BagReader, reindex
+from elbow_motor_program.motor_program_node import MotorProgramNode
+from elbow_motor_program.recorder_node import DEFAULT_TOPICS, RecorderNode
+from elbow_motor_program.replay import parameter_value
+from elbow_motor_program.ros_conversions import multiarray_to_matrix
+from elbow_motor_program.ros_qos import PARAMETERS_QOS
+from elbow_motor_program.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program.topics import PARAMETERS_TOPIC, PLAN_SERVICE
+from elbow_motor_program_interfaces.srv import PlanMovement
 
-from elbow_motor_program.bag import BagReader, reindex  # noqa: E402
-from elbow_motor_program.motor_program_node import PLAN_SERVICE, MotorProgramNode  # noqa: E402
-from elbow_motor_program.recorder_node import (DEFAULT_TOPICS, PARAMETERS_QOS,  # noqa: E402
-                                               PARAMETERS_TOPIC, RecorderNode)
-from elbow_motor_program.replay import parameter_value  # noqa: E402
-from elbow_motor_program.ros_conversions import multiarray_to_matrix  # noqa: E402
-from elbow_motor_program.spinal_plant_node import SpinalPlantNode  # noqa: E402
-from elbow_motor_program_interfaces.srv import PlanMovement  # noqa: E402
-
-from ros_helpers import call, spin_until  # noqa: E402
-from test_bag import assert_same  # noqa: E402
-
-
-@contextlib.contextmanager
-def single_threaded(context, *nodes):
-    """A SingleThreadedExecutor with ``nodes`` (rclpy's MultiThreadedExecutor, shut down while
-    200 Hz timers fire, leaves tasks that hit its destroyed guard condition)."""
-    executor = SingleThreadedExecutor(context=context)
-    for node in nodes:
-        executor.add_node(node)
-    try:
-        yield executor
-    finally:
-        executor.shutdown(timeout_sec=5.0)
-        for node in nodes:
-            node.destroy_node()
+from ros_helpers import call, spin_until, spinning
+from test_bag import assert_same
 
 
 def contiguous(sequences):
@@ -61,7 +43,7 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     client = probe.create_client(PlanMovement, PLAN_SERVICE)
     snapshots = []
     probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
-    with single_threaded(ros_context, recorder, server, plant, probe) as executor:
+    with spinning(ros_context, recorder, server, plant, probe, threads=1) as executor:
         assert spin_until(executor, lambda: all(recorder.bag.topic(t) for t in DEFAULT_TOPICS),
                           timeout=15)
         assert spin_until(executor, lambda: len(snapshots) == 2, timeout=10)
@@ -189,4 +171,4 @@ def test_unusable_output_is_an_error_at_start(recorder_process, parameter, text)
     process = recorder_process(parameter)
     output, _ = process.communicate(timeout=20)
     assert process.returncode == 1, output
-    assert "recording failed: " in output and text in output and "Traceback" not in output
+    assert "[FATAL]" in output and text in output and "Traceback" not in output

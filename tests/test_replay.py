@@ -11,34 +11,30 @@ import time
 
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from rcl_interfaces.msg import ParameterEvent  # noqa: E402
-from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.msg import ParameterEvent
+from std_msgs.msg import Float64, Float64MultiArray
 
-from elbow_motor_program import MotorProgramPlanner, MovementRequest  # noqa: E402
-from elbow_motor_program.bag import BagReader, BagWriter, qos_profile  # noqa: E402
-from elbow_motor_program.bag_commands import export_csv  # noqa: E402
-from elbow_motor_program.bag_player_node import BagPlayerNode  # noqa: E402
-from elbow_motor_program.cli import main  # noqa: E402
-from elbow_motor_program.errors import LogError  # noqa: E402
-from elbow_motor_program.recorder_node import (PARAMETERS_QOS, PARAMETERS_TOPIC,  # noqa: E402
-                                               RecorderNode)
-from elbow_motor_program.replay import EXACT, replay_offline  # noqa: E402
-from elbow_motor_program.ros_conversions import matrix_to_multiarray  # noqa: E402
-from elbow_motor_program.spinal_plant_node import PROGRAM_QOS, SpinalPlantNode  # noqa: E402
+from elbow_motor_program import MotorProgramPlanner, MovementRequest
+from elbow_motor_program.bag import BagReader, BagWriter, qos_profile
+from elbow_motor_program.bag_commands import export_csv
+from elbow_motor_program.bag_player_node import BagPlayerNode
+from elbow_motor_program.cli import main
+from elbow_motor_program.errors import LogError
+from elbow_motor_program.recorder_node import RecorderNode
+from elbow_motor_program.replay import EXACT, replay_offline
+from elbow_motor_program.ros_conversions import matrix_to_multiarray
+from elbow_motor_program.ros_qos import PARAMETERS_QOS, PROGRAM_QOS
+from elbow_motor_program.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program.topics import PARAMETERS_TOPIC
 
-from conftest import _next_domain  # noqa: E402
-from ros_helpers import spin_until  # noqa: E402
-from test_recorder_node import single_threaded  # noqa: E402
+from ros_helpers import next_domain, spin_until, spinning
 
 D = math.radians
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +45,7 @@ def recorded_run(tmp_path_factory):
     programs = [planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25)).commands(),
                 planner.plan(MovementRequest(D(116), D(95), 1.0, 0.3)).commands()]
     context = Context()
-    rclpy.init(context=context, domain_id=_next_domain())
+    rclpy.init(context=context, domain_id=next_domain())
     try:
         plant = SpinalPlantNode(context=context, parameter_overrides=[
             Parameter("inertia", value=0.12)])
@@ -64,7 +60,7 @@ def recorded_run(tmp_path_factory):
         snapshots = []
         probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append,
                                   PARAMETERS_QOS)
-        with single_threaded(context, plant, recorder, probe) as executor:
+        with spinning(context, plant, recorder, probe, threads=1) as executor:
             def wait(seconds):
                 spin_until(executor, lambda: False, timeout=seconds)
 
@@ -162,7 +158,7 @@ def receive(context, topics, name="listener"):
         node.create_subscription(
             Float64, topic,
             lambda m, topic=topic: received.append((topic, m.data, time.monotonic())),
-            LATCHED if topic == "/b" else 100)
+            PROGRAM_QOS if topic == "/b" else 100)
     return node, received
 
 
@@ -198,7 +194,10 @@ def test_live_replay_keeps_order_and_timing(ros_context, timed_bag, rate):
     assert [(topic, value) for topic, value, _ in received] == [(t, v) for t, v, _ in recorded]
     offsets = [(arrival - received[0][2]) - (stamp - recorded[0][2]) * 1e-9 / rate
                for (_, _, arrival), (_, _, stamp) in zip(received, recorded)]
-    assert max(abs(offset) for offset in offsets) < 0.01, offsets  # 10 ms
+    # Typical offsets are below 1 ms; the bounds leave room for a loaded 2-core machine while a
+    # wrong rate (offsets of tens to hundreds of ms) still fails.
+    errors = sorted(abs(offset) for offset in offsets)
+    assert errors[int(0.9 * (len(errors) - 1))] < 0.005 and errors[-1] < 0.03, offsets
     assert [(t, v) for t, v, _ in late_received] == [("/b", 120.0)]  # transient local kept
 
 

@@ -15,9 +15,10 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from elbow_motor_program import MovementRequest
 from elbow_motor_program.ros_conversions import matrix_to_multiarray
-from elbow_motor_program.spinal_plant_node import (
-    COMMAND_TOPIC, JOINT_STATES_TOPIC, PROGRAM_QOS, PROGRAM_TOPIC, STATE_LAYOUT, STATE_TOPIC,
-    TORQUE_TOPIC, SpinalPlantNode)
+from elbow_motor_program.ros_qos import PROGRAM_QOS
+from elbow_motor_program.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program.topics import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PROGRAM_TOPIC,
+                                        STATE_LAYOUT, STATE_TOPIC, TORQUE_TOPIC)
 from ros_helpers import spin_until, spinning
 
 D = math.radians
