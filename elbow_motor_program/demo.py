@@ -48,8 +48,9 @@ def start_chain(out, p0):
     for name in EXECUTABLES:
         log = out / f"{name}.log"
         command = [str(_executable_dir() / name), "--ros-args", *arguments[name]]
-        processes[name] = (subprocess.Popen(command, stdout=log.open("w"), stderr=subprocess.STDOUT),
-                           log)
+        with log.open("w") as output:  # the child keeps its own copy of the descriptor
+            processes[name] = (subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT),
+                               log)
     return processes
 
 

@@ -33,7 +33,7 @@ from std_msgs.msg import Float64MultiArray
 from elbow_motor_program_interfaces.srv import PlanMovement
 
 from .analysis import scaled_duration, warm_up
-from .errors import InvalidInputError, check_range
+from .errors import ElbowMotorProgramError, InvalidInputError, check_range
 from .parameters import PARAMETER_SPECS
 from .planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
                       MotorProgramPlanner, MovementRequest, SolverOptions)
@@ -44,9 +44,6 @@ from .ros_parameters import (check_model_parameter_change, declare_model_paramet
                              float_descriptor, integer_descriptor, model_parameters_of)
 from .topics import (PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PLAN_SERVICE, PLANNED_TOPIC,
                      PROGRAM_TOPIC)
-
-_SOLVER_PARAMETERS = ("tolerance", "max_iterations", "max_wall_time")
-
 
 class MotorProgramNode(Node):
     """Answers PlanMovement requests with the core planner; thin: convert, validate, call."""
@@ -78,26 +75,33 @@ class MotorProgramNode(Node):
             PlanMovement, PLAN_SERVICE, self._serve,
             callback_group=MutuallyExclusiveCallbackGroup())
         # Build the default grid, its reference movement and warm-start solver up front.
-        warm_up(self._planner(self.get_parameter("intervals").value), model_parameters_of(self))
+        try:
+            warm_up(self._planner(self.get_parameter("intervals").value), model_parameters_of(self))
+        except ElbowMotorProgramError as error:
+            self.get_logger().warning(
+                f"velocity scaling unavailable with these parameters, requests with duration = 0 "
+                f"will be refused until they change: {error}")
         self.get_logger().info(f"ready: {PLAN_SERVICE}, programs on {PROGRAM_TOPIC}")
 
     def _validate_parameters(self, parameters):
+        """On-set callback: refuse model parameters that do not make a valid ModelParameters
+        (the descriptors' ranges are checked by rclpy before)."""
         changes = {p.name: p.value for p in parameters if p.name in PARAMETER_SPECS}
         reason = check_model_parameter_change(self, changes) if changes else None
-        if reason is None and any(p.name in _SOLVER_PARAMETERS for p in parameters):
-            with self._solve_lock:
-                self._planners.clear()  # solver options are fixed per IPOPT instance
-                self._last_program.clear()
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _planner(self, intervals):
-        if intervals not in self._planners:
-            options = SolverOptions(
-                tolerance=self.get_parameter("tolerance").value,
-                max_iterations=self.get_parameter("max_iterations").value,
-                max_wall_time=self.get_parameter("max_wall_time").value)
-            self._planners[intervals] = MotorProgramPlanner(intervals, options)
-        return self._planners[intervals]
+        """The planner of this grid for the solver options in force (IPOPT options are fixed
+        per solver instance, so a change of them rebuilds it, and only then). Call with the
+        solve lock held or before serving."""
+        options = SolverOptions(
+            tolerance=self.get_parameter("tolerance").value,
+            max_iterations=self.get_parameter("max_iterations").value,
+            max_wall_time=self.get_parameter("max_wall_time").value)
+        planner = self._planners.get(intervals)
+        if planner is None or planner.options != options:
+            planner = self._planners[intervals] = MotorProgramPlanner(intervals, options)
+        return planner
 
     def _serve(self, request, response):
         """Publish the request, answer it, publish the response."""

@@ -233,7 +233,10 @@ class MotorProgramPlanner:
     def plan(self, request, params=ModelParameters(), warm_start=None, verify=True):
         """Solve the OCP for ``request``; returns a :class:`MotorProgram` (never raises on a
         failed solve, only on invalid input). ``warm_start`` is a previous MotorProgram on the
-        same grid."""
+        same grid. A converged program is ``success`` if its independent re-simulation ends
+        within 0.5 deg of Pf and never deviates more than that from the plan; with
+        ``verify=False`` (sweeps, benchmarks) the re-simulation is skipped and success means
+        IPOPT converged."""
         request = request.validated(params)
         n = self.intervals
         start_state = model.rest_state(request.p0, params)
@@ -303,10 +306,11 @@ def _assemble(request, params, n, decision, cost, report, verify):
         theta_dot=theta_dot, a_f=a_f, a_e=a_e, c=c, cost=cost, solver=report,
         verification=None, success=False, message="", decision=decision, **signals)
     report.active_bounds = describe_active_bounds(program)
-    if verify:
+    if verify and report.converged:
         program.verification = resimulate(program)
     else:
-        program.verification = Verification(math.nan, math.nan, "not run")
+        reason = "not run (IPOPT did not converge)" if verify else "not run (verify=False)"
+        program.verification = Verification(math.nan, math.nan, reason)
     program.success, program.message = _judge(program)
     return program
 
@@ -327,11 +331,12 @@ def _judge(program):
             "Maximum_WallTime_Exceeded": "raise the wall-time limit or use fewer intervals",
         }.get(report.status, "try a longer duration, a larger P_h or more intervals")
         return False, f"No motor program for {movement}: IPOPT ended with {report.status}; {hint}."
-    error = program.verification.final_error_deg
-    if error > _REACH_TOLERANCE_DEG:
+    verification = program.verification
+    if max(verification.final_error_deg, verification.max_deviation_deg) > _REACH_TOLERANCE_DEG:
         return False, (f"The program for {movement} converged, but the independent re-simulation "
-                       f"ends {error:.2f} deg from Pf (allowed {_REACH_TOLERANCE_DEG} deg): "
-                       "use more intervals.")
+                       f"ends {verification.final_error_deg:.2f} deg from Pf and deviates up to "
+                       f"{verification.max_deviation_deg:.2f} deg from the plan (allowed "
+                       f"{_REACH_TOLERANCE_DEG} deg): use more intervals.")
     return True, (f"Planned {movement}: J = {program.cost:.4g}, {report.iterations} IPOPT "
                   f"iterations in {1000 * report.wall_s:.0f} ms.")
 

@@ -1,13 +1,18 @@
-"""Message conversions shared by the nodes (imports ROS message packages, not rclpy)."""
+"""numpy arrays <-> the row-major std_msgs/Float64MultiArray layout of programs and predictions.
+
+Reading works on any object with ``data`` and ``layout`` (a decoded bag message too), so the
+core's replay and export tools use it without ROS; std_msgs is imported only to build a message.
+"""
 
 import numpy as np
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .errors import InvalidInputError
 
 
 def matrix_to_multiarray(matrix, labels=("signal", "sample")):
     """A row-major Float64MultiArray of a 2-D array, dims and strides as std_msgs defines them."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
     matrix = np.ascontiguousarray(matrix, dtype=float)
     rows, columns = matrix.shape
     message = Float64MultiArray()

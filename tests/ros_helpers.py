@@ -12,9 +12,9 @@ _domains = itertools.count()
 
 
 def next_domain():
-    """A ROS domain id of its own for each test: cycles through 200 values from the run's
-    ROS_DOMAIN_ID (kept within 1..200)."""
-    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + next(_domains)) % 200
+    """A ROS domain id of its own for each test: cycles through 1..101 from the run's
+    ROS_DOMAIN_ID (above 101 Fast DDS's ports reach the ephemeral range on Linux)."""
+    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + next(_domains)) % 101
 
 
 @contextlib.contextmanager

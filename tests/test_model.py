@@ -24,6 +24,23 @@ def hand_derivative(x, u):
     return [theta_dot, theta_ddot, beta_dot, (u_f - a_f) / 0.05, (u_e - a_e) / 0.05, (n - c) / 0.029]
 
 
+#: Every flexor/extensor pair different, so a swapped index or sign shows.
+ASYMMETRIC = ModelParameters(m_f=0.25, m_e=0.4, tau_f=0.04, tau_e=0.06, tau_n=0.03, kappa_f=200.0,
+                             kappa_e=300.0, inertia=0.12, viscosity_ratio=0.02, r_f=0.8, r_e=1.5,
+                             b_f=1.0, b_e=0.25)
+
+
+def hand_derivative_asymmetric(x, u):
+    theta, theta_dot, beta, a_f, a_e, c = x
+    beta_dot, n = u
+    u_f = c * (0.5 + 0.8 * (beta - theta))
+    u_e = c * (0.5 - 1.5 * (beta - theta))
+    k_f, k_e = 200.0 * a_f, 300.0 * a_e
+    torque = (0.25 * k_f + 1.0) - (0.4 * k_e + 0.25)
+    theta_ddot = (torque - 0.02 * (k_f + k_e) * theta_dot) / 0.12
+    return [theta_dot, theta_ddot, beta_dot, (u_f - a_f) / 0.04, (u_e - a_e) / 0.06, (n - c) / 0.03]
+
+
 STATES = [
     ([1.4, 0.0, 1.4, 0.05, 0.05, 0.1], [0.0, 0.1]),
     ([1.5, 3.0, 1.9, 0.4, 0.1, 0.8], [12.0, 1.0]),
@@ -35,6 +52,17 @@ STATES = [
 def test_state_derivative_matches_hand_computation(x, u):
     np.testing.assert_allclose(model.state_derivative(np.array(x), u, P), hand_derivative(x, u),
                                rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("x, u", STATES)
+def test_asymmetric_parameters_match_hand_computation(x, u):
+    np.testing.assert_allclose(model.state_derivative(np.array(x), u, ASYMMETRIC),
+                               hand_derivative_asymmetric(x, u), rtol=1e-12, atol=1e-12)
+
+
+def test_static_stiffness_with_asymmetric_parameters():
+    assert model.static_joint_stiffness(0.5, ASYMMETRIC) == pytest.approx(
+        0.5 * (0.25 * 200 * 0.8 + 0.4 * 300 * 1.5))
 
 
 @pytest.mark.parametrize("x, u", STATES)

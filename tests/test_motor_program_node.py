@@ -16,7 +16,7 @@ from elbow_motor_program import MotorProgram, MotorProgramPlanner, MovementReque
 from elbow_motor_program.analysis import scaled_duration
 from elbow_motor_program.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros_qos import PROGRAM_QOS
-from elbow_motor_program.topics import PLAN_SERVICE, PROGRAM_TOPIC
+from elbow_motor_program.topics import PLAN_SERVICE, PLANNED_TOPIC, PROGRAM_TOPIC
 from elbow_motor_program.ros_conversions import multiarray_to_matrix
 from elbow_motor_program_interfaces.srv import PlanMovement
 
@@ -158,11 +158,64 @@ def test_program_reaches_a_late_subscriber(server):
 
 def test_not_executed_programs_are_not_sent_to_the_plant(server):
     node, client_node, client, executor = server
-    received = []
+    received, planned = [], []
     client_node.create_subscription(Float64MultiArray, PROGRAM_TOPIC, received.append, PROGRAM_QOS)
+    client_node.create_subscription(Float64MultiArray, PLANNED_TOPIC, planned.append, PROGRAM_QOS)
     assert call(executor, client, plan_request(execute=False)).success
-    executor.spin_once(timeout_sec=0.5)
-    assert not received
+    assert spin_until(executor, lambda: planned, timeout=10), "the plan is on " + PLANNED_TOPIC
+    assert not spin_until(executor, lambda: received, timeout=1.0)
+
+
+def test_solver_parameters_rebuild_the_solver_only_when_changed(server):
+    node, _, client, executor = server
+    planner = node._planners[100]
+    assert call(executor, client, plan_request()).success
+    assert node._planners[100] is planner, "same options: no rebuild"
+    assert node.set_parameters([Parameter("max_iterations", value=10)])[0].successful
+    response = call(executor, client, plan_request())
+    assert not response.success and response.solver_status == "Maximum_Iterations_Exceeded"
+    assert "raise the iteration limit" in response.message
+    node.set_parameters([Parameter("max_iterations", value=1000)])
+    assert call(executor, client, plan_request()).success
+
+
+def test_warm_start_parameter_gives_the_same_answer(server):
+    node, _, client, executor = server
+    cold = call(executor, client, plan_request(pf=118.0))
+    node.set_parameters([Parameter("warm_start", value=True)])
+    call(executor, client, plan_request())
+    warm = call(executor, client, plan_request(pf=118.0))
+    assert cold.success and warm.success
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-6)
+    assert warm.iterations < cold.iterations
+
+
+def test_parameter_services_answer_during_a_solve(server):
+    """Solves run in their own callback group: a parameter request is answered before a
+    velocity-scaled plan (several solves) comes back."""
+    node, client_node, client, executor = server
+    from rclpy.parameter_client import AsyncParameterClient
+    parameters = AsyncParameterClient(client_node, "motor_program")
+    assert parameters.wait_for_services(timeout_sec=10) and client.wait_for_service(timeout_sec=10)
+    plan = client.call_async(plan_request(duration=0.0))
+    assert spin_until(executor, lambda: node._solve_lock.locked(), timeout=10)
+    got = parameters.get_parameters(["inertia"])
+    assert spin_until(executor, lambda: got.done() or plan.done(), timeout=30)
+    assert got.done() and not plan.done(), "the parameter answer came after the solve"
+    assert spin_until(executor, plan.done, timeout=30) and plan.result().success
+
+
+def test_node_serves_when_velocity_scaling_is_unavailable(ros_context):
+    """With c_rest = 0.05 the 0.22 s reference movement is infeasible: the node still starts,
+    serves fixed durations and refuses duration = 0 with the reason."""
+    node = MotorProgramNode(context=ros_context,
+                            parameter_overrides=[Parameter("c_rest", value=0.05)])
+    client_node = Node("client", context=ros_context)
+    with spinning(ros_context, node, client_node) as executor:
+        client = client_node.create_client(PlanMovement, PLAN_SERVICE)
+        assert call(executor, client, plan_request(duration=0.3)).success
+        refused = call(executor, client, plan_request(duration=0.0))
+    assert not refused.success and "reference" in refused.message
 
 
 def test_installed_like_ros2_run(ros_context):

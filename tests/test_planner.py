@@ -144,6 +144,7 @@ def test_too_fast_movement_fails_with_advice(planner):
     assert not program.success
     assert "too fast" in program.message or "longer duration" in program.message
     assert program.solver.status != "Solve_Succeeded"
+    assert program.verification.method == "not run (IPOPT did not converge)"
 
 
 @pytest.mark.parametrize("request_fields, text", [
