@@ -32,10 +32,12 @@ with its own planner per grid; a sweep is cut into one contiguous chunk per work
 worker warm-starts along its chunk (any task can be chained the same way).
 """
 
+from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, fields
 import math
 import multiprocessing
+import threading
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -137,25 +139,74 @@ def phase_errors(program, reference, fit):
             _rms(grid, np.where(rising, 0.0, delta), reference))
 
 
-_references = {}
+#: How many reference programs :func:`reference_movement` keeps per process (least recently
+#: used first out): a long-running service that is asked about many parameter sets stays bounded.
+REFERENCE_CACHE_SIZE = 8
+
+_references = OrderedDict()   # (intervals, ModelParameters) -> MotorProgram, successful or not
+_references_lock = threading.Lock()
+
+
+def _reference_program(planner, params):
+    """The :data:`REFERENCE` program for ``params`` on ``planner``'s grid, from the LRU cache
+    (a failed solve is cached too: it is deterministic, and an infeasible solve is the slow one)."""
+    key = (planner.intervals, params)
+    with _references_lock:
+        if key in _references:
+            _references.move_to_end(key)
+            return _references[key]
+    program = planner.plan(REFERENCE, params)
+    with _references_lock:
+        _references[key] = program
+        while len(_references) > REFERENCE_CACHE_SIZE:
+            _references.popitem(last=False)
+    return program
+
+
+def cached_references():
+    """Number of reference programs cached in this process (at most
+    :data:`REFERENCE_CACHE_SIZE`)."""
+    return len(_references)
+
+
+def _changed_parameters(params):
+    """The fields of ``params`` that differ from the defaults, as "name = value" text."""
+    default = ModelParameters()
+    changed = [f"{name} = {getattr(params, name):g}" for name in ModelParameters.names()
+               if getattr(params, name) != getattr(default, name)]
+    return ", ".join(changed) or "the defaults"
 
 
 def reference_movement(planner, params=ModelParameters()):
-    """The :data:`REFERENCE` program on ``planner``'s grid with ``params`` (cached per process)."""
-    key = (planner.intervals, params)
-    if key not in _references:
-        program = planner.plan(REFERENCE, params)
-        if not program.success:
-            raise InvalidInputError(
-                "velocity scaling needs the reference movement (80 -> 116 deg in 0.22 s at "
-                f"P_h = 1), which fails with these model parameters: {program.message}")
-        _references[key] = program
-    return _references[key]
+    """The :data:`REFERENCE` program on ``planner``'s grid with ``params`` (the last
+    :data:`REFERENCE_CACHE_SIZE` parameter sets are cached per process).
+
+    Raises InvalidInputError (and no other error) if the reference cannot be planned with
+    ``params``, e.g. because 36 deg in 0.22 s is infeasible (c_rest = 0.05, inertia = 0.2):
+    velocity scaling is then unavailable, but explicit durations still work.
+    """
+    program = _reference_program(planner, params)
+    if not program.success:
+        if program.solver.converged:
+            problem = (f"does not verify (the re-simulation ends "
+                       f"{program.verification.final_error_deg:.2f} deg from Pf)")
+            remedy = "use more intervals"
+        else:
+            problem = f"is infeasible (IPOPT: {program.solver.status})"
+            remedy = "change these parameters"
+        raise InvalidInputError(
+            "velocity scaling (duration = 0) needs the reference movement of eqs. (16)-(17), "
+            f"80 -> 116 deg in 0.22 s at P_h = 1; it {problem} with these model parameters: "
+            f"{_changed_parameters(params)}. Give the duration explicitly, or {remedy}.")
+    return program
 
 
 def warm_up(planner, params=ModelParameters()):
     """Plan the reference and re-solve it warm-started, so that a later scaled request pays
-    neither the reference solve nor the construction of the warm-start solver (about 0.4 s)."""
+    neither the reference solve nor the construction of the warm-start solver (about 0.4 s).
+
+    Raises InvalidInputError, as :func:`reference_movement`, if the reference is infeasible
+    with ``params``."""
     reference = reference_movement(planner, params)
     planner.plan(REFERENCE, params, warm_start=reference, verify=False)
     return reference

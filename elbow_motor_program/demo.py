@@ -165,9 +165,9 @@ def summarise(response, arrival, joint_states):
 
 
 def figure(trajectories, path):
-    from .plotting import plt, save
+    from .plotting import save, subplots
     t_plan, planned, t_exec, joint_states = trajectories
-    fig, (position, velocity) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    fig, (position, velocity) = subplots(1, 2, figsize=(11, 4))
     position.plot(t_plan, np.degrees(planned["theta"]), label="planned θ")
     position.plot(t_exec, np.degrees(joint_states[:, 1]), "--", label="executed θ (/joint_states)")
     velocity.plot(t_plan, planned["theta_dot"], label="planned θ̇")

@@ -1,16 +1,32 @@
-"""Figures in the paper's layouts (matplotlib, Agg backend: no screen needed)."""
+"""Figures in the paper's layouts.
+
+Figures are built on :class:`matplotlib.figure.Figure`, not pyplot: no backend is selected or
+switched (a notebook keeps its own), no global figure state is kept, and :func:`save` renders
+through the file format's own canvas, so no screen is needed.
+"""
 
 from math import degrees
+from types import SimpleNamespace
 
 import matplotlib
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+
+def subplots(nrows=1, ncols=1, *, figsize=None, constrained_layout=True, **kwargs):
+    """Like ``pyplot.subplots`` but without pyplot: a new Figure and its axes (``kwargs`` go to
+    :meth:`Figure.subplots`, e.g. ``sharex``, ``squeeze``); returns (figure, axes)."""
+    figure = Figure(figsize=figsize, layout="constrained" if constrained_layout else None)
+    return figure, figure.subplots(nrows, ncols, **kwargs)
+
+
+#: Compatibility for callers written against ``pyplot.subplots`` (``plt.subplots(...)``); new
+#: code calls :func:`subplots`.
+plt = SimpleNamespace(subplots=subplots)
 
 
 def program_figure(program, title=None):
     """The six panels of the paper's Fig. 2 for one MotorProgram; returns the Figure."""
-    figure, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+    figure, axes = subplots(2, 3, figsize=(13, 7))
     t = program.t
     (a, b, c), (d, e, f) = axes
     a.plot(t, program.theta, label="joint position θ")
@@ -43,14 +59,14 @@ def program_figure(program, title=None):
 
 
 def save(figure, path):
+    """Write ``figure`` to ``path`` (PNG, PDF, SVG, ... by its suffix) at 110 dpi."""
     figure.savefig(path, dpi=110)
-    plt.close(figure)
 
 
 def panel_grid(rows, columns, title, size=(13, 7)):
     """A figure of panels lettered A, B, ... as in the paper, time on every x axis (relabel
     where not); returns the figure and the flat list of axes."""
-    figure, axes = plt.subplots(rows, columns, figsize=size, constrained_layout=True, squeeze=False)
+    figure, axes = subplots(rows, columns, figsize=size, squeeze=False)
     axes = list(axes.ravel())
     for letter, axis in zip("ABCDEFGHIJKL", axes):
         axis.set_title(letter, loc="left", fontweight="bold")
@@ -62,4 +78,4 @@ def panel_grid(rows, columns, title, size=(13, 7)):
 
 def family_colours(count):
     """``count`` colours for a family of curves (one per parameter value)."""
-    return plt.cm.viridis([0.9 * i / max(count - 1, 1) for i in range(count)])
+    return matplotlib.colormaps["viridis"]([0.9 * i / max(count - 1, 1) for i in range(count)])

@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 import sys
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -352,6 +353,34 @@ def _rest_limits(r):
                if too_slow else "."))
 
 
+def _ri_invariance(r, tolerance_deg=1.0):
+    """A sentence: for which RI gains of Fig. 3 theta(t) stays within ``tolerance_deg`` of its
+    course at r = 1, and why the invariance weakens where it does not."""
+    sweep = r.ri_sweep
+    gains = [p.parameters.r_f for p in sweep]
+    base = sweep[gains.index(1.0)] if 1.0 in gains else r.reference
+    others = [(g, math.degrees(np.max(np.abs(p.theta - base.theta))))
+              for g, p in zip(gains, sweep) if p is not base]
+    inside = [g for g, change in others if change < tolerance_deg]
+    outside = [g for g, change in others if change >= tolerance_deg]
+    text = (f"theta(t) stays within {tolerance_deg:g}° of its course at r = 1 for r = "
+            f"{_list(inside, '{:g}') or 'none of the gains'}")
+    if outside:
+        text += f" and departs by more at r = {_list(outside, '{:g}')}"
+    return ("The invariance is approximate: " + text + "; it weakens as r grows, because "
+            "sigma theta_dot^2 in J does not scale with r.")
+
+
+def _rest_optima(r):
+    """The range of the Fig. 5 optimum over every c_rest tried, as a parenthesis ("" if none)."""
+    heights = [r.fig5.program.request.p_h] + [x.fig5.program.request.p_h
+                                              for x in r.rest_sensitivity if x.fig5]
+    if len(heights) == 1:
+        return ""
+    return (f" ({min(heights):.2f}-{max(heights):.2f} over the {len(heights)} values of c_rest "
+            "where the reference is feasible, Fig. 5 note 1)")
+
+
 def _pair_check(r):
     small, large = r.scaling_pair
     return (f"Checked: {math.degrees(analysis.amplitude(small)):.0f}° and "
@@ -378,6 +407,26 @@ def claims(results):
             + _fig5_claims(results) + _fig6_claims(results) + _fig7_claims(results))
 
 
+#: Shortest durations [s] of the Fig. 2 movement that confirm "about 0.2 s", or partly do.
+FASTEST_CONFIRMED = (0.18, 0.25)
+FASTEST_PARTLY = (0.15, 0.30)
+
+
+def _range_text(bounds):
+    return f"{bounds[0]:g} s <= shortest <= {bounds[1]:g} s"
+
+
+def fastest_movement_verdict(shortest):
+    """The verdict on "the fastest 36 deg movement at P_h = 1 takes about 0.2 s" for the measured
+    shortest feasible duration ``shortest`` [s]: confirmed within :data:`FASTEST_CONFIRMED`,
+    partly confirmed within :data:`FASTEST_PARTLY`, else not confirmed."""
+    low, high = FASTEST_CONFIRMED
+    if low <= shortest <= high:
+        return CONFIRMED
+    low, high = FASTEST_PARTLY
+    return PARTLY if low <= shortest <= high else NOT_CONFIRMED
+
+
 def _fig2_claims(r):
     ref, shortest = r.reference, r.shortest
     acceleration, deceleration = analysis.phase_durations(ref)
@@ -393,8 +442,10 @@ def _fig2_claims(r):
         Claim("Fig. 2", "The fastest 36° movement at P_h = 1 takes about 0.2 s (Fig. 2: about "
               "220 ms).",
               f"Shortest feasible duration {shortest.duration:.4f} s ({shortest.infeasible:.4f} s "
-              f"is infeasible), where J = {shortest.program.cost:.0f}; at 0.22 s J = {ref.cost:.0f}.",
-              CONFIRMED, "J diverges at the limit (beta must jump between the bounds of (10)), so "
+              f"is infeasible), where J = {shortest.program.cost:.0f}; at 0.22 s J = {ref.cost:.0f}. "
+              f"Confirmed if {_range_text(FASTEST_CONFIRMED)}, partly if "
+              f"{_range_text(FASTEST_PARTLY)}.",
+              fastest_movement_verdict(shortest.duration), "J diverges at the limit (beta must jump between the bounds of (10)), so "
               "we take 0.22 s, the paper's duration, as the reference of eqs. (16)-(17). "
               + _rest_limits(r)),
         Claim("Fig. 2", "Sigmoidal trajectory with a bell-shaped velocity profile.",
@@ -542,8 +593,11 @@ def _fig5_claims(r):
     literal = [scaling_error(p, ref, align=False).error for p in sweep]
     best = int(np.argmin([f.error for f in fits]))
     tuned = r.fig5
-    why = ["An interior optimum exists, as the paper says, but near 0.4; E is flat around it, and "
-           "local optima of the NLP whose J differ by < 0.2 % move E by up to 0.002."]
+    interior = 0 < best < len(sweep) - 1
+    why = [(f"An interior optimum exists, as the paper says, near {tuned.program.request.p_h:.2f}"
+            if interior else f"The smallest E of the sweep is at its edge (P_h = {heights[best]:g})")
+           + "; E is flat around it, and local optima of the NLP whose J differ by < 0.2 % move E "
+           "by up to 0.002."]
     drawn = [(h, f.error) for h, f in zip(heights, fits) if h in FIG5_SHOWN]
     if len(drawn) == len(FIG5_SHOWN):
         pick = min(drawn, key=lambda item: item[1])[0]
@@ -562,7 +616,6 @@ def _fig5_claims(r):
     check = (f"; on {r.settings.check_intervals} intervals P_h = "
              f"{r.fig5_check.program.request.p_h:.2f} (E = {r.fig5_check.fit.error:.4f})"
              if r.fig5_check else "")
-    interior = 0 < best < len(sweep) - 1
     return [
         Claim("Fig. 5", "After scaling, the deceleration phases line up very well; the "
               "differences are mainly in the acceleration phase.",
@@ -697,20 +750,40 @@ _FIGURE_TEXT = {
 }
 
 
-def _verification(results):
-    """Every final program: (all successful, largest re-simulation error at t_f [deg])."""
+class VerificationSummary(NamedTuple):
+    """The independent re-simulation of every program the report shows.
+
+    Attributes:
+        ok: whether every program succeeded (converged and verified).
+        worst_error_deg: the largest re-simulation error at t_f [deg].
+        programs: how many programs were checked.
+    """
+
+    ok: bool
+    worst_error_deg: float
+    programs: int
+
+
+def verification_summary(results):
+    """The :class:`VerificationSummary` of every final program of ``results`` (the reference,
+    the feasibility limit, the Fig. 5 optimum and every program of Figs. 3, 4, 6 and 7)."""
     programs = ([results.reference, results.shortest.program, results.fig5.program]
                 + results.ri_sweep + results.ph_sweep + results.fast_sweep + results.scaling_pair
                 + [s.program for s in results.fig6 + results.fig7])
-    return (all(p.success for p in programs),
-            max(p.verification.final_error_deg for p in programs), len(programs))
+    return VerificationSummary(all(p.success for p in programs),
+                               max(p.verification.final_error_deg for p in programs), len(programs))
+
+
+#: The wall-time target of ``make reproduce`` [s]: measured and reported, not asserted by tests.
+TIME_TARGET_S = 60.0
 
 
 def write_report(results, found, figures, path, figures_s):
     """The markdown report: set-up, timing, and per figure the image and the claims table."""
     s = results.settings
     counts = {v: sum(c.verdict == v for c in found) for v in (CONFIRMED, PARTLY, NOT_CONFIRMED)}
-    ok, worst, verified = _verification(results)
+    ok, worst, verified = verification_summary(results)
+    total = results.compute_s + figures_s
     lines = [
         "# Reproduction of the paper's Figs. 2-7",
         "",
@@ -722,7 +795,8 @@ def write_report(results, found, figures, path, figures_s):
         f"confirmed, {counts[NOT_CONFIRMED]} not confirmed.** Run: {results.solves} solves "
         f"({s.intervals} intervals; {s.check_intervals or 'no'} for the grid check) on "
         f"{s.workers} worker processes, computation {results.compute_s:.1f} s, figures "
-        f"{figures_s:.1f} s, total {results.compute_s + figures_s:.1f} s.",
+        f"{figures_s:.1f} s, total {total:.1f} s ({'within' if total < TIME_TARGET_S else 'OVER'} "
+        f"the {TIME_TARGET_S:g} s target).",
         "",
         "## Set-up",
         "",
@@ -777,11 +851,10 @@ def write_report(results, found, figures, path, figures_s):
         "nor the boundary postures; we use rest (c = c_rest = 0.1) at both ends. "
         + _rest_limits(results) + " With c_rest = 0.1 our slower programs wait with N = 0 "
         "before the first pulse, so we compare velocity profiles up to a time shift. The "
-        "best-scaling P_h at 0.4 s comes out near 0.4 rather than the paper's 0.3"
-        + (" for every c_rest tried (Fig. 5, note 1)" if results.rest_sensitivity else "")
-        + "; we have no model-based explanation for that difference.",
-        "- **RI gain (Fig. 3).** The invariance is close for r = 0.5-4 and weakens at r = 5, "
-        "because sigma theta_dot^2 in J does not scale with r.",
+        f"best-scaling P_h at {s.slow_duration:g} s comes out at "
+        f"{results.fig5.program.request.p_h:.2f} rather than the paper's 0.3"
+        + _rest_optima(results) + "; we have no model-based explanation for that difference.",
+        "- **RI gain (Fig. 3).** " + _ri_invariance(results),
         "- **Local optima.** The NLP is non-convex; neighbouring warm starts can end in optima "
         "whose J differ by < 0.2 % but whose velocity shapes differ enough to move E by up to "
         "0.002 (pulse edges one grid interval apart). Near the flat optima of Figs. 5-7 this "
@@ -822,9 +895,10 @@ def _run(args):
     results, found, total = reproduce(args.out, QUICK if args.quick else Settings())
     for claim in found:
         print(f"{claim.figure}: {claim.verdict}: {claim.paper}")
-    ok, worst, _ = _verification(results)
+    ok, worst, _ = verification_summary(results)
     print(f"reproduction: {results.solves} solves, computation {results.compute_s:.1f} s, "
-          f"total {total:.1f} s; wrote {Path(args.out) / 'reproduction.md'}")
+          f"total {total:.1f} s ({'under' if total < TIME_TARGET_S else 'OVER'} the "
+          f"{TIME_TARGET_S:g} s target); wrote {Path(args.out) / 'reproduction.md'}")
     return 0 if ok else 1
 
 

@@ -197,3 +197,53 @@ def test_cli_plan_chooses_the_duration_by_velocity_scaling(tmp_path, capsys):
     assert "chosen by velocity scaling" in capsys.readouterr().out
     assert main(["plan", "--duration", "auto", "--pf", "80", "--out", str(tmp_path)]) == 2
     assert "velocity scaling needs a movement" in capsys.readouterr().err
+
+
+def test_the_reference_cache_is_a_bounded_lru(planner, reference):
+    """A service asked about many RI gains keeps at most REFERENCE_CACHE_SIZE references."""
+    size = analysis.REFERENCE_CACHE_SIZE
+    gains = [1.0 + 0.25 * i for i in range(1, size + 2)]       # one more than fits
+    programs = {}
+    for gain in gains:
+        programs[gain] = analysis.reference_movement(planner, ModelParameters(r_f=gain, r_e=gain))
+        analysis.reference_movement(planner)                     # the default stays recent
+        assert analysis.cached_references() <= size
+    assert analysis.cached_references() == size
+    assert analysis.reference_movement(planner) is reference, "recently used: kept"
+    assert analysis.reference_movement(planner, ModelParameters(r_f=gains[-1], r_e=gains[-1])) \
+        is programs[gains[-1]]
+    again = analysis.reference_movement(planner, ModelParameters(r_f=gains[0], r_e=gains[0]))
+    assert again is not programs[gains[0]], "least recently used: evicted and planned again"
+    assert again.cost == pytest.approx(programs[gains[0]].cost, rel=1e-9)
+
+
+class _CountingPlans:
+    """A planner wrapper that counts plan() calls."""
+
+    def __init__(self, planner):
+        self._planner, self.calls = planner, 0
+        self.intervals = planner.intervals
+
+    def plan(self, *args, **kwargs):
+        self.calls += 1
+        return self._planner.plan(*args, **kwargs)
+
+
+@pytest.mark.parametrize("changes, named", [({"c_rest": 0.05}, "c_rest = 0.05"),
+                                            ({"inertia": 0.2}, "inertia = 0.2")])
+def test_an_infeasible_reference_is_an_invalid_input_the_user_can_act_on(planner, changes, named):
+    params = ModelParameters(**changes)
+    counting = _CountingPlans(planner)
+    for call in (analysis.warm_up, analysis.reference_movement, analysis.warm_up):
+        with pytest.raises(InvalidInputError) as caught:
+            call(counting, params)
+        text = str(caught.value)
+        assert text.startswith("velocity scaling (duration = 0) needs the reference movement")
+        assert "it is infeasible (IPOPT: Infeasible_Problem_Detected)" in text
+        assert f"with these model parameters: {named}." in text
+        assert "Give the duration explicitly" in text
+    assert counting.calls == 1, "the failed reference is cached, not re-solved per request"
+    with pytest.raises(InvalidInputError, match="needs the reference movement"):
+        analysis.scaled_duration(planner, P0, P0 + D(36), 0.5, params)
+    explicit = planner.plan(MovementRequest(P0, P0 + D(36), 1.0, 0.4), params, verify=False)
+    assert explicit.solver.converged, "explicit durations still work with these parameters"

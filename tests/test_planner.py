@@ -7,6 +7,7 @@ import pytest
 
 from elbow_motor_program import InvalidInputError, ModelParameters, MotorProgramPlanner, MovementRequest
 from elbow_motor_program import model
+from elbow_motor_program.analysis import runs
 
 D = math.radians
 FIG2 = MovementRequest(D(80), D(116), 1.0, 0.25)
@@ -15,12 +16,6 @@ FIG2 = MovementRequest(D(80), D(116), 1.0, 0.25)
 @pytest.fixture(scope="module")
 def fig2(planner):
     return planner.plan(FIG2)
-
-
-def windows(mask):
-    """Number of separate runs of True."""
-    mask = np.asarray(mask, dtype=int)
-    return int(np.sum(np.diff(np.concatenate([[0], mask])) == 1))
 
 
 def test_default_movement_converges_and_verifies(fig2):
@@ -62,7 +57,7 @@ def test_equilibrium_trajectory_is_n_shaped(fig2):
 
 
 def test_three_excitation_pulses(fig2):
-    assert windows(fig2.N[:-1] >= FIG2.p_h - 1e-3) == 3
+    assert runs(fig2.N[:-1] >= FIG2.p_h - 1e-3) == 3
 
 
 def test_triphasic_muscle_bursts(fig2):
@@ -110,7 +105,7 @@ def test_lower_pulse_height_keeps_features_and_costs_more(planner):
     assert all(program.success for program in slow)
     assert slow[0].cost > slow[1].cost, "J decreases as P_h rises (Fig. 4F)"
     assert slow[0].N.max() <= 0.3 + 1e-7
-    assert windows(slow[0].N[:-1] >= 0.3 - 1e-3) == 3
+    assert runs(slow[0].N[:-1] >= 0.3 - 1e-3) == 3
     assert slow[0].sigma.max() < slow[1].sigma.max(), "stiffness rises with P_h (Fig. 4C)"
 
 

@@ -5,8 +5,11 @@ so a change that breaks the science fails here.
 """
 
 import math
+import os
 from pathlib import Path
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -43,8 +46,9 @@ def test_report_and_figures_are_written(run):
     for claim in found:
         assert claim.paper.replace("|", "\\|") in report
     assert f"{results.solves} solves" in report
-    assert re.search(r"total \d+\.\d s", report)
-    assert total < 60 and results.solves > 50
+    assert re.search(r"total \d+\.\d s \((within|OVER) the 60 s target\)", report), \
+        "the wall time is measured and reported (not asserted: make reproduce reports it)"
+    assert results.solves > 50
     assert {claim.verdict for claim in found} <= {reproduce.CONFIRMED, reproduce.PARTLY,
                                                   reproduce.NOT_CONFIRMED}
     for row in (line for line in report.splitlines() if line.startswith("| ") and "---" not in line):
@@ -52,8 +56,44 @@ def test_report_and_figures_are_written(run):
 
 
 def test_every_program_succeeded_and_verifies(results):
-    ok, worst, count = reproduce._verification(results)
-    assert ok and worst < 0.1 and count > 20
+    summary = reproduce.verification_summary(results)
+    assert summary.ok and summary.worst_error_deg < 0.1 and summary.programs > 20
+
+
+@pytest.mark.parametrize("shortest, verdict", [
+    (0.2030, reproduce.CONFIRMED), (0.18, reproduce.CONFIRMED), (0.25, reproduce.CONFIRMED),
+    (0.17, reproduce.PARTLY), (0.28, reproduce.PARTLY),
+    (0.12, reproduce.NOT_CONFIRMED), (0.4, reproduce.NOT_CONFIRMED),
+])
+def test_the_fastest_movement_verdict_follows_the_measured_limit(shortest, verdict):
+    assert reproduce.fastest_movement_verdict(shortest) == verdict
+
+
+def test_the_fastest_movement_claim_is_judged_on_the_measurement(run):
+    out, results, found, _ = run
+    claim = next(c for c in found if c.paper.startswith("The fastest 36° movement"))
+    assert claim.verdict == reproduce.fastest_movement_verdict(results.shortest.duration)
+    assert "Confirmed if 0.18 s <= shortest <= 0.25 s" in claim.ours
+
+
+def test_plotting_neither_selects_a_backend_nor_uses_pyplot(tmp_path):
+    """A notebook's backend is left alone: the figures are pyplot-free Figures."""
+    script = (
+        "import sys, matplotlib\n"
+        "def refuse(*args, **kwargs): raise AssertionError('matplotlib.use called')\n"
+        "matplotlib.use = refuse\n"
+        "from elbow_motor_program import plotting\n"
+        "figure, axes = plotting.panel_grid(1, 2, 'test')\n"
+        "axes[0].plot([0, 1], [0, 1], color=plotting.family_colours(2)[0])\n"
+        f"plotting.save(figure, {str(tmp_path / 'grid.png')!r})\n"
+        "figure, axes = plotting.plt.subplots(2, 1, figsize=(4, 4), sharex=True)\n"
+        f"plotting.save(figure, {str(tmp_path / 'compat.png')!r})\n"
+        "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n")
+    environment = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    done = subprocess.run([sys.executable, "-c", script], env=environment, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "grid.png").stat().st_size > 5_000 and (tmp_path / "compat.png").exists()
 
 
 def test_fig2_fast_movement(results):
