@@ -6,10 +6,12 @@ program, per state snapshot, and a pure-numpy RK4 step of the same model for com
 Part 2 (three processes talking DDS over loopback): the node runs in real time at 200 Hz
 (``--role plant``), a subscriber records every /joint_states message (``--role subscriber``)
 and a planner solves Fig. 2-like requests back to back and publishes each program to the plant
-(``--role planner``), all during the same ``--duration`` window. Reported: the JointState
-period error |t_i+1 - t_i - 5 ms| (p50, p99, max) by the DDS source timestamps (publish
-instants), the DDS reception timestamps and the subscriber's callback times; the node's own
-tick period error; the sample latency (arrival - stamp); lost messages; late ticks; solves.
+(``--role planner``), all during the same ``--duration`` window. The programs arrive every
+~60 ms, mid-movement, so the plant runs with ``program_start_tolerance`` = pi (it executes
+them all, the load this benchmark is about); the rejected messages are reported. Reported: the
+JointState period error |t_i+1 - t_i - 5 ms| (p50, p99, max) by the DDS source timestamps
+(publish instants), the DDS reception timestamps and the subscriber's callback times; the node's
+own tick period error; the sample latency (arrival - stamp); lost messages; late ticks; solves.
 
 Prints a markdown table and writes it into docs/plant.md (between the bench_plant markers).
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST is forced; ROS_DOMAIN_ID defaults to 71.
@@ -72,6 +74,7 @@ def step_costs(repeats=5, steps=5000):
 def run_plant(window_start, duration):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
     from elbow_motor_program.spinal_plant_node import SpinalPlantNode
 
     class TimedPlantNode(SpinalPlantNode):
@@ -84,17 +87,21 @@ def run_plant(window_start, duration):
             super()._tick()
 
     rclpy.init()
-    node = TimedPlantNode()
+    # programs come mid-movement, faster than they last: execute them all (see the docstring)
+    node = TimedPlantNode(parameter_overrides=[
+        Parameter("program_start_tolerance", value=math.pi)])
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         while time.time() < window_start:
             executor.spin_once(timeout_sec=0.05)
         late_before, simulated_before = node.late_cycles, node.plant.t
+        rejected_before = node.rejected_messages
         first_tick = len(node.tick_times)
         while time.time() < window_start + duration:
             executor.spin_once(timeout_sec=0.05)
         result = {**node.counters, "late_cycles": node.late_cycles - late_before,
+                  "rejected_messages": node.rejected_messages - rejected_before,
                   "simulated_s": node.plant.t - simulated_before,
                   "tick_times": node.tick_times[first_tick:]}
     finally:
@@ -222,7 +229,8 @@ def report(costs, results, duration):
          f"{lat50:.3f} / {lat99:.3f} / {lat_max:.3f}"),
         ("late ticks (> 1.5 periods after the previous one)", f"{plant['late_cycles']}"),
         ("simulated time in the window (s)", f"{plant['simulated_s']:.3f}"),
-        ("planner solves published meanwhile (other process)", f"{solves}"),
+        ("planner solves published meanwhile (other process); programs rejected by the plant",
+         f"{solves}; {plant['rejected_messages']}"),
     ]
     table = "\n".join(["| measurement | value |", "|---|---|"]
                       + [f"| {name} | {value} |" for name, value in rows])

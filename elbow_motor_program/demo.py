@@ -135,20 +135,21 @@ def run_client(processes, request_fields, timeout=60.0):
         spin_until(lambda: joint_states[-1][0] > end, "the plant to execute the program")
         diagnostics.clear()
         spin_until(lambda: diagnostics, "the plant's diagnostics")
-        return response, arrivals[0], np.array(joint_states), dict(diagnostics)
+        start = float(diagnostics["program_start_stamp"])  # the plant's own t = 0 of the program
+        return response, start, np.array(joint_states), dict(diagnostics)
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
 
 
-def summarise(response, arrival, joint_states):
+def summarise(response, start, joint_states):
     """Planned vs executed numbers (angles in degrees, labelled) and the aligned trajectories."""
     from .ros_conversions import multiarray_to_matrix
     prediction = multiarray_to_matrix(response.prediction, rows=len(response.prediction_names))
     planned = dict(zip(response.prediction_names, prediction))
     t_plan = multiarray_to_matrix(response.commands, rows=3)[0]
-    t_exec = joint_states[:, 0] - arrival
+    t_exec = joint_states[:, 0] - start
     theta_exec = np.interp(t_plan, t_exec, joint_states[:, 1])
     during = (t_exec >= 0.0) & (t_exec <= t_plan[-1])
     summary = {
@@ -175,7 +176,7 @@ def figure(trajectories, path):
     position.set_ylabel("joint angle (deg)")
     velocity.set_ylabel("joint velocity (rad/s)")
     for axis in (position, velocity):
-        axis.set_xlabel("time since the program arrived (s)")
+        axis.set_xlabel("time since the program started on the plant (s)")
         axis.set_xlim(-0.05, t_plan[-1] + HOLD_AFTER)
         axis.grid(alpha=0.3)
         axis.legend()
@@ -194,13 +195,13 @@ def main(argv=None):
           "DDS on loopback)")
     processes = start_chain(out, request["p0"])
     try:
-        response, arrival, joint_states, diagnostics = run_client(processes, request)
+        response, start, joint_states, diagnostics = run_client(processes, request)
     except ChainError as error:
         print(f"demo: {error}", file=sys.stderr)
         return 1
     finally:
         codes = stop_chain(processes)
-    summary, trajectories = summarise(response, arrival, joint_states)
+    summary, trajectories = summarise(response, start, joint_states)
     summary["late_cycles"] = int(float(diagnostics.get("late_cycles", "nan")))
     summary["exit_codes"] = codes
     summary["bags"] = sorted(str(p) for p in (out / "bags").glob("*") if p.is_dir())
@@ -211,7 +212,7 @@ def main(argv=None):
           f"{summary['executed_final_deg']:.2f} deg (after {HOLD_AFTER} s of holding)")
     print(f"peak velocity: planned {summary['planned_peak_velocity_rad_s']:.3f} rad/s, executed "
           f"{summary['executed_peak_velocity_rad_s']:.3f} rad/s")
-    print(f"tracking RMS (aligned on the program's arrival): {summary['tracking_rms_deg']:.3f} deg")
+    print(f"tracking RMS (on the plant's program clock): {summary['tracking_rms_deg']:.3f} deg")
     print(f"late cycles of the plant: {summary['late_cycles']}")
     print(f"recorded bag: {', '.join(summary['bags']) or 'none'}")
     print(f"figure: {out / 'planned_vs_executed.png'}; summary: {out / 'summary.json'}")

@@ -5,6 +5,11 @@ Every function here uses only arithmetic, so it accepts floats, numpy arrays or 
 :class:`~elbow_motor_program.parameters.ModelParameters` or anything with the same attribute
 names holding symbols (the planner passes CasADi symbols so that one NLP serves every parameter
 set). The planner, the plant simulator and the analysis code all call these functions.
+
+``clamp_offset`` (off by default, so the planner's NLP is unchanged): with it the muscle inputs
+use beta - theta clamped to constraint (10), [-1/(2 r_f), 1/(2 r_e)], wherever they are
+evaluated, so u_f, u_e stay in [0, c]. The plant integrates with it on: the clamp then acts on
+the theta of every RK4 stage, not on the theta at the start of a step.
 """
 
 import casadi
@@ -15,9 +20,25 @@ STATE_NAMES = ("theta", "theta_dot", "beta", "a_f", "a_e", "c")
 CONTROL_NAMES = ("beta_dot", "N")
 
 
-def muscle_inputs(theta, beta, c, p):
-    """Motoneuron-pool outputs u_f, u_e of eqs. (6a), (6b) with reciprocal inhibition."""
+def offset_bounds(p):
+    """Bounds of beta - theta in constraint (10): (-1 / (2 r_f), 1 / (2 r_e)) [rad]."""
+    return -0.5 / p.r_f, 0.5 / p.r_e
+
+
+def clamped_offset(offset, p):
+    """``offset`` = beta - theta clamped to constraint (10) (floats, numpy arrays or CasADi)."""
+    low, high = offset_bounds(p)
+    if _is_symbolic(offset, low, high):
+        return casadi.fmin(casadi.fmax(offset, low), high)
+    return np.minimum(np.maximum(offset, low), high)
+
+
+def muscle_inputs(theta, beta, c, p, clamp_offset=False):
+    """Motoneuron-pool outputs u_f, u_e of eqs. (6a), (6b) with reciprocal inhibition; with
+    ``clamp_offset`` beta - theta is first clamped to constraint (10)."""
     offset = beta - theta
+    if clamp_offset:
+        offset = clamped_offset(offset, p)
     return c * (0.5 + p.r_f * offset), c * (0.5 - p.r_e * offset)
 
 
@@ -31,13 +52,14 @@ def joint_torque(stiffness_f, stiffness_e, p):
     return p.m_f * stiffness_f - p.m_e * stiffness_e + (p.b_f - p.b_e)
 
 
-def rates(theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque=0.0):
+def rates(theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque=0.0, clamp_offset=False):
     """Time derivatives of (theta, theta_dot, a_f, a_e, c): eqs. (3)-(8).
 
     ``beta`` is the equilibrium angle [rad] and ``n`` the descending excitation N [-] at this
-    instant; ``external_torque`` [N*m] acts on the joint in the flexion direction.
+    instant; ``external_torque`` [N*m] acts on the joint in the flexion direction;
+    ``clamp_offset``: see :func:`muscle_inputs`.
     """
-    u_f, u_e = muscle_inputs(theta, beta, c, p)
+    u_f, u_e = muscle_inputs(theta, beta, c, p, clamp_offset)
     stiffness_f, stiffness_e = muscle_stiffnesses(a_f, a_e, p)
     sigma = stiffness_f + stiffness_e
     torque = joint_torque(stiffness_f, stiffness_e, p)
@@ -45,34 +67,36 @@ def rates(theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque=0.0):
     return (theta_dot, theta_ddot, (u_f - a_f) / p.tau_f, (u_e - a_e) / p.tau_e, (n - c) / p.tau_n)
 
 
-def state_derivative(x, u, p, external_torque=0.0):
+def state_derivative(x, u, p, external_torque=0.0, clamp_offset=False):
     """dx/dt of the planner state x = [theta, theta_dot, beta, a_f, a_e, c], u = [beta_dot, N].
 
     ``external_torque`` [N*m] is a value or a function of x (then evaluated at every RK4 stage,
-    as the plant's end stops need).
+    as the plant's end stops need). With ``clamp_offset`` the muscle inputs use beta - theta
+    clamped to constraint (10); beta itself (the command, x[2]) is not altered.
     """
     if callable(external_torque):
         external_torque = external_torque(x)
     theta, theta_dot, beta, a_f, a_e, c = (x[i] for i in range(6))
     beta_dot, n = u[0], u[1]
     d_theta, d_theta_dot, d_a_f, d_a_e, d_c = rates(
-        theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque)
+        theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque, clamp_offset)
     return stack((d_theta, d_theta_dot, beta_dot, d_a_f, d_a_e, d_c))
 
 
-def rk4_step(x, u, h, p, external_torque=0.0):
+def rk4_step(x, u, h, p, external_torque=0.0, clamp_offset=False):
     """One classical Runge-Kutta step of length h with u (and the torque) held constant.
 
     Returns the next state and the effort integral over the step, by the same RK4 weights.
-    With u = [beta_dot, N] constant, beta is exactly linear over the step.
+    With u = [beta_dot, N] constant, beta is exactly linear over the step. With
+    ``clamp_offset`` constraint (10) is applied at every stage, on that stage's theta.
     """
-    k1 = state_derivative(x, u, p, external_torque)
+    k1 = state_derivative(x, u, p, external_torque, clamp_offset)
     x2 = x + 0.5 * h * k1
-    k2 = state_derivative(x2, u, p, external_torque)
+    k2 = state_derivative(x2, u, p, external_torque, clamp_offset)
     x3 = x + 0.5 * h * k2
-    k3 = state_derivative(x3, u, p, external_torque)
+    k3 = state_derivative(x3, u, p, external_torque, clamp_offset)
     x4 = x + h * k3
-    k4 = state_derivative(x4, u, p, external_torque)
+    k4 = state_derivative(x4, u, p, external_torque, clamp_offset)
     x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     effort = (h / 6.0) * (effort_rate(x, u, p) + 2.0 * effort_rate(x2, u, p)
                           + 2.0 * effort_rate(x3, u, p) + effort_rate(x4, u, p))
@@ -85,9 +109,9 @@ def effort_rate(x, u, p):
     return (stiffness_f + stiffness_e) * u[0] ** 2
 
 
-def derived_signals(theta, beta, a_f, a_e, c, p):
+def derived_signals(theta, beta, a_f, a_e, c, p, clamp_offset=False):
     """The signals users plot: u_f, u_e, K_f, K_e, sigma, torque (arrays in, arrays out)."""
-    u_f, u_e = muscle_inputs(theta, beta, c, p)
+    u_f, u_e = muscle_inputs(theta, beta, c, p, clamp_offset)
     stiffness_f, stiffness_e = muscle_stiffnesses(a_f, a_e, p)
     return {
         "u_f": u_f,
@@ -116,8 +140,12 @@ def static_joint_stiffness(c, p):
     return c * (p.m_f * p.kappa_f * p.r_f + p.m_e * p.kappa_e * p.r_e)
 
 
+def _is_symbolic(*values):
+    return any(isinstance(v, (casadi.SX, casadi.MX, casadi.DM)) for v in values)
+
+
 def stack(values):
     """A column from scalars: a CasADi column if any value is symbolic, else a numpy array."""
-    if any(isinstance(v, (casadi.SX, casadi.MX, casadi.DM)) for v in values):
+    if _is_symbolic(*values):
         return casadi.vertcat(*values)
     return np.array(values, dtype=float)

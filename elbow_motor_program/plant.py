@@ -7,15 +7,23 @@ samples, N[k] holds on [t_k, t_k+1). A fixed step that contains a command sample
 end of a program, or a watchdog deadline) is integrated as sub-steps split at those instants, so
 the piecewise commands are followed exactly whatever the step.
 
-Safety, applied at every (sub-)step:
+Safety:
 
-* N is clamped to [0, 1].
-* beta - theta is clamped to constraint (10), [-1/(2 r_f), 1/(2 r_e)], against the joint angle
-  at the start of the (sub-)step: the muscle inputs u_f, u_e stay in [0, c].
+* N is clamped to [0, 1] (every (sub-)step).
+* beta - theta is clamped to constraint (10), [-1/(2 r_f), 1/(2 r_e)], inside the compiled step
+  at every RK4 stage, on that stage's theta (``model.rk4_step(..., clamp_offset=True)``): the
+  muscle inputs u_f, u_e stay in [0, c], and a program that lies on the bound (as optimal
+  programs do) is executed unaltered. beta itself stays the command.
 * The joint range [theta_min, theta_max] (0 to 160 deg, constraint (9)) is enforced by end stops:
   a spring-damper (``stop_stiffness`` times the penetration, ``stop_damping`` times the
   velocity) that only pushes out of the stop (never pulls), evaluated at every RK4 stage.
 * Non-finite commands and torques are rejected (the last valid command holds) and counted.
+* Programs are rejected (and counted) when malformed (:func:`validate_commands`: shape,
+  non-finite values, times not increasing, more than :data:`MAX_PROGRAM_SAMPLES` samples, longer
+  than :data:`MAX_PROGRAM_DURATION` or starting later than that) and when stale: a program whose
+  start posture beta[0] is more than ``PlantOptions.program_start_tolerance`` from the joint angle
+  when it is loaded (a planned program starts at rest at P0, beta[0] = theta = P0), for
+  instance the last program of a transient-local topic replayed to a restarted plant.
 
 Static joint stiffness. At steady state (theta_dot = 0, a_i = u_i, c = N) the net torque is
 ``T = c [m_f kappa_f (0.5 + r_f d) - m_e kappa_e (0.5 - r_e d)] + b_f - b_e`` with
@@ -51,12 +59,17 @@ OPTION_RANGES = {
     "step": ("s", 1e-5, 0.01),
     "stop_stiffness": ("N*m/rad", 10.0, 1e6),
     "stop_damping": ("N*m*s/rad", 0.0, 1e4),
+    "program_start_tolerance": ("rad", 0.0, math.pi),
 }
 #: The spinal_plant node's parameters that set PlantOptions fields.
 OPTION_PARAMETERS = {"integration_step": "step", "end_stop_stiffness": "stop_stiffness",
-                     "end_stop_damping": "stop_damping"}
+                     "end_stop_damping": "stop_damping",
+                     "program_start_tolerance": "program_start_tolerance"}
 #: Default watchdog on streamed commands [s]: the plant holds after this silence.
 COMMAND_TIMEOUT = 0.1
+#: Largest program accepted: samples, and seconds (of its span, and of the delay of its start).
+MAX_PROGRAM_SAMPLES = 100_000
+MAX_PROGRAM_DURATION = 60.0
 
 
 @dataclass(frozen=True)
@@ -69,11 +82,14 @@ class PlantOptions:
             (c m kappa = 75 N*m at c = 1) within 0.9 deg of the limit.
         stop_damping: end-stop damping [N*m*s/rad]; 40 is about 0.9 of critical damping with
             the default inertia (2 sqrt(stiffness * I) = 45).
+        program_start_tolerance: largest |beta[0] - theta| [rad] of a program loaded with the
+            joint at theta (5 deg): a program planned from another posture is refused.
     """
 
     step: float = 0.001
     stop_stiffness: float = 5000.0
     stop_damping: float = 40.0
+    program_start_tolerance: float = math.radians(5.0)
 
     def __post_init__(self):
         for name, (unit, low, high) in OPTION_RANGES.items():
@@ -85,10 +101,10 @@ class PlantOptions:
 class PlantState:
     """Snapshot of the plant at time ``t`` [s] (angles in rad, torques in N*m).
 
-    ``beta`` and ``N`` are the commands applied after the safety clamps, ``beta_command`` the
-    equilibrium angle asked for; ``torque`` is the net muscle torque T of eq. (4) and
-    ``stop_torque`` the end stops' torque; ``mode`` is "hold", "waiting" (a program not yet
-    started), "program" or "stream".
+    ``beta`` and ``N`` are the commands applied after the safety clamps (beta = theta + the
+    clamped beta_command - theta), ``beta_command`` the equilibrium angle asked for;
+    ``torque`` is the net muscle torque T of eq. (4) and ``stop_torque`` the end stops' torque;
+    ``mode`` is "hold", "waiting" (a program not yet started), "program" or "stream".
     """
 
     t: float
@@ -162,9 +178,10 @@ class _Schedule:
         return self.watchdog and start - _KNOT_TOLERANCE < self.times[-1] <= end - _KNOT_TOLERANCE
 
 
-def validate_commands(commands):
+def validate_commands(commands, max_samples=MAX_PROGRAM_SAMPLES, max_duration=MAX_PROGRAM_DURATION):
     """(t, beta, N) float arrays of a 3 x K command array; raises InvalidInputError unless it
-    has 3 rows, K >= 2 finite samples and strictly increasing times."""
+    has 3 rows, 2 <= K <= ``max_samples`` finite samples, strictly increasing times, lasts at
+    most ``max_duration`` [s] (t[-1] - t[0]) and starts at most that late (t[0])."""
     try:
         array = np.asarray(commands, dtype=float)
     except (TypeError, ValueError):
@@ -172,6 +189,9 @@ def validate_commands(commands):
     if array.ndim != 2 or array.shape[0] != 3 or array.shape[1] < 2:
         raise InvalidInputError(
             f"commands have shape {array.shape}; 3 x K (rows t, beta, N) with K >= 2 is required")
+    if array.shape[1] > max_samples:
+        raise InvalidInputError(
+            f"commands have {array.shape[1]} samples; at most {max_samples} are accepted")
     bad = np.flatnonzero(~np.isfinite(array).all(axis=0))
     if bad.size:
         raise InvalidInputError(f"commands hold non-finite values (first at sample {bad[0]})")
@@ -179,6 +199,14 @@ def validate_commands(commands):
     if np.any(steps <= 0.0):
         raise InvalidInputError(
             f"command times must increase strictly (sample {int(np.argmax(steps <= 0.0)) + 1})")
+    span = array[0, -1] - array[0, 0]
+    if span > max_duration:
+        raise InvalidInputError(
+            f"commands last {span:.6g} s (t[-1] - t[0]); at most {max_duration:g} s are accepted")
+    if array[0, 0] > max_duration:
+        raise InvalidInputError(
+            f"commands start at t[0] = {array[0, 0]:.6g} s; at most {max_duration:g} s after "
+            f"their start time are accepted")
     return array[0].copy(), array[1].copy(), array[2].copy()
 
 
@@ -192,8 +220,9 @@ def end_stop_torque(theta, theta_dot, p, stiffness, damping):
 
 
 def _build_step_function():
-    """One CasADi function: RK4 step of the model plus end stops, inputs (x, u, h, parameter
-    vector, external torque, [stop stiffness, stop damping]), output the next state."""
+    """One CasADi function: RK4 step of the model with constraint (10) clamped and end stops at
+    every stage, inputs (x, u, h, parameter vector, external torque, [stop stiffness, stop
+    damping]), output the next state (x[2] = beta is the command, never clamped)."""
     x, u = casadi.SX.sym("x", 6), casadi.SX.sym("u", 2)
     h, torque = casadi.SX.sym("h"), casadi.SX.sym("external_torque")
     vector = casadi.SX.sym("parameters", len(ModelParameters.names()))
@@ -202,7 +231,7 @@ def _build_step_function():
     def stage_torque(stage):
         return torque + end_stop_torque(stage[0], stage[1], p, stops[0], stops[1])
 
-    x_next, _ = model.rk4_step(x, u, h, p, stage_torque)
+    x_next, _ = model.rk4_step(x, u, h, p, stage_torque, clamp_offset=True)
     return casadi.Function("plant_step", [x, u, h, vector, torque, stops], [x_next],
                            ["x", "u", "h", "parameters", "external_torque", "stops"], ["x_next"])
 
@@ -244,7 +273,6 @@ class PlantSimulator:
         """New model parameters take effect from the next step."""
         self._params = params
         self._p_in[:] = params.as_vector()
-        self._offset_low, self._offset_high = params.beta_offset_min, params.beta_offset_max
 
     @property
     def options(self):
@@ -266,7 +294,7 @@ class PlantSimulator:
         theta = check_range("theta", theta, p.theta_min, p.theta_max, unit="rad")
         self._x = model.rest_state(theta, p)
         self._origin, self._steps = float(t), 0
-        self._beta_command, self._n_applied = theta, p.c_rest
+        self._n_applied = p.c_rest
         self._tau_in[0] = 0.0
         self._schedule = self._hold(theta)
 
@@ -287,10 +315,12 @@ class PlantSimulator:
     def state(self):
         """A :class:`PlantState` snapshot."""
         p = self._params
-        theta, theta_dot, beta, a_f, a_e, c = (float(v) for v in self._x)
+        theta, theta_dot, beta_command, a_f, a_e, c = (float(v) for v in self._x)
+        low, high = model.offset_bounds(p)  # (10), as the compiled step clamps it
+        beta = theta + min(max(beta_command - theta, low), high)
         signals = model.derived_signals(theta, beta, a_f, a_e, c, p)
         return PlantState(
-            t=self.t, theta=theta, theta_dot=theta_dot, beta=beta, beta_command=self._beta_command,
+            t=self.t, theta=theta, theta_dot=theta_dot, beta=beta, beta_command=beta_command,
             N=self._n_applied, c=c, a_f=a_f, a_e=a_e,
             **{name: float(value) for name, value in signals.items()},
             external_torque=self.external_torque,
@@ -310,7 +340,9 @@ class PlantSimulator:
         """Execute a 3 x K program (rows t [s], beta [rad], N [-]) with its times counted from
         ``start_time`` [s] (default: now). Until then the current command holds; after its last
         sample the final posture holds (beta = last beta, N = c_rest). Raises InvalidInputError
-        (and counts it) for a malformed program."""
+        (and counts it) for a malformed program (:func:`validate_commands`) and for one whose
+        start posture beta[0] is more than ``options.program_start_tolerance`` from the joint
+        angle now (a stale program, planned from another posture)."""
         try:
             t, beta, n = validate_commands(commands)
         except InvalidInputError as error:
@@ -318,6 +350,13 @@ class PlantSimulator:
         start = self.t if start_time is None else float(start_time)
         if not math.isfinite(start):
             self._reject(f"start_time = {start_time} is not finite")
+        theta, tolerance = float(self._x[0]), self._options.program_start_tolerance
+        if abs(beta[0] - theta) > tolerance:
+            self._reject(
+                f"program starts at beta[0] = {math.degrees(beta[0]):.2f} deg, "
+                f"{math.degrees(abs(beta[0] - theta)):.2f} deg from the joint at "
+                f"{math.degrees(theta):.2f} deg (program_start_tolerance = "
+                f"{math.degrees(tolerance):.2f} deg): planned from another posture, not executed")
         self._schedule = _Schedule(start + t, beta, n[:-1], self._schedule.command_at(self.t),
                                    (float(beta[-1]), None), ("waiting", "program", "hold"))
 
@@ -357,22 +396,21 @@ class PlantSimulator:
         self._steps += 1
 
     def _integrate(self, start, end, beta_start, beta_end, n):
+        """One RK4 (sub-)step from start to end with beta linear from beta_start to beta_end
+        (commands; constraint (10) is clamped inside the compiled step) and N held."""
         x = self._x
-        theta = x[0]
-        low, high = self._offset_low, self._offset_high
-        applied_start = theta + min(max(beta_start - theta, low), high)
-        applied_end = theta + min(max(beta_end - theta, low), high)
         n_applied = self._params.c_rest if n is None else min(max(n, 0.0), 1.0)
         duration = end - start
         x_in = self._x_in
         x_in[:] = x
-        x_in[2] = applied_start
-        self._u_in[0] = (applied_end - applied_start) / duration
+        x_in[2] = beta_start
+        self._u_in[0] = (beta_end - beta_start) / duration
         self._u_in[1] = n_applied
         self._h_in[0] = duration
         self._evaluate()
         x[:] = self._x_out
-        self._beta_command, self._n_applied = beta_end, n_applied
+        x[2] = beta_end  # exactly the command (RK4 of a constant rate, up to rounding)
+        self._n_applied = n_applied
 
     def advance_to(self, t):
         """Integrate whole fixed steps up to time ``t`` [s] (never past it); returns how many."""

@@ -5,13 +5,19 @@ Subscriptions:
 * ``/motor_program/program`` (std_msgs/Float64MultiArray, 3 x K, rows t [s], beta [rad], N [-];
   reliable, transient local, depth 1, as the planner publishes it): executed from its arrival,
   its times counted from the arrival (a program whose first time is 0.5 s starts 0.5 s after it
-  arrives); afterwards the final posture holds (beta = Pf, N = c_rest).
+  arrives); afterwards the final posture holds (beta = Pf, N = c_rest). Refused (counted and
+  logged, the current command holds) when its start posture beta[0] is more than
+  ``program_start_tolerance`` (5 deg) from the joint angle at its arrival: the topic is transient
+  local, so a restarted plant receives the last program again, planned from wherever the joint
+  was then. Refused too with more than ``plant.MAX_PROGRAM_SAMPLES`` (100000) samples, lasting
+  more than ``plant.MAX_PROGRAM_DURATION`` (60 s, t[-1] - t[0]) or starting later than that.
 * ``/spinal_plant/descending_command`` (std_msgs/Float64MultiArray, data [beta, N]): streamed
   commands for external controllers; if none arrives for ``command_timeout`` seconds the plant
   holds (beta = last beta, N = c_rest). The latest command source (program or stream) wins.
 * ``/spinal_plant/external_torque`` (std_msgs/Float64, N*m, flexion positive).
 
-Publications, every tick (``publish_rate``):
+Publications, every tick (``publish_rate``) that integrated at least one step (so the stamps
+increase strictly; a tick right after a late one may find nothing to integrate):
 
 * ``/joint_states`` (sensor_msgs/JointState): joint ``elbow``, position [rad], velocity [rad/s],
   effort = net muscle torque T [N*m]; stamped with the simulated instant of the sample.
@@ -19,13 +25,19 @@ Publications, every tick (``publish_rate``):
   beta, N, c, u_f, u_e, K_f, K_e, sigma, torque (applied commands after the safety clamps).
 
 Once a second: ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, status ``spinal_plant``) with
-the counters (late cycles, rejected messages, skipped time, watchdog timeouts), the command mode
-and the simulated time; level WARN while late cycles or rejections keep occurring.
+the counters (late cycles, rejected messages, skipped time, watchdog timeouts), the command mode,
+the simulated time, the lag behind the clock and ``program_start_stamp`` (the joint-state stamp
+of the last program's t = 0, to align executed and planned trajectories); level WARN while late
+cycles or rejections keep occurring.
 
 Timing: each tick integrates whole fixed steps up to the node clock (a late tick catches up with
-extra steps; the step never stretches). A tick that comes more than 1.5 periods after the
-previous one is counted as late. With ``simulated_time_per_tick`` > 0 every tick advances the
-simulation by exactly that time instead (deterministic, faster or slower than real time).
+extra steps; the step never stretches; :attr:`SpinalPlantNode.clock_lag` is how far the
+simulation is behind the clock afterwards, less than one step). A tick that comes more than 1.5
+periods after the previous one is counted as late. If the simulation is more than
+:data:`MAX_CATCH_UP` (0.5 s) behind, it skips ahead instead: the gap is added to
+``skipped_time`` and not integrated (the simulation pauses, a running program resumes where it
+was). With ``simulated_time_per_tick`` > 0 every tick advances the simulation by exactly that
+time instead (deterministic, faster or slower than real time).
 
 Malformed messages are rejected, counted (:attr:`SpinalPlantNode.rejected_messages`) and
 logged with a throttled warning; the node keeps running.
@@ -76,6 +88,11 @@ NODE_PARAMETERS = {
                            "stiffness of the end stops at theta_min and theta_max", False),
     "end_stop_damping": (PlantOptions.stop_damping, *OPTION_RANGES["stop_damping"],
                          "damping of the end stops", False),
+    "program_start_tolerance": (PlantOptions.program_start_tolerance,
+                                *OPTION_RANGES["program_start_tolerance"],
+                                "largest |beta[0] - theta| of a program at its arrival; "
+                                "farther programs (planned from another posture) are refused",
+                                False),
 }
 
 
@@ -100,12 +117,15 @@ class SpinalPlantNode(Node):
         self.rejected_messages = 0
         self.late_cycles = 0
         self.skipped_time = 0.0
+        self.clock_lag = 0.0  # s the simulation is behind the clock after the last catch-up
         self._period = 1.0 / self._value("publish_rate")
         self._time_per_tick = self._value("simulated_time_per_tick")
         self._ticks = 0
         self._origin_ns = None  # node-clock time of simulated t = 0: the first tick or input
+        self.program_start_stamp = math.nan  # joint-state stamp [s] of the last program's t = 0
         self._last_tick_ns = None
         self._reported_timeouts = 0
+        self._published_t = None  # simulated time of the last published sample
 
         self._joint_state = JointState(name=[JOINT_NAME], position=[0.0], velocity=[0.0],
                                        effort=[0.0])
@@ -171,37 +191,44 @@ class SpinalPlantNode(Node):
             f"rejected {what} ({self.rejected_messages} rejected so far): {error}",
             throttle_duration_sec=WARNING_THROTTLE)
 
-    def _follow_clock(self, now_ns=None):
-        """In real time, integrate whole steps up to the clock (so an input takes effect at its
-        arrival); skip ahead instead if the simulation is more than MAX_CATCH_UP behind."""
+    def follow_clock(self, now_ns=None):
+        """In real time, integrate whole steps up to the node clock (``now_ns``, default: now) so
+        that an input takes effect at its arrival; if the simulation is more than MAX_CATCH_UP
+        behind, skip ahead instead: the gap is added to ``skipped_time`` and not integrated.
+        Call with the lock held. Does nothing with ``simulated_time_per_tick`` > 0."""
         if self._time_per_tick > 0.0:
             return
         if now_ns is None:
             now_ns = self.get_clock().now().nanoseconds
         if self._origin_ns is None:
             self._origin_ns = now_ns
-        lag = (now_ns - self._origin_ns) * 1e-9 - self.plant.t
-        if lag > MAX_CATCH_UP:
-            self.skipped_time += lag
-            self._origin_ns += int(lag * 1e9)
+        lag_ns = now_ns - self._origin_ns - int(round(self.plant.t * 1e9))
+        if lag_ns > MAX_CATCH_UP * 1e9:
+            self.skipped_time += lag_ns * 1e-9
+            self._origin_ns += lag_ns
+            self.clock_lag = 0.0
             self.get_logger().warning(
-                f"simulation {lag:.3f} s behind the clock: skipped ahead without integrating",
+                f"simulation {lag_ns * 1e-9:.3f} s behind the clock: skipped ahead without "
+                f"integrating ({self.skipped_time:.3f} s skipped so far)",
                 throttle_duration_sec=WARNING_THROTTLE)
             return
         self.plant.advance_to((now_ns - self._origin_ns) * 1e-9)
+        self.clock_lag = (now_ns - self._origin_ns) * 1e-9 - self.plant.t
 
     def _on_program(self, message):
         try:
             commands = multiarray_to_matrix(message, rows=3)
             with self._lock:
-                self._follow_clock()
+                self.follow_clock()
                 self.plant.load_program(commands)
+                self.program_start_stamp = self._stamp_ns(self.plant.t) * 1e-9
         except InvalidInputError as error:
             self._reject("program", error)
             return
         self.get_logger().info(
             f"executing a program of {commands.shape[1]} samples over "
-            f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} deg")
+            f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} deg, "
+            f"starting at stamp {self.program_start_stamp:.6f} s")
 
     def _on_command(self, message):
         try:
@@ -209,7 +236,7 @@ class SpinalPlantNode(Node):
                 raise InvalidInputError(
                     f"descending command has {len(message.data)} values; [beta, N] is required")
             with self._lock:
-                self._follow_clock()
+                self.follow_clock()
                 self.plant.set_command(message.data[0], message.data[1],
                                        timeout=self._value("command_timeout"))
         except InvalidInputError as error:
@@ -218,7 +245,7 @@ class SpinalPlantNode(Node):
     def _on_torque(self, message):
         try:
             with self._lock:
-                self._follow_clock()
+                self.follow_clock()
                 self.plant.set_external_torque(message.data)
         except InvalidInputError as error:
             self._reject("external torque", error)
@@ -241,7 +268,7 @@ class SpinalPlantNode(Node):
             if self._time_per_tick > 0.0:
                 self.plant.advance_to(self._ticks * self._time_per_tick)
             else:
-                self._follow_clock(now_ns)
+                self.follow_clock(now_ns)
             state = self.plant.state
             timeouts = self.plant.watchdog_timeouts
         if timeouts != self._reported_timeouts:
@@ -249,10 +276,12 @@ class SpinalPlantNode(Node):
             self.get_logger().warning(
                 f"no descending command for {self._value('command_timeout'):g} s: holding posture",
                 throttle_duration_sec=WARNING_THROTTLE)
-        self._publish(state)
+        if state.t != self._published_t:  # a tick right after a late one may integrate no step:
+            self._published_t = state.t    # no duplicate sample (stamps strictly increase)
+            self._publish(state)
 
     def _publish(self, state):
-        seconds, nanoseconds = divmod(self._origin_ns + int(round(state.t * 1e9)), 1_000_000_000)
+        seconds, nanoseconds = divmod(self._stamp_ns(state.t), 1_000_000_000)
         self._joint_state.header.stamp.sec = seconds
         self._joint_state.header.stamp.nanosec = nanoseconds
         self._joint_state.position[0] = state.theta
@@ -261,6 +290,10 @@ class SpinalPlantNode(Node):
         self._joint_publisher.publish(self._joint_state)
         self._state.data = [getattr(state, name) for name in STATE_LAYOUT]
         self._state_publisher.publish(self._state)
+
+    def _stamp_ns(self, t):
+        """Node-clock time [ns] of simulated time t [s]: what the joint states are stamped with."""
+        return self._origin_ns + int(round(t * 1e9))
 
     def _publish_diagnostics(self):
         counters = self.counters
@@ -273,7 +306,9 @@ class SpinalPlantNode(Node):
             message="late cycles or rejected inputs since the last report" if worsening else "ok",
             values=[KeyValue(key=key, value=f"{value:g}") for key, value in counters.items()]
             + [KeyValue(key="mode", value=self.plant.mode),
-               KeyValue(key="simulated_time", value=f"{self.plant.t:.6f}")])
+               KeyValue(key="simulated_time", value=f"{self.plant.t:.6f}"),
+               KeyValue(key="clock_lag", value=f"{self.clock_lag:.6f}"),
+               KeyValue(key="program_start_stamp", value=f"{self.program_start_stamp:.9f}")])
         self._diagnostics_publisher.publish(
             DiagnosticArray(header=self._joint_state.header, status=[status]))
 

@@ -2,11 +2,14 @@
 
 import math
 
+import casadi
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
 from elbow_motor_program import InvalidInputError, ModelParameters, MovementRequest, model
-from elbow_motor_program.plant import SIGNALS, PlantOptions, PlantSimulator, execute_program
+from elbow_motor_program.plant import (MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES, SIGNALS,
+                                       PlantOptions, PlantSimulator, execute_program)
 
 D = math.radians
 PARAMS = ModelParameters()
@@ -15,6 +18,14 @@ PARAMS = ModelParameters()
 @pytest.fixture(scope="module")
 def fig2(planner):
     program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
+    assert program.success, program.message
+    return program
+
+
+@pytest.fixture(scope="module")
+def fast(planner):
+    """The 0.22 s Fig. 2 movement: constraint (10) is active in both phases."""
+    program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.22))
     assert program.success, program.message
     return program
 
@@ -154,3 +165,92 @@ def test_reset_refuses_angles_outside_the_joint_range():
         PlantSimulator(theta=D(170))
     with pytest.raises(InvalidInputError, match="step"):
         PlantOptions(step=0.5)
+
+
+def test_program_on_constraint_10_is_executed_unaltered(fast):
+    """The clamp acts on every RK4 stage's theta: a program on the bound of (10) is not cut."""
+    offset = fast.beta - fast.theta
+    assert offset.max() > PARAMS.beta_offset_max - 1e-6  # (10) active while flexing ...
+    assert offset.min() < PARAMS.beta_offset_min + 1e-6  # ... and while braking
+    hold = 1.0
+    trajectory = execute_program(fast.commands(), duration=fast.t[-1] + hold)
+    t = trajectory["t"]
+    during = t <= fast.t[-1] + 1e-9
+    commanded = np.interp(t[during], fast.t, fast.beta)
+    assert np.max(np.abs(trajectory["beta_command"][during] - commanded)) < 1e-9
+    # applied beta differs only where the plan's own within-interval violation (7.7e-5 rad) is
+    assert np.max(np.abs(trajectory["beta"][during] - commanded)) < 1e-4
+    at_end = np.searchsorted(t, fast.t[-1] - 1e-9)
+    assert math.degrees(abs(trajectory["theta"][at_end] - fast.request.pf)) < 0.005
+    assert math.degrees(abs(trajectory["theta"][-1] - fast.request.pf)) < 0.005
+    assert abs(trajectory["theta_dot"][-1]) < 3e-4  # rad/s, after holding for 1 s
+
+
+def test_plant_integrates_the_clamped_model_exactly(fast):
+    """Against an adaptive integrator of model.state_derivative(clamp_offset=True)."""
+    x = model.rest_state(fast.request.p0, PARAMS)
+    for k in range(len(fast.t) - 1):
+        u = [(fast.beta[k + 1] - fast.beta[k]) / (fast.t[k + 1] - fast.t[k]), fast.N[k]]
+        x = solve_ivp(lambda _, y: model.state_derivative(y, u, PARAMS, clamp_offset=True),
+                      (fast.t[k], fast.t[k + 1]), x, method="DOP853", rtol=1e-10,
+                      atol=1e-12).y[:, -1]
+    trajectory = execute_program(fast.commands())
+    assert math.degrees(abs(trajectory["theta"][-1] - x[0])) < 1e-4
+    assert abs(trajectory["theta_dot"][-1] - x[1]) < 1e-4
+
+
+@pytest.mark.parametrize("offset", [0.7, -0.9, 0.2])
+def test_offset_clamp_is_generic_and_off_by_default(offset):
+    x = np.array([1.4, 0.5, 1.4 + offset, 0.2, 0.1, 0.6])
+    u = [3.0, 0.5]
+    free = model.state_derivative(x, u, PARAMS)
+    clamped = model.state_derivative(x, u, PARAMS, clamp_offset=True)
+    bounded = min(max(offset, PARAMS.beta_offset_min), PARAMS.beta_offset_max)
+    np.testing.assert_allclose(
+        clamped, model.state_derivative(np.r_[x[:2], x[0] + bounded, x[3:]], u, PARAMS),
+        rtol=1e-12)
+    assert (abs(offset) <= 0.5) == np.allclose(free, clamped)
+    u_f, u_e = model.muscle_inputs(x[0], x[2], x[5], PARAMS, clamp_offset=True)
+    assert 0.0 <= u_f <= x[5] and 0.0 <= u_e <= x[5]
+    xs, us = casadi.SX.sym("x", 6), casadi.SX.sym("u", 2)
+    step = casadi.Function("f", [xs, us], [model.rk4_step(xs, us, 0.001, PARAMS,
+                                                          clamp_offset=True)[0]])
+    np.testing.assert_allclose(np.asarray(step(x, u)).ravel(),
+                               model.rk4_step(x, u, 0.001, PARAMS, clamp_offset=True)[0],
+                               rtol=1e-12)
+
+
+def test_program_planned_from_another_posture_is_refused(fig2):
+    """A stale program (e.g. re-sent by a transient-local topic to a restarted plant)."""
+    plant = PlantSimulator(theta=D(116))
+    with pytest.raises(InvalidInputError, match="program_start_tolerance"):
+        plant.load_program(fig2.commands())
+    assert plant.rejected_commands == 1
+    plant.advance_to(0.5)
+    assert plant.mode == "hold" and plant.state.theta == pytest.approx(D(116), abs=1e-9)
+    near = PlantSimulator(theta=D(84))  # within the default 5 deg: executed
+    near.load_program(fig2.commands())
+    assert near.mode == "program" and near.rejected_commands == 0
+    tolerant = PlantSimulator(options=PlantOptions(program_start_tolerance=D(40)), theta=D(116))
+    tolerant.load_program(fig2.commands())
+    assert tolerant.mode == "program"
+    with pytest.raises(InvalidInputError, match="program_start_tolerance"):
+        PlantOptions(program_start_tolerance=-0.1)
+
+
+def test_oversized_or_overlong_programs_are_refused():
+    plant = PlantSimulator(theta=D(90))
+    longest = np.array([np.linspace(0.0, MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES),
+                        np.full(MAX_PROGRAM_SAMPLES, D(90)), np.full(MAX_PROGRAM_SAMPLES, 0.1)])
+    plant.load_program(longest)  # the limits themselves are accepted
+    assert plant.rejected_commands == 0
+    too_many = np.array([np.linspace(0.0, 1.0, MAX_PROGRAM_SAMPLES + 1),
+                         np.full(MAX_PROGRAM_SAMPLES + 1, D(90)),
+                         np.full(MAX_PROGRAM_SAMPLES + 1, 0.1)])
+    with pytest.raises(InvalidInputError, match="samples"):
+        plant.load_program(too_many)
+    with pytest.raises(InvalidInputError, match="last 61 s"):
+        plant.load_program([[0.0, 61.0], [D(90), D(95)], [0.1, 0.1]])
+    with pytest.raises(InvalidInputError, match="start at"):
+        plant.load_program([[61.0, 61.5], [D(90), D(95)], [0.1, 0.1]])
+    assert plant.rejected_commands == 3

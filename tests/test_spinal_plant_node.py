@@ -16,7 +16,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from elbow_motor_program import MovementRequest
 from elbow_motor_program.ros_conversions import matrix_to_multiarray
 from elbow_motor_program.ros_qos import PROGRAM_QOS
-from elbow_motor_program.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program.spinal_plant_node import MAX_CATCH_UP, SpinalPlantNode
 from elbow_motor_program.topics import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PROGRAM_TOPIC,
                                         STATE_LAYOUT, STATE_TOPIC, TORQUE_TOPIC)
 from ros_helpers import spin_until, spinning
@@ -157,20 +157,80 @@ def test_out_of_range_parameters_are_refused_with_a_reason(harness):
 
 
 def test_real_time_mode_catches_up_after_a_late_tick(ros_context):
+    """No wall-clock bound on delivery (a loaded machine delays any message): the counted late
+    ticks, the simulated time and the simulation's lag behind the node clock at each tick,
+    which catch-up keeps below one step whatever the load."""
     with running(ros_context, overrides=[]) as harness:
+        node = harness.plant
+        samples = []  # (late cycles, simulated time, clock lag), about every millisecond
+        node.create_timer(0.001, lambda: samples.append(
+            (node.late_cycles, node.plant.t, node.clock_lag)))
         assert harness.spin_until(lambda: len(harness.joint_states) >= 5)
-        before = len(harness.joint_states)
-        sleep_start = harness.probe.get_clock().now().nanoseconds
+        before, late_before = len(harness.joint_states), node.late_cycles
         time.sleep(0.05)  # nothing spins: the next tick is late
-        assert harness.spin_until(lambda: harness.plant.late_cycles >= 1
+        assert harness.spin_until(lambda: node.late_cycles > late_before
                                   and len(harness.joint_states) >= before + 3)
+        step = node.plant.options.step
+        jumps = [b[1] - a[1] for a, b in zip(samples, samples[1:])]
+        assert max(jumps) > 0.045  # the late tick integrated the missed 50 ms ...
+        after = [lag for late, _, lag in samples if late > late_before]
+        assert after and max(after) < step + 1e-9  # ... up to the clock, within one step
+        assert max(lag for _, _, lag in samples) < step + 1e-9
+        assert node.skipped_time == 0.0
         stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in harness.joint_states]
-        gaps = [b - a for a, b in zip(stamps, stamps[1:])]
-        assert max(gaps) > 45e6  # the late tick integrated the missed 50 ms ...
-        lags = [arrival - stamp for arrival, stamp in zip(harness.arrivals, stamps)
-                if stamp > sleep_start]
-        assert lags and max(lags) < 10e6  # ... so the simulation kept up with the clock
-        assert harness.plant.plant.t == pytest.approx(round(harness.plant.plant.t, 3), abs=1e-9)
+        assert all(b > a for a, b in zip(stamps, stamps[1:]))
+        assert node.plant.t == pytest.approx(round(node.plant.t, 3), abs=1e-9)  # whole steps
+
+
+def test_far_behind_the_clock_the_simulation_skips_ahead_without_integrating(ros_context):
+    """MAX_CATCH_UP: the clock-following code, driven with made-up clock readings."""
+    node = SpinalPlantNode(context=ros_context)  # not spun: only the calls below advance it
+    try:
+        plant, step = node.plant, node.plant.options.step
+        start = 10**12  # ns, an arbitrary clock reading
+        node.follow_clock(start)
+        plant.set_external_torque(1.0)  # the joint moves whenever time is integrated
+        node.follow_clock(start + 20_000_000)
+        assert plant.t == pytest.approx(0.020) and node.skipped_time == 0.0
+        node.follow_clock(start + 20_000_000 + int(0.9 * MAX_CATCH_UP * 1e9))  # still caught up
+        assert plant.t == pytest.approx(0.020 + 0.9 * MAX_CATCH_UP, abs=step)
+        assert node.skipped_time == 0.0 and node.clock_lag < step + 1e-9
+        t, theta, moved = plant.t, plant.state.theta, plant.state.theta_dot != 0.0
+        assert moved
+        now = start + int(round(t * 1e9)) + 2_000_000_000  # 2 s behind: skip
+        node.follow_clock(now)
+        assert node.skipped_time == pytest.approx(2.0, abs=1e-9)
+        assert plant.t == t and plant.state.theta == theta  # nothing integrated
+        node.follow_clock(now + 10_000_000)  # then it follows the clock again from there
+        assert plant.t == pytest.approx(t + 0.010, abs=1e-9)
+        assert node.skipped_time == pytest.approx(2.0, abs=1e-9)
+        assert node.counters["skipped_time"] == node.skipped_time
+    finally:
+        node.destroy_node()
+
+
+def test_stale_program_is_refused_by_a_restarted_plant(ros_context, planner):
+    """The program topic is transient local: a plant (re)started at 116 deg gets the last
+    program, planned from 80 deg, and must not execute it."""
+    program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
+    overrides = FAST + [Parameter("initial_position", value=D(116))]
+    with running(ros_context, overrides) as harness:
+        harness.program.publish(matrix_to_multiarray(program.commands()))
+        assert harness.spin_until(lambda: harness.plant.rejected_messages == 1)
+        start = harness.plant.plant.t
+        assert harness.spin_until(lambda: harness.plant.plant.t > start + 0.3)
+        assert harness.plant.plant.mode == "hold"
+        assert all(abs(m.position[0] - D(116)) < 1e-6 for m in harness.joint_states)
+        # a program too long is refused as well
+        harness.program.publish(matrix_to_multiarray([[0.0, 61.0], [D(116), D(117)], [0.1, 0.1]]))
+        assert harness.spin_until(lambda: harness.plant.rejected_messages == 2)
+        # with a wider tolerance the same program runs
+        result = harness.plant.set_parameters([Parameter("program_start_tolerance",
+                                                         value=D(40))])[0]
+        assert result.successful and harness.plant.plant.options.program_start_tolerance == D(40)
+        harness.program.publish(matrix_to_multiarray(program.commands()))
+        assert harness.spin_until(lambda: harness.plant.plant.mode == "program")
+        assert harness.plant.rejected_messages == 2
 
 
 def test_yaml_lists_every_parameter_and_loads(ros_context):
@@ -178,7 +238,8 @@ def test_yaml_lists_every_parameter_and_loads(ros_context):
     node = SpinalPlantNode(context=ros_context,
                            cli_args=["--ros-args", "--params-file", str(CONFIG)])
     try:
-        declared = set(node._parameters) - {"use_sim_time", "start_type_description_service"}
+        declared = (set(node.list_parameters([], 0).names)
+                    - {"use_sim_time", "start_type_description_service"})
         assert set(values) == declared
         assert all(node.get_parameter(name).value == pytest.approx(value)
                    for name, value in values.items())
