@@ -35,6 +35,9 @@ test: $(STAMP_BUILD)
 
 bench: $(STAMP_BUILD)
 	$(RUN) python benchmarks/bench_planner.py
+	$(RUN) python benchmarks/bench_plant.py
+	$(RUN) python benchmarks/bench_scaling.py
+	$(RUN) python benchmarks/bench_recording.py
 
 reproduce: $(STAMP_BUILD)
 	$(RUN) python -m elbow_motor_program.reproduce

@@ -16,7 +16,8 @@ import rclpy
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
-from elbow_motor_program.motor_program_node import PLAN_SERVICE, MotorProgramNode
+from elbow_motor_program.motor_program_node import MotorProgramNode
+from elbow_motor_program.topics import PLAN_SERVICE
 from elbow_motor_program_interfaces.srv import PlanMovement
 
 #: (P0 [deg], Pf [deg], P_h): the paper's movements and a few others, flexion and extension.
@@ -37,7 +38,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     context = rclpy.context.Context()
     rclpy.init(context=context, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "63")))
     start = time.perf_counter()

@@ -16,6 +16,8 @@ from .bag import BagReader, reindex
 from .errors import LogError
 from .replay import UNITS, parameter_value
 from .ros_conversions import multiarray_to_matrix
+from .topics import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PROGRAM_TOPIC, STATE_TOPIC,
+                     TORQUE_TOPIC)
 
 #: Row names of the 3 x K programs.
 PROGRAM_ROWS = ("t", "beta", "N")
@@ -24,7 +26,7 @@ FIELD_UNITS = {"p0": "rad", "pf": "rad", "p_h": "-", "duration": "s", "ri_gain":
                "cost": "N*m*rad/s", "solve_time": "s", "final_error": "rad",
                "max_deviation": "rad"}
 #: The 1-D Float64MultiArray topics without a layout label, and their values.
-NAMED_VALUES = {"/spinal_plant/descending_command": ("beta", "N")}
+NAMED_VALUES = {COMMAND_TOPIC: ("beta", "N")}
 
 
 def _column(name):
@@ -141,27 +143,30 @@ def export_csv(bag, folder):
 
 def export_plot(bag, path):
     """Draw the recorded run into ``path`` (PNG, PDF, ... by its suffix)."""
-    from .plotting import plt, save
+    from .plotting import save, subplots
     reader = BagReader(bag)
     start = reader.start_time
     series = {}
-    for message in reader.messages(["/joint_states", "/spinal_plant/state",
-                                    "/spinal_plant/external_torque", "/motor_program/program"]):
+    for message in reader.messages([JOINT_STATES_TOPIC, STATE_TOPIC, TORQUE_TOPIC,
+                                    PROGRAM_TOPIC]):
         decoded = reader.decode(message)
         seconds = (message.log_time - start) * 1e-9
-        if message.topic == "/joint_states" and len(decoded.position):
-            series.setdefault("joint", []).append(
-                (seconds, decoded.position[0], decoded.velocity[0], decoded.effort[0]))
-        elif message.topic == "/spinal_plant/state" and decoded.layout.dim:
+        if message.topic == JOINT_STATES_TOPIC and JOINT_NAME in decoded.name:
+            i = list(decoded.name).index(JOINT_NAME)
+            series.setdefault("joint", []).append((seconds, *(
+                values[i] if i < len(values) else math.nan
+                for values in (decoded.position, decoded.velocity, decoded.effort))))
+        elif message.topic == STATE_TOPIC and decoded.layout.dim:
             names = decoded.layout.dim[0].label.split(",")
             series.setdefault("state", []).append((seconds, dict(zip(names, decoded.data))))
-        elif message.topic == "/spinal_plant/external_torque":
+        elif message.topic == TORQUE_TOPIC:
             series.setdefault("torque", []).append((seconds, decoded.data))
-        elif message.topic == "/motor_program/program":
+        elif message.topic == PROGRAM_TOPIC:
             series.setdefault("programs", []).append(seconds)
     if "joint" not in series:
-        raise LogError(f"{reader.path} holds no /joint_states to plot")
-    figure, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True, constrained_layout=True)
+        raise LogError(f"{reader.path} holds no {JOINT_STATES_TOPIC} of joint {JOINT_NAME!r} "
+                       f"to plot")
+    figure, axes = subplots(4, 1, figsize=(10, 10), sharex=True)
     t, theta, theta_dot, effort = np.array(series["joint"]).T
     state_t = [seconds for seconds, _ in series.get("state", [])]
 

@@ -4,22 +4,25 @@ Like ``ros2 bag play``: one publisher per recorded topic, with the recorded type
 offers what the recorded publishers offered (a transient-local topic such as
 ``/motor_program/program`` keeps its last message for late joiners); each message is published
 as its stored CDR payload when ``(log time - first log time) / rate`` has passed on the wall
-clock (absolute deadlines: no drift over long bags).
+clock (absolute deadlines: no drift over long bags). :func:`main` runs the node with
+:func:`~elbow_motor_program.ros_main.run_node` like the other executables: the replay starts
+from a one-shot timer and ends by shutting the context down.
 """
 
 import time
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from .bag import BagReader
 from .bag_ros import message_class, playback_qos
-from .errors import ElbowMotorProgramError, LogError
+from .errors import LogError
+from .ros_main import run_node
 
 
 #: After a subscriber is seen, time for the other side to match the publisher too [s].
 MATCH_SETTLING = 0.2
+#: Longest single sleep of the player: how soon it notices Ctrl-C in a silent stretch [s].
+SLEEP_SLICE = 0.1
 
 
 class BagPlayerNode(Node):
@@ -42,14 +45,43 @@ class BagPlayerNode(Node):
 
     def wait_for_subscribers(self, topics, timeout=30.0):
         """Block until every topic in ``topics`` has a subscriber, then let the matches settle;
-        LogError after ``timeout`` [s]."""
+        LogError after ``timeout`` [s]; returns early if the context is shut down (Ctrl-C)."""
         deadline = time.monotonic() + timeout
         for topic in topics:
             while self.count_subscribers(topic) == 0:
-                if time.monotonic() > deadline or not self.context.ok():
+                if not self.context.ok():
+                    return
+                if time.monotonic() > deadline:
                     raise LogError(f"no subscriber of {topic} within {timeout:g} s")
                 time.sleep(0.02)
-        time.sleep(MATCH_SETTLING)
+        self._sleep_until(time.monotonic() + MATCH_SETTLING)
+
+    def _sleep_until(self, deadline):
+        """Sleep until ``deadline`` (time.monotonic) in slices, so that Ctrl-C is noticed within
+        SLEEP_SLICE; returns whether the context is still up."""
+        while self.context.ok():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return True
+            time.sleep(min(remaining, SLEEP_SLICE))
+        return False
+
+    def start(self, loop=False, delay=0.5, wait_for=()):
+        """Replay as soon as the node spins (in run_node): wait for subscribers of ``wait_for``,
+        then ``delay`` [s], play, log the count, and shut the context down, which ends the spin
+        as Ctrl-C does. A LogError (no subscriber in time) leaves the spin: exit status 1."""
+        def replay():
+            timer.cancel()  # one shot
+            self.wait_for_subscribers(wait_for)
+            if self._sleep_until(time.monotonic() + delay):
+                started = time.monotonic()
+                count = self.play(loop)
+                self.get_logger().info(
+                    f"published {count} messages of {len(self.topics)} topics in "
+                    f"{time.monotonic() - started:.2f} s (rate {self.rate:g})")
+            self.context.try_shutdown()
+
+        timer = self.create_timer(0.0, replay)
 
     def play(self, loop=False):
         """Publish the messages in log-time order at their recorded pace (``loop``: again and
@@ -60,10 +92,8 @@ class BagPlayerNode(Node):
             for message in self.reader.messages(self.topics):
                 if first is None:
                     first = message.log_time
-                delay = start + (message.log_time - first) * 1e-9 / self.rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                if not self.context.ok():
+                if not self._sleep_until(
+                        start + (message.log_time - first) * 1e-9 / self.rate):
                     break
                 self._topic_publishers[message.topic].publish(message.data)
                 published += 1
@@ -74,24 +104,11 @@ class BagPlayerNode(Node):
 
 def main(bag, *, rate=1.0, topics=None, loop=False, delay=0.5, wait_for=(), args=None):
     """Replay ``bag`` until its end (or Ctrl-C), after waiting for subscribers of ``wait_for``
-    topics and then ``delay`` [s]. Returns the exit status."""
-    rclpy.init(args=args)
-    node = None
-    try:
+    topics and then ``delay`` [s]. Returns the exit status (1 if the bag cannot be replayed)."""
+
+    def make_node():
         node = BagPlayerNode(BagReader(bag), topics, rate)
-        node.wait_for_subscribers(wait_for)
-        time.sleep(delay)
-        started = time.monotonic()
-        count = node.play(loop)
-        node.get_logger().info(f"published {count} messages of {len(node.topics)} topics in "
-                               f"{time.monotonic() - started:.2f} s (rate {rate:g})")
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ElbowMotorProgramError as error:
-        rclpy.logging.get_logger("bag_player").fatal(f"replay failed: {error}")
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        node.start(loop=loop, delay=delay, wait_for=wait_for)
+        return node
+
+    return run_node(make_node, "bag_player", args)

@@ -4,6 +4,7 @@ type names, and QoS profiles to and from the ``offered_qos_profiles`` form of th
 import importlib
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.type_support import check_for_type_support
 
 from .errors import LogError
 
@@ -13,7 +14,8 @@ HISTORY_DEPTH = 1000
 
 
 def message_class(type_name):
-    """The Python class of ``pkg/msg/Name`` or ``pkg/srv/Name_Request|_Response``."""
+    """The Python class of ``pkg/msg/Name`` or ``pkg/srv/Name_Request|_Response``, with its C
+    type support loaded; LogError if the type is not installed (or not usable) here."""
     parts = type_name.split("/")
     if len(parts) != 3 or parts[1] not in ("msg", "srv"):
         raise LogError(f"type name {type_name!r} is not of the form package/msg|srv/Name")
@@ -21,12 +23,18 @@ def message_class(type_name):
     try:
         module = importlib.import_module(f"{package}.{kind}")
         if kind == "msg":
-            return getattr(module, name)
-        service, _, part = name.rpartition("_")
-        return getattr(getattr(module, service), part)
+            cls = getattr(module, name)
+        else:
+            service, _, part = name.rpartition("_")
+            cls = getattr(getattr(module, service), part)
     except (ImportError, AttributeError):
         raise LogError(f"no Python message class for {type_name} (is its package built and "
                        f"sourced?)") from None
+    try:
+        check_for_type_support(cls)  # what create_subscription/create_publisher would do
+    except Exception as error:  # ImportError, UnsupportedTypeSupport, NoTypeSupportImported...
+        raise LogError(f"no usable type support for {type_name}: {error!r}") from None
+    return cls
 
 
 def _duration(duration):

@@ -6,7 +6,6 @@ through the file format's own canvas, so no screen is needed.
 """
 
 from math import degrees
-from types import SimpleNamespace
 
 import matplotlib
 from matplotlib.figure import Figure
@@ -17,11 +16,6 @@ def subplots(nrows=1, ncols=1, *, figsize=None, constrained_layout=True, **kwarg
     :meth:`Figure.subplots`, e.g. ``sharex``, ``squeeze``); returns (figure, axes)."""
     figure = Figure(figsize=figsize, layout="constrained" if constrained_layout else None)
     return figure, figure.subplots(nrows, ncols, **kwargs)
-
-
-#: Compatibility for callers written against ``pyplot.subplots`` (``plt.subplots(...)``); new
-#: code calls :func:`subplots`.
-plt = SimpleNamespace(subplots=subplots)
 
 
 def program_figure(program, title=None):

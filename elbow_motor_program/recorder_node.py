@@ -12,7 +12,9 @@ so recorded) on ``/recorder/parameters`` as rcl_interfaces/ParameterEvent snapsh
 Chunks are written at least every ``max_chunk_duration`` seconds (see elbow_motor_program.bag),
 so after a crash the bag is readable up to its last chunk; SIGINT and SIGTERM close it
 properly. A folder that cannot be created or a file system with less than ``min_free_space``
-bytes free stops the node at start with the path and the reason.
+bytes free stops the node at start with the path and the reason. A topic whose advertised type
+has no installed message class or definition is not recorded (one warning per topic and type);
+the others are.
 """
 
 from functools import partial
@@ -22,7 +24,7 @@ from rclpy.node import Node
 from rcl_interfaces.msg import Parameter, ParameterDescriptor, ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
 
-from .bag import BagWriter, new_bag_path
+from .bag import BagWriter, message_definition, new_bag_path
 from .bag_ros import message_class, qos_to_metadata, recording_qos
 from .errors import LogError
 from .ros_main import run_node
@@ -76,6 +78,7 @@ class RecorderNode(Node):
                    self.create_client(GetParameters, f"{name}/get_parameters"))
             for name in nodes}
         self._snapshotted = set()
+        self._unresolved = {}  # topic: advertised type without message class or definition
         self.create_timer(DISCOVERY_PERIOD, self._discover)
         self.create_timer(duration / 4, self.bag.poll)
         self.get_logger().info(f"recording to {self.bag.path}")
@@ -87,13 +90,23 @@ class RecorderNode(Node):
             if len(types) != 1:
                 continue  # no publisher yet (or conflicting types: wait for them to settle)
             type_name = types.pop()
+            if self._unresolved.get(topic) == type_name:
+                continue  # warned already; tried again only if the advertised type changes
+            try:
+                # Both before anything goes into the bag: a channel only for a known type.
+                cls, definition = message_class(type_name), message_definition(type_name)
+            except LogError as error:
+                self._unresolved[topic] = type_name
+                self.get_logger().warning(f"not recording {topic}: {error}")
+                continue
+            # From here a LogError is a write error of the bag: it stops the recorder.
             offered = [info.qos_profile for info in publishers]
-            channel = self.bag.add_topic(topic, type_name,
+            channel = self.bag.add_topic(topic, type_name, definition=definition,
                                          offered_qos=[qos_to_metadata(p) for p in offered])
-            self.create_subscription(message_class(type_name), topic,
-                                     partial(self._record, channel), recording_qos(offered),
-                                     raw=True)
+            self.create_subscription(cls, topic, partial(self._record, channel),
+                                     recording_qos(offered), raw=True)
             self._pending.remove(topic)
+            self._unresolved.pop(topic, None)
             self.get_logger().info(f"recording {topic} ({type_name})")
         for name, (lister, getter) in self._parameter_clients.items():
             if not (lister.service_is_ready() and getter.service_is_ready()):

@@ -12,20 +12,24 @@ first input. Every input (programs, descending commands, external torques, param
 takes effect on an integration step near its reception (reception times are mapped onto the
 stamps by interpolation); which step exactly the bag does not hold, since the plant takes an
 input on the step its own clock is in when the callback runs. So each input, in order, is put
-on the step, among those within the ticks around its reception and nearest first, that
-reproduces the recorded joint states up to the next input to :data:`EXACT` (each try re-runs the
-simulation from the start, about 4 us per simulated step). With the same parameters the run is
+on the step, among those within the ticks around its reception and nearest first (then those
+of up to five ticks later, for a callback that a busy CPU delayed), that reproduces the
+recorded joint states up to the next input to :data:`EXACT` (each try re-runs the
+simulation from the start, about 4 us per simulated step). An input the plant refuses (a
+malformed or non-finite one, a program from another posture) is refused in the re-execution
+too and changes nothing, as in the node. With the same parameters the run is
 then reproduced to rounding error; the largest differences are reported. The integration step
 is assumed fixed during the run.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+import itertools
 import math
 
 import numpy as np
 
 from .bag import BagReader
-from .errors import LogError
+from .errors import InvalidInputError, LogError
 from .parameters import PARAMETER_SPECS, ModelParameters
 from .plant import COMMAND_TIMEOUT, OPTION_PARAMETERS, PlantOptions, PlantSimulator
 from .ros_conversions import multiarray_to_matrix
@@ -37,6 +41,7 @@ EXACT = 1e-9
 #: Joint velocity below which the plant counts as at rest before the first input [rad/s].
 REST_VELOCITY = 1e-6
 _SEARCH_MARGIN = 2  # steps tried beyond the ticks that bracket a program's reception
+_LATE_TICKS = 5  # if none of those reproduces it: the steps of up to this many ticks later
 _TAIL = 0.1  # s: a program's search window extends this far beyond its end
 
 
@@ -63,7 +68,9 @@ class OfflineReport:
     """Result of :func:`replay_offline`; ``max_errors`` maps a signal to its largest
     |recorded - re-executed| (SI units): theta, theta_dot, torque from /joint_states and the
     rows of /spinal_plant/state (prefixed ``state.``). ``first_unmatched``: (kind, reception
-    [s from the bag's start]) of the first input no step reproduced, or None."""
+    [s from the bag's start]) of the first input no step reproduced, or None. ``rejected``:
+    {kind: count} of the inputs the re-executed plant refused, as the node does (malformed,
+    non-finite, a program from another posture); ``programs`` lists the executed ones."""
 
     programs: list
     inputs: dict
@@ -71,6 +78,7 @@ class OfflineReport:
     parameters_source: str
     max_errors: dict
     first_unmatched: tuple = None
+    rejected: dict = field(default_factory=dict)
 
     @property
     def max_theta_error(self):
@@ -160,6 +168,7 @@ class _Rerun:
         self.command_timeout = (recording.snapshot or {}).get("command_timeout",
                                                               COMMAND_TIMEOUT)
         self.step_ns = options.step * 1e9
+        self.rejected = []  # inputs refused in the last run
         inputs = recording.inputs
         if not any(i.kind != "parameters" for i in inputs):
             raise LogError(f"{recording.path} holds no input of the plant (no {PROGRAM_TOPIC}, "
@@ -180,12 +189,20 @@ class _Rerun:
     def steps(self, stamp):
         return int(round((stamp - self.s0) / self.step_ns))
 
-    def candidates(self, entry):
-        """Steps on which ``entry`` may have been applied, the likeliest first."""
+    def candidates(self, entry, later=0):
+        """Steps on which ``entry`` may have been applied, the likeliest first: within the
+        ticks around its reception (``later`` > 0: the steps of the ``later``-th tick after
+        those instead, for a plant whose callback ran late)."""
         estimate, before, after = self.recording.stamp_of(entry.log_time)
         low = max(self.steps(before) - _SEARCH_MARGIN, 0)
         high = self.steps(after) + _SEARCH_MARGIN
         target = (estimate - self.s0) / self.step_ns
+        if later:
+            index = int(np.searchsorted(self.recording.stamp, after)) + later
+            if index >= len(self.recording.stamp):
+                return []
+            low = self.steps(self.recording.stamp[index - 1]) + _SEARCH_MARGIN + 1
+            high = self.steps(self.recording.stamp[index]) + _SEARCH_MARGIN
         return sorted(range(low, high + 1), key=lambda k: (abs(k - target), k))
 
     def run(self, steps, inputs, first, last):
@@ -194,7 +211,7 @@ class _Rerun:
         plant, step = self.plant, self.options.step
         plant.params, plant.options = self.params, self.options
         plant.reset(float(self.recording.theta[self.origin]))
-        timeout, states = self.command_timeout, []
+        timeout, states, self.rejected = self.command_timeout, [], []
         pending = iter(zip(steps, inputs))
         upcoming = next(pending, None)
         for index in range(first, last + 1):
@@ -208,16 +225,22 @@ class _Rerun:
         return states
 
     def _apply(self, entry, timeout):
+        """Apply one input; one the plant refuses (as the node did: malformed, non-finite, a
+        program from another posture) changes nothing and is listed in ``rejected``."""
         plant = self.plant
-        if entry.kind == "program":
-            plant.load_program(entry.value)
-        elif entry.kind == "command":
-            plant.set_command(*entry.value, timeout=timeout)
-        elif entry.kind == "torque":
-            plant.set_external_torque(entry.value)
-        else:
-            plant.params, plant.options = _configure(entry.value, plant.params, plant.options)
-            timeout = entry.value.get("command_timeout", timeout)
+        try:
+            if entry.kind == "program":
+                plant.load_program(entry.value)
+            elif entry.kind == "command":
+                plant.set_command(*entry.value, timeout=timeout)
+            elif entry.kind == "torque":
+                plant.set_external_torque(entry.value)
+            else:
+                plant.params, plant.options = _configure(entry.value, plant.params,
+                                                         plant.options)
+                timeout = entry.value.get("command_timeout", timeout)
+        except InvalidInputError:
+            self.rejected.append(entry)
         return timeout
 
     def mismatch(self, states, first):
@@ -248,6 +271,10 @@ def replay_offline(path):
                       or steps[-1:])
         if unmatched is not None:  # the run differs from here on: no step can match any more
             candidates = candidates[:1]
+        else:  # then the ticks after those, in case the plant took the input late (a busy CPU)
+            candidates = itertools.chain(candidates, *(
+                (k for k in rerun.candidates(entry, later) if not steps or k >= steps[-1])
+                for later in range(1, _LATE_TICKS + 1)))
         best = None
         for k in candidates:
             end = k + int((span + _TAIL) / rerun.options.step)
@@ -286,11 +313,14 @@ def _report(recording, rerun, steps, windows, states, unmatched):
             if hasattr(states[index], name):
                 key = f"state.{name}"
                 errors[key] = max(errors.get(key, 0.0), abs(value - getattr(states[index], name)))
-    programs = []
+    programs, rejected = [], {}
+    refused = {id(entry) for entry in rerun.rejected}
+    for entry in rerun.rejected:
+        rejected[entry.kind] = rejected.get(entry.kind, 0) + 1
     start_ns = recording.log[0]
     for position, first, last in windows:
         entry = recording.inputs[position]
-        if entry.kind != "program":
+        if entry.kind != "program" or id(entry) in refused:
             continue
         estimate = recording.stamp_of(entry.log_time)[0]
         window = slice(first - origin, last - origin + 1)
@@ -307,7 +337,8 @@ def _report(recording, rerun, steps, windows, states, unmatched):
     first_unmatched = None if unmatched is None else (
         recording.inputs[unmatched].kind,
         (recording.inputs[unmatched].log_time - start_ns) * 1e-9)
-    return OfflineReport(programs, kinds, len(states), source, errors, first_unmatched)
+    return OfflineReport(programs, kinds, len(states), source, errors, first_unmatched,
+                         rejected)
 
 
 #: SI units of the plant's signals and of the values on its topics.
@@ -324,6 +355,9 @@ def _run(args):
                     delay=args.delay, wait_for=args.wait_for or ())
     report = replay_offline(args.bag)
     inputs = ", ".join(f"{kind} {count}" for kind, count in report.inputs.items())
+    rejected = ", ".join(f"{kind} {count}" for kind, count in report.rejected.items())
+    if rejected:
+        inputs += f"; rejected by the plant: {rejected}"
     print(f"offline replay of {args.bag}: inputs ({inputs}), {report.samples} joint states "
           f"compared; plant parameters: {report.parameters_source}")
     for number, program in enumerate(report.programs, 1):

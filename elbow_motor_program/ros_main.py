@@ -1,6 +1,7 @@
 """The one way the executables run a node: clean exits on Ctrl-C, SIGTERM and external shutdown."""
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 
 from .errors import ElbowMotorProgramError
@@ -20,6 +21,12 @@ def run_node(make_node, logger_name, args=None, threads=1):
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # rclpy's signal handler shuts the context down from another thread; landing while the
+        # executor builds its wait set raises "context is not valid" (ros2/rclpy#398): a clean
+        # shutdown all the same. Anything else is a real error.
+        if rclpy.ok():
+            raise
     except ElbowMotorProgramError as error:
         rclpy.logging.get_logger(logger_name).fatal(str(error))
         return 1

@@ -10,6 +10,7 @@ import struct
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.msg import normalize_msgtype
 
+from elbow_motor_program import bag as bag_module
 from elbow_motor_program.bag import (DEFINITION_SEPARATOR, BagReader, BagWriter, message_definition,
                                      qos_profile, reindex, type_hash)
 from elbow_motor_program.errors import LogError
@@ -331,23 +333,46 @@ def test_corrupt_chunk_is_reported_and_dropped(tmp_path, payloads):
     assert len(list(BagReader(tmp_path / "bag").messages())) == report.messages
 
 
-def test_chunks_are_written_within_their_duration(tmp_path):
-    writer = BagWriter(tmp_path / "bag", max_chunk_duration=0.05)
+class Clock:
+    """A monotonic clock the test advances (in whole ns): chunk ages exact, whatever the load."""
+
+    def __init__(self):
+        self.ns = 1_000_000_000_000
+
+    def monotonic(self):
+        return self.ns * 1e-9
+
+    def advance(self, seconds):
+        self.ns += round(seconds * 1e9)
+        return self.ns
+
+
+def test_chunks_are_written_within_their_duration(tmp_path, monkeypatch):
+    clock, duration = Clock(), 0.0505  # messages 1 ms apart: never on the boundary
+    monkeypatch.setattr(bag_module, "time", SimpleNamespace(monotonic=clock.monotonic,
+                                                            strftime=time.strftime))
+    writer = BagWriter(tmp_path / "bag", max_chunk_duration=duration)
     channel = writer.add_topic("/x", "std_msgs/msg/Float64")
-    writer.write(channel, b"\x00\x01\x00\x00" + bytes(8), time.time_ns())
+    writer.write(channel, float64(0), clock.ns)
+    clock.advance(0.05)
+    writer.poll()
     assert not list(BagReader(tmp_path / "bag").messages())  # still in memory
-    time.sleep(0.06)
+    clock.advance(0.001)
     writer.poll()  # a timer calls this: the chunk goes out although no message came
     assert len(list(BagReader(tmp_path / "bag").messages())) == 1
-    deadline = time.monotonic() + 0.3
-    while time.monotonic() < deadline:
-        writer.write(channel, b"\x00\x01\x00\x00" + bytes(8), time.time_ns())
-        time.sleep(0.001)
+    log_times = []
+    for i in range(300):  # 1 ms apart, with a 30 ms silence (a busy publisher) every 100
+        log_times.append(clock.advance(0.031 if i % 100 == 99 else 0.001))
+        writer.write(channel, float64(i), log_times[-1])
     writer.close()
     with open(writer.mcap_path, "rb") as stream:
-        indexes = make_reader(stream).get_summary().chunk_indexes
-    assert len(indexes) >= 6
-    assert max(i.message_end_time - i.message_start_time for i in indexes) < 0.05e9 + 5e6
+        indexes = make_reader(stream).get_summary().chunk_indexes[1:]
+    assert len(indexes) >= 5
+    # Each chunk is written at its first message that comes max_chunk_duration or more after
+    # its first one: no message waits longer, unless no message comes (then poll writes it).
+    for index in indexes[:-1]:
+        inside = [t for t in log_times if index.message_start_time <= t <= index.message_end_time]
+        assert inside[-2] - inside[0] < duration * 1e9 <= inside[-1] - inside[0], inside
 
 
 class FullDisk:

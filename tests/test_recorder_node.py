@@ -14,14 +14,17 @@ from rcl_interfaces.msg import ParameterEvent
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
+from elbow_motor_program import recorder_node
 from elbow_motor_program.bag import BagReader, reindex
+from elbow_motor_program.errors import LogError
 from elbow_motor_program.motor_program_node import MotorProgramNode
 from elbow_motor_program.recorder_node import DEFAULT_TOPICS, RecorderNode
 from elbow_motor_program.replay import parameter_value
 from elbow_motor_program.ros_conversions import multiarray_to_matrix
 from elbow_motor_program.ros_qos import PARAMETERS_QOS
 from elbow_motor_program.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program.topics import PARAMETERS_TOPIC, PLAN_SERVICE
+from elbow_motor_program.topics import (JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PLAN_SERVICE,
+                                        TORQUE_TOPIC)
 from elbow_motor_program_interfaces.srv import PlanMovement
 
 from ros_helpers import call, spin_until, spinning
@@ -89,6 +92,70 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     assert max(s.position[0] for s in decoded["/joint_states"]) > math.radians(110)
 
 
+def lookup_failing_for(monkeypatch, name, failing_type):
+    """Make the recorder's ``name`` (message_class or message_definition) raise LogError for
+    ``failing_type``, as for a type whose package is not installed here."""
+    real = getattr(recorder_node, name)
+
+    def lookup(type_name):
+        if type_name == failing_type:
+            raise LogError(f"interface package for {type_name} is not installed (test)")
+        return real(type_name)
+
+    monkeypatch.setattr(recorder_node, name, lookup)
+
+
+@pytest.mark.parametrize("lookup", ["message_class", "message_definition"])
+def test_a_topic_of_an_unknown_type_is_skipped(ros_context, tmp_path, monkeypatch, capfd, lookup):
+    # A real publisher of a type whose package is not installed cannot be made from rclpy, so
+    # the recorder's type lookup fails for the external torque's std_msgs/msg/Float64.
+    lookup_failing_for(monkeypatch, lookup, "std_msgs/msg/Float64")
+    recorder = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter("output_dir", value=str(tmp_path)), Parameter("max_chunk_duration", value=0.1),
+        Parameter("parameter_nodes", value=["/none"]),
+        Parameter("topics", value=[TORQUE_TOPIC, JOINT_STATES_TOPIC])])
+    probe = Node("probe", context=ros_context)
+    torque = probe.create_publisher(Float64, TORQUE_TOPIC, 10)
+    joints = probe.create_publisher(JointState, JOINT_STATES_TOPIC, 100)
+    with spinning(ros_context, recorder, probe, threads=1) as executor:
+        assert spin_until(executor, lambda: recorder.bag.topic(JOINT_STATES_TOPIC)
+                          and recorder.get_publishers_info_by_topic(TORQUE_TOPIC), timeout=15)
+        spin_until(executor, lambda: False, timeout=0.6)  # discovery passes: one warning only
+        assert recorder.count_subscribers(JOINT_STATES_TOPIC) == 1
+        assert recorder.count_subscribers(TORQUE_TOPIC) == 0
+        for i in range(20):
+            torque.publish(Float64(data=float(i)))
+            message = JointState(name=["elbow"], position=[i * 1e-3], velocity=[0.0],
+                                 effort=[0.0])
+            message.header.stamp.nanosec = i
+            joints.publish(message)
+            spin_until(executor, lambda: False, timeout=0.01)
+        assert spin_until(executor, lambda: recorder.bag.message_count == 20, timeout=10)
+        assert recorder.context.ok()
+    reader = BagReader(recorder.bag.path)
+    assert reader.complete and set(reader.topics) == {JOINT_STATES_TOPIC}
+    assert [reader.decode(m).header.stamp.nanosec for m in reader.messages()] == list(range(20))
+    log = capfd.readouterr().err
+    assert log.count(f"not recording {TORQUE_TOPIC}: interface package for std_msgs/msg/Float64 "
+                     f"is not installed (test)") == 1, log
+
+
+def test_a_bag_write_error_at_discovery_stops_the_recorder(ros_context, tmp_path, monkeypatch):
+    recorder = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter("output_dir", value=str(tmp_path)), Parameter("parameter_nodes", value=["/none"]),
+        Parameter("topics", value=[TORQUE_TOPIC])])
+
+    def full_disk(*args, **kwargs):
+        raise LogError("cannot write bag_0.mcap: No space left on device")
+
+    monkeypatch.setattr(recorder.bag, "add_topic", full_disk)
+    probe = Node("probe", context=ros_context)
+    probe.create_publisher(Float64, TORQUE_TOPIC, 10)
+    with spinning(ros_context, recorder, probe, threads=1) as executor:
+        with pytest.raises(LogError, match="No space left on device"):
+            spin_until(executor, lambda: False, timeout=15)  # run_node logs it, exit status 1
+
+
 @pytest.fixture
 def recorder_process(ros_context, tmp_path):
     """Start the installed recorder executable on the test's domain: a function of extra
@@ -116,9 +183,14 @@ def recorder_process(ros_context, tmp_path):
 
 
 def publish_joint_states(ros_context, count, rate=1000.0):
-    """Wait for a subscriber of /joint_states, publish ``count`` messages at ``rate`` [Hz]."""
+    """Wait for a subscriber of /joint_states, publish ``count`` messages at ``rate`` [Hz].
+
+    As a rosbag2 user would for a 1 kHz topic: a history of 1000 (1 s), so a busy moment of
+    the recorder (or of this machine) delays messages instead of dropping them; paced by
+    sleeping to absolute deadlines, so the publisher does not take a core away from the
+    recorder."""
     node = Node("publisher", context=ros_context)
-    publisher = node.create_publisher(JointState, "/joint_states", 10)
+    publisher = node.create_publisher(JointState, "/joint_states", 1000)
     deadline = time.monotonic() + 15
     while node.count_subscribers("/joint_states") == 0:
         assert time.monotonic() < deadline, "the recorder never subscribed"
@@ -129,16 +201,34 @@ def publish_joint_states(ros_context, count, rate=1000.0):
         message = JointState(name=["elbow"], position=[i * 1e-3], velocity=[0.0], effort=[0.0])
         message.header.stamp.nanosec = i
         publisher.publish(message)
-        while time.monotonic() < start + (i + 1) / rate:
-            pass
+        pause = start + (i + 1) / rate - time.monotonic()
+        if pause > 0:
+            time.sleep(pause)
     time.sleep(0.3)
     node.destroy_node()
+
+
+def wait_until_on_disk(folder, count, timeout=10.0):
+    """Wait until the bag being recorded in ``folder`` holds ``count`` joint states on disk
+    (chunks go out within max_chunk_duration = 0.1 s of their first message; the timeout
+    leaves room for a loaded machine)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            (bag,) = folder.iterdir()
+            found = len(list(BagReader(bag).messages(["/joint_states"])))
+        except (ValueError, LogError):  # not created yet
+            found = 0
+        if found >= count or time.monotonic() > deadline:
+            return found
+        time.sleep(0.05)
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_executable_closes_the_bag_on_signals(ros_context, recorder_process, tmp_path, stop):
     process = recorder_process()
     publish_joint_states(ros_context, 500)
+    wait_until_on_disk(tmp_path, 500)  # the signal comes once the recorder is done, however busy
     process.send_signal(stop)
     output, _ = process.communicate(timeout=20)
     assert process.returncode == 0, output
@@ -153,13 +243,14 @@ def test_executable_closes_the_bag_on_signals(ros_context, recorder_process, tmp
 def test_sigkilled_executable_leaves_a_recoverable_bag(ros_context, recorder_process, tmp_path):
     process = recorder_process()
     publish_joint_states(ros_context, 300)
+    wait_until_on_disk(tmp_path, 300)
     process.send_signal(signal.SIGKILL)
     process.communicate(timeout=20)
     (bag,) = tmp_path.iterdir()
     reader = BagReader(bag)
     assert not reader.complete
     stamps = [reader.decode(m).header.stamp.nanosec for m in reader.messages(["/joint_states"])]
-    assert stamps == list(range(300)), "the last chunk was written 0.3 s before the kill"
+    assert stamps == list(range(300)), "what was on disk before the kill is readable"
     assert reindex(bag).messages == 300 and BagReader(bag).complete
 
 

@@ -9,6 +9,7 @@ import subprocess
 import threading
 import time
 
+import numpy as np
 import pytest
 
 import rclpy
@@ -16,21 +17,24 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from rcl_interfaces.msg import ParameterEvent
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from elbow_motor_program import MotorProgramPlanner, MovementRequest
+from elbow_motor_program import MotorProgramPlanner, MovementRequest, plotting
 from elbow_motor_program.bag import BagReader, BagWriter, qos_profile
-from elbow_motor_program.bag_commands import export_csv
+from elbow_motor_program.bag_commands import export_csv, export_plot
 from elbow_motor_program.bag_player_node import BagPlayerNode
 from elbow_motor_program.cli import main
 from elbow_motor_program.errors import LogError
+from elbow_motor_program.plant import PlantSimulator
 from elbow_motor_program.recorder_node import RecorderNode
 from elbow_motor_program.replay import EXACT, replay_offline
 from elbow_motor_program.ros_conversions import matrix_to_multiarray
 from elbow_motor_program.ros_qos import PARAMETERS_QOS, PROGRAM_QOS
 from elbow_motor_program.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program.topics import PARAMETERS_TOPIC
+from elbow_motor_program.topics import JOINT_NAME, JOINT_STATES_TOPIC, PARAMETERS_TOPIC
 
 from ros_helpers import next_domain, spin_until, spinning
 
@@ -40,7 +44,8 @@ D = math.radians
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory):
     """A real run recorded by the recorder node: the plant (inertia 0.12 kg*m^2) executes two
-    programs, gets external torques, streamed commands and a parameter change."""
+    programs, rejects a malformed one, gets external torques, streamed commands and a parameter
+    change."""
     planner = MotorProgramPlanner(60)
     programs = [planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25)).commands(),
                 planner.plan(MovementRequest(D(116), D(95), 1.0, 0.3)).commands()]
@@ -71,10 +76,12 @@ def recorded_run(tmp_path_factory):
             wait(0.3)
             program.publish(matrix_to_multiarray(programs[0]))
             wait(0.6)
-            torque.publish(Float64(data=0.4))
+            torque.publish(Float64(data=0.2))  # program 2 still starts within 5 deg of theta
             wait(0.3)
             program.publish(matrix_to_multiarray(programs[1]))
             wait(0.6)
+            program.publish(matrix_to_multiarray([[0.1, 0.0], [D(95), D(95)], [0.1, 0.1]]))
+            wait(0.1)  # times not increasing: rejected, the plant holds
             for beta in (D(96), D(97), D(98)):
                 command.publish(Float64MultiArray(data=[beta, 0.15]))
                 wait(0.02)
@@ -90,16 +97,33 @@ def recorded_run(tmp_path_factory):
 
 def test_offline_replay_reproduces_the_run(recorded_run, capsys):
     report = replay_offline(recorded_run)
-    assert report.inputs == {"program": 2, "torque": 2, "command": 3, "parameters": 1}
+    assert report.inputs == {"program": 3, "torque": 2, "command": 3, "parameters": 1}
+    assert report.rejected == {"program": 1}  # as by the plant node
     assert report.parameters_source.startswith("/recorder/parameters")
     assert report.max_theta_error < EXACT and report.first_unmatched is None
     assert max(report.max_errors.values()) < 1e-9, report.max_errors
     assert {"state.beta", "state.sigma", "state.torque", "theta_dot"} <= set(report.max_errors)
-    assert len(report.programs) == 2 and all(p.samples > 50 for p in report.programs)
-    assert all(-0.006 < p.start_offset < 0.02 for p in report.programs)
+    assert len(report.programs) == 2
+    # Each program is compared over its whole execution: at least the joint states recorded
+    # while it ran (about 50 at 200 Hz; fewer when a busy CPU delays the plant's ticks).
+    joint_times = np.array([m.log_time for m in BagReader(recorded_run).messages(
+        [JOINT_STATES_TOPIC])])
+    for replayed, duration in zip(report.programs, (0.25, 0.3)):  # the fixture's programs
+        start = joint_times[0] + (replayed.received + replayed.start_offset) * 1e9
+        during = np.count_nonzero((joint_times > start + 0.02e9)
+                                  & (joint_times < start + (duration - 0.02) * 1e9))
+        assert during > 10 and replayed.samples >= during, (replayed, during)
+    # The plant takes a program when its callback runs (at its clock's whole step): at the
+    # reception or after it, by the callback's latency in this test's single-threaded executor
+    # (it shares it with the recorder); below zero only by a step and the interpolation of the
+    # reception between 5 ms joint samples. That latency is ~1 ms here but tens of ms on a
+    # loaded 2-core machine. A wrong step already fails the theta check above; the bounds catch
+    # an offset in the wrong unit or from the wrong reference (seconds off).
+    assert all(-0.006 < p.start_offset < 0.25 for p in report.programs), report.programs
     assert main(["replay", str(recorded_run), "--offline"]) == 0
     output = capsys.readouterr().out
     assert "matches the recording" in output and "largest |recorded - re-executed|" in output
+    assert "rejected by the plant: program 1" in output
 
 
 def copy_bag(source, target, skip=()):
@@ -128,6 +152,31 @@ def test_offline_replay_uses_the_recorded_parameters(recorded_run, tmp_path, cap
         replay_offline(tmp_path / "no_inputs")
 
 
+def test_offline_replay_finds_an_input_the_plant_took_late(tmp_path):
+    """A plant whose callback ran late (a busy CPU) took an external torque 16 ms after its
+    reception, three 5 ms ticks later: beyond the ticks around the reception, still found."""
+    plant, t0 = PlantSimulator(theta=D(90)), 1_700_000_000_000_000_000
+    received, applied = 0.1023, 0.118  # s
+    with BagWriter(tmp_path / "late") as writer:
+        joints = writer.add_topic(JOINT_STATES_TOPIC, "sensor_msgs/msg/JointState")
+        torque = writer.add_topic("/spinal_plant/external_torque", "std_msgs/msg/Float64")
+        writer.write(torque, float64(0.5), t0 + round(received * 1e9))
+        for tick in range(81):  # 200 Hz for 0.4 s, stamps = reception times
+            t = tick * 0.005
+            if plant.t < applied <= t:
+                plant.advance_to(applied)
+                plant.set_external_torque(0.5)
+            plant.advance_to(t)
+            state, stamp = plant.state, t0 + round(t * 1e9)
+            message = JointState(name=[JOINT_NAME], position=[state.theta],
+                                 velocity=[state.theta_dot], effort=[state.torque])
+            message.header.stamp.sec, message.header.stamp.nanosec = divmod(stamp, 10**9)
+            writer.write(joints, serialize_message(message), stamp)
+    report = replay_offline(tmp_path / "late")
+    assert report.first_unmatched is None and report.max_theta_error < EXACT, report
+    assert report.max_errors["theta"] < EXACT and report.inputs == {"torque": 1}
+
+
 def float64(value):
     return b"\x00\x01\x00\x00" + struct.pack("<d", value)
 
@@ -151,14 +200,17 @@ def timed_bag(tmp_path):
 
 
 def receive(context, topics, name="listener"):
-    """A node recording (topic, value, monotonic time) of Float64 messages on ``topics``."""
+    """A node recording (topic, value, publication time [ns]) of Float64 messages on ``topics``:
+    the DDS source timestamp, when the player published (the listener's own scheduling delays
+    on a busy machine are not the player's)."""
     node = Node(name, context=context)
     received = []
     for topic in topics:
-        node.create_subscription(
-            Float64, topic,
-            lambda m, topic=topic: received.append((topic, m.data, time.monotonic())),
-            PROGRAM_QOS if topic == "/b" else 100)
+        def on_message(message, info, topic=topic):
+            received.append((topic, message.data, info["source_timestamp"]))
+
+        node.create_subscription(Float64, topic, on_message,
+                                 PROGRAM_QOS if topic == "/b" else 100)
     return node, received
 
 
@@ -192,12 +244,15 @@ def test_live_replay_keeps_order_and_timing(ros_context, timed_bag, rate):
         for node in executor.get_nodes() + [player]:
             node.destroy_node()
     assert [(topic, value) for topic, value, _ in received] == [(t, v) for t, v, _ in recorded]
-    offsets = [(arrival - received[0][2]) - (stamp - recorded[0][2]) * 1e-9 / rate
-               for (_, _, arrival), (_, _, stamp) in zip(received, recorded)]
-    # Typical offsets are below 1 ms; the bounds leave room for a loaded 2-core machine while a
-    # wrong rate (offsets of tens to hundreds of ms) still fails.
-    errors = sorted(abs(offset) for offset in offsets)
-    assert errors[int(0.9 * (len(errors) - 1))] < 0.005 and errors[-1] < 0.03, offsets
+    # Lateness of each publication against its recorded time / rate, from the first one.
+    offsets = [(published - received[0][2]) * 1e-9 - (stamp - recorded[0][2]) * 1e-9 / rate
+               for (_, _, published), (_, _, stamp) in zip(received, recorded)]
+    # Typically below 1 ms. A loaded 2-core machine wakes the player late now and then (tens
+    # of ms), so: most on time, none very late, and no drift (the last third of the bag as
+    # punctual as the first, to 5 ms). A wrong rate (hundreds of ms by the end) fails.
+    third = len(offsets) // 3
+    assert np.median(np.abs(offsets)) < 0.005 and max(map(abs, offsets)) < 0.1, offsets
+    assert abs(np.median(offsets[-third:]) - np.median(offsets[:third])) < 0.005, offsets
     assert [(t, v) for t, v, _ in late_received] == [("/b", 120.0)]  # transient local kept
 
 
@@ -225,6 +280,13 @@ def test_replay_command_selects_topics(ros_context, timed_bag):
     assert [value for _, value, _ in received] == [float(i) for i in range(30)]
     with pytest.raises(LogError, match=r"has no topic /c \(it has /a, /b\)"):
         BagPlayerNode(BagReader(path), topics=["/c"], context=ros_context)
+    failed = subprocess.run(
+        [str(executable), "replay", str(path), "--topics", "/c"],
+        env=dict(os.environ, ROS_DOMAIN_ID=str(ros_context.get_domain_id())),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=30)
+    assert failed.returncode == 1, failed.stdout
+    assert "[FATAL]" in failed.stdout and "has no topic /c" in failed.stdout, failed.stdout
+    assert "Traceback" not in failed.stdout
 
 
 def read_csv(path):
@@ -254,3 +316,30 @@ def test_export_writes_csv_and_plot(recorded_run, tmp_path):
     assert main(["export", str(recorded_run), "--plot", str(tmp_path / "run.png")]) == 0
     assert (tmp_path / "run.png").stat().st_size > 20_000
     assert main(["export", str(recorded_run)]) == 2  # nothing asked: an error, not a crash
+
+
+def test_export_plot_takes_the_elbow_by_name(tmp_path, monkeypatch):
+    """/joint_states may list other joints first: the plot shows the joint named JOINT_NAME."""
+    with BagWriter(tmp_path / "two_joints") as writer:
+        channel = writer.add_topic(JOINT_STATES_TOPIC, "sensor_msgs/msg/JointState",
+                                   offered_qos=[qos_profile()])
+        for i in range(5):
+            message = JointState(name=["shoulder", JOINT_NAME], position=[9.0, 0.1 * i],
+                                 velocity=[8.0, 0.2 * i], effort=[7.0, 0.3 * i])
+            writer.write(channel, serialize_message(message), 1_700_000_000_000_000_000 + i)
+        other = writer.add_topic("/other_joint_states", "sensor_msgs/msg/JointState")
+        writer.write(other, serialize_message(JointState(name=["wrist"], position=[1.0])), 1)
+    figures = []
+    monkeypatch.setattr(plotting, "save", lambda figure, path: figures.append(figure))
+    export_plot(tmp_path / "two_joints", tmp_path / "run.png")
+    (figure,) = figures
+    theta, theta_dot, torque = (figure.axes[k].lines[0].get_ydata() for k in (0, 1, 3))
+    assert list(theta) == pytest.approx([0.1 * i for i in range(5)])
+    assert list(theta_dot) == pytest.approx([0.2 * i for i in range(5)])
+    assert list(torque) == pytest.approx([0.3 * i for i in range(5)])
+    with BagWriter(tmp_path / "no_elbow") as writer:
+        channel = writer.add_topic(JOINT_STATES_TOPIC, "sensor_msgs/msg/JointState")
+        writer.write(channel, serialize_message(JointState(name=["wrist"], position=[1.0],
+                                                           velocity=[0.0], effort=[0.0])), 1)
+    with pytest.raises(LogError, match="holds no /joint_states of joint 'elbow' to plot"):
+        export_plot(tmp_path / "no_elbow", tmp_path / "none.png")

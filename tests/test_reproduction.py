@@ -86,14 +86,14 @@ def test_plotting_neither_selects_a_backend_nor_uses_pyplot(tmp_path):
         "figure, axes = plotting.panel_grid(1, 2, 'test')\n"
         "axes[0].plot([0, 1], [0, 1], color=plotting.family_colours(2)[0])\n"
         f"plotting.save(figure, {str(tmp_path / 'grid.png')!r})\n"
-        "figure, axes = plotting.plt.subplots(2, 1, figsize=(4, 4), sharex=True)\n"
-        f"plotting.save(figure, {str(tmp_path / 'compat.png')!r})\n"
+        "figure, axes = plotting.subplots(2, 1, figsize=(4, 4), sharex=True)\n"
+        f"plotting.save(figure, {str(tmp_path / 'stacked.png')!r})\n"
         "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n")
     environment = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
     done = subprocess.run([sys.executable, "-c", script], env=environment, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert (tmp_path / "grid.png").stat().st_size > 5_000 and (tmp_path / "compat.png").exists()
+    assert (tmp_path / "grid.png").stat().st_size > 5_000 and (tmp_path / "stacked.png").exists()
 
 
 def test_fig2_fast_movement(results):
