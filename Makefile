@@ -20,7 +20,7 @@ $(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
 	$(VENV)/bin/pip install --disable-pip-version-check -q -r requirements/venv.txt -c requirements/constraints.txt
 	touch $@
 
-$(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(wildcard msg_defs/* msg_defs/srv/* msg_defs/msg/* config/* elbow_motor_program/*.py)
+$(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(wildcard msg_defs/* msg_defs/srv/* msg_defs/msg/* config/* elbow_motor_program/*.py elbow_motor_program/*/*.py)
 	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/build_ros.sh
 	touch $@
 
@@ -28,7 +28,7 @@ venv: $(STAMP_VENV)
 build: $(STAMP_BUILD)
 
 demo: $(STAMP_BUILD)
-	$(RUN) python -m elbow_motor_program.demo
+	$(RUN) python -m elbow_motor_program.apps.demo
 
 test: $(STAMP_BUILD)
 	$(RUN) python -m pytest -q tests
@@ -40,7 +40,7 @@ bench: $(STAMP_BUILD)
 	$(RUN) python benchmarks/bench_recording.py
 
 reproduce: $(STAMP_BUILD)
-	$(RUN) python -m elbow_motor_program.reproduce
+	$(RUN) python -m elbow_motor_program.apps.cli reproduce --out docs
 
 clean:
 	rm -rf build install log

@@ -22,10 +22,10 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'motor_program_server = elbow_motor_program.motor_program_node:main',
-            'spinal_plant = elbow_motor_program.spinal_plant_node:main',
-            'motor_program_recorder = elbow_motor_program.recorder_node:main',
-            'elbow-motor-program = elbow_motor_program.cli:main',
+            'motor_program_server = elbow_motor_program.ros.motor_program_node:main',
+            'spinal_plant = elbow_motor_program.ros.spinal_plant_node:main',
+            'motor_program_recorder = elbow_motor_program.ros.recorder_node:main',
+            'elbow-motor-program = elbow_motor_program.apps.cli:main',
         ],
     },
 )

@@ -11,8 +11,9 @@ import math
 import statistics
 import time
 
-from elbow_motor_program import MotorProgramPlanner, MovementRequest
-from elbow_motor_program.verification import resimulate
+from elbow_motor_program import MotorProgramPlanner
+from elbow_motor_program import MovementRequest
+from elbow_motor_program.core.verification import resimulate
 
 D = math.radians
 

@@ -40,8 +40,11 @@ D = math.radians
 
 def step_costs(repeats=5, steps=5000):
     """Median microseconds per step of the plant and its ingredients."""
-    from elbow_motor_program import ModelParameters, MotorProgramPlanner, MovementRequest, model
-    from elbow_motor_program.plant import PlantSimulator
+    from elbow_motor_program import ModelParameters
+    from elbow_motor_program import MotorProgramPlanner
+    from elbow_motor_program import MovementRequest
+    from elbow_motor_program.core import model
+    from elbow_motor_program.core.plant import PlantSimulator
 
     params = ModelParameters()
     program = MotorProgramPlanner(100).plan(MovementRequest(D(80), D(116), 1.0, 0.25))
@@ -75,7 +78,7 @@ def run_plant(window_start, duration):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from elbow_motor_program.spinal_plant_node import SpinalPlantNode
+    from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 
     class TimedPlantNode(SpinalPlantNode):
         """Records when each tick starts, to tell the node's own jitter from the transport's."""
@@ -141,10 +144,11 @@ def run_subscriber(window_start, duration):
 
 def run_planner(window_start, duration):
     import rclpy
-    from elbow_motor_program import MotorProgramPlanner, MovementRequest
-    from elbow_motor_program.ros_conversions import matrix_to_multiarray
-    from elbow_motor_program.ros_qos import PROGRAM_QOS
-    from elbow_motor_program.topics import PROGRAM_TOPIC
+    from elbow_motor_program import MotorProgramPlanner
+    from elbow_motor_program import MovementRequest
+    from elbow_motor_program.ros.conversions import matrix_to_multiarray
+    from elbow_motor_program.ros.qos import PROGRAM_QOS
+    from elbow_motor_program.core.names import PROGRAM_TOPIC
     from std_msgs.msg import Float64MultiArray
 
     rclpy.init()

@@ -21,7 +21,7 @@ import sys
 import tempfile
 import time
 
-from elbow_motor_program.bag import BagReader, BagWriter
+from elbow_motor_program.recording.bag import BagReader, BagWriter
 
 REPO = Path(__file__).resolve().parents[1]
 LIB = REPO / "install" / "elbow_motor_program" / "lib" / "elbow_motor_program"

@@ -2,7 +2,7 @@
 
 Starts the node and a client in this process (DDS on loopback, ROS_DOMAIN_ID from the
 environment), then times the round trip of each request from call to answer, repeated; the node
-chooses the duration by velocity scaling (analysis.scaled_duration). Prints a markdown table.
+chooses the duration by velocity scaling (scaling.scaled_duration). Prints a markdown table.
 Run: source tools/ros_env.sh && ROS_DOMAIN_ID=63 python benchmarks/bench_scaling.py
 """
 
@@ -16,8 +16,8 @@ import rclpy
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
-from elbow_motor_program.motor_program_node import MotorProgramNode
-from elbow_motor_program.topics import PLAN_SERVICE
+from elbow_motor_program.ros.motor_program_node import MotorProgramNode
+from elbow_motor_program.core.names import PLAN_SERVICE
 from elbow_motor_program_interfaces.srv import PlanMovement
 
 #: (P0 [deg], Pf [deg], P_h): the paper's movements and a few others, flexion and extension.

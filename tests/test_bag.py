@@ -23,10 +23,10 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.msg import normalize_msgtype
 
-from elbow_motor_program import bag as bag_module
-from elbow_motor_program.bag import (DEFINITION_SEPARATOR, BagReader, BagWriter, message_definition,
+from elbow_motor_program.recording import bag as bag_module
+from elbow_motor_program.recording.bag import (DEFINITION_SEPARATOR, BagReader, BagWriter, message_definition,
                                      qos_profile, reindex, type_hash)
-from elbow_motor_program.errors import LogError
+from elbow_motor_program.core.errors import LogError
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -35,7 +35,7 @@ from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from elbow_motor_program.ros_conversions import matrix_to_multiarray
+from elbow_motor_program.ros.conversions import matrix_to_multiarray
 from elbow_motor_program_interfaces.srv import PlanMovement
 
 from ros_helpers import spin_until, spinning
@@ -236,7 +236,7 @@ def test_rclpy_serialize_message_pads_with_stray_bytes(payloads):
 
 KILLED_WRITER = """
 import struct, sys, time
-from elbow_motor_program.bag import BagWriter
+from elbow_motor_program.recording.bag import BagWriter
 writer = BagWriter(sys.argv[1], max_chunk_duration=0.05)
 channel = writer.add_topic("/counter", "std_msgs/msg/Float64")
 for i in range(10**9):

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from elbow_motor_program.cli import main
+from elbow_motor_program.apps.cli import main
 
 KEYS = {"t", "beta", "N", "theta", "theta_dot", "u_f", "u_e", "K_f", "K_e", "sigma", "torque", "c",
         "cost", "success", "message", "inputs", "parameters", "solver", "verification"}

@@ -2,7 +2,7 @@
 
 import json
 
-from elbow_motor_program import demo
+from elbow_motor_program.apps import demo
 
 
 def test_full_chain_demo(ros_context, tmp_path, monkeypatch, capsys):

@@ -6,8 +6,9 @@ import casadi
 import numpy as np
 import pytest
 
-from elbow_motor_program import InvalidInputError, ModelParameters
-from elbow_motor_program import model
+from elbow_motor_program import InvalidInputError
+from elbow_motor_program import ModelParameters
+from elbow_motor_program.core import model
 
 P = ModelParameters()
 

@@ -12,12 +12,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
-from elbow_motor_program import MotorProgram, MotorProgramPlanner, MovementRequest
-from elbow_motor_program.analysis import scaled_duration
-from elbow_motor_program.motor_program_node import MotorProgramNode
-from elbow_motor_program.ros_qos import PROGRAM_QOS
-from elbow_motor_program.topics import PLAN_SERVICE, PLANNED_TOPIC, PROGRAM_TOPIC
-from elbow_motor_program.ros_conversions import multiarray_to_matrix
+from elbow_motor_program import MotorProgram
+from elbow_motor_program import MotorProgramPlanner
+from elbow_motor_program import MovementRequest
+from elbow_motor_program.core.scaling import scaled_duration
+from elbow_motor_program.ros.motor_program_node import MotorProgramNode
+from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.core.names import PLAN_SERVICE, PLANNED_TOPIC, PROGRAM_TOPIC
+from elbow_motor_program.core.arrays import multiarray_to_matrix
 from elbow_motor_program_interfaces.srv import PlanMovement
 
 from ros_helpers import call, spin_until, spinning

@@ -5,9 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from elbow_motor_program import InvalidInputError, ModelParameters, MotorProgramPlanner, MovementRequest
-from elbow_motor_program import model
-from elbow_motor_program.analysis import runs
+from elbow_motor_program import InvalidInputError
+from elbow_motor_program import ModelParameters
+from elbow_motor_program import MotorProgramPlanner
+from elbow_motor_program import MovementRequest
+from elbow_motor_program.core import model
+from elbow_motor_program.reproduction.analysis import runs
 
 D = math.radians
 FIG2 = MovementRequest(D(80), D(116), 1.0, 0.25)

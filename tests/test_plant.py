@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from elbow_motor_program import InvalidInputError, ModelParameters, MovementRequest, model
-from elbow_motor_program.plant import (MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES, SIGNALS,
+from elbow_motor_program import InvalidInputError
+from elbow_motor_program import ModelParameters
+from elbow_motor_program import MovementRequest
+from elbow_motor_program.core import model
+from elbow_motor_program.core.plant import (MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES, SIGNALS,
                                        PlantOptions, PlantSimulator, execute_program)
 
 D = math.radians

@@ -14,16 +14,16 @@ from rcl_interfaces.msg import ParameterEvent
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from elbow_motor_program import recorder_node
-from elbow_motor_program.bag import BagReader, reindex
-from elbow_motor_program.errors import LogError
-from elbow_motor_program.motor_program_node import MotorProgramNode
-from elbow_motor_program.recorder_node import DEFAULT_TOPICS, RecorderNode
-from elbow_motor_program.replay import parameter_value
-from elbow_motor_program.ros_conversions import multiarray_to_matrix
-from elbow_motor_program.ros_qos import PARAMETERS_QOS
-from elbow_motor_program.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program.topics import (JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PLAN_SERVICE,
+from elbow_motor_program.ros import recorder_node
+from elbow_motor_program.recording.bag import BagReader, reindex
+from elbow_motor_program.core.errors import LogError
+from elbow_motor_program.ros.motor_program_node import MotorProgramNode
+from elbow_motor_program.ros.recorder_node import DEFAULT_TOPICS, RecorderNode
+from elbow_motor_program.recording.replay import parameter_value
+from elbow_motor_program.core.arrays import multiarray_to_matrix
+from elbow_motor_program.ros.qos import PARAMETERS_QOS
+from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program.core.names import (JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PLAN_SERVICE,
                                         TORQUE_TOPIC)
 from elbow_motor_program_interfaces.srv import PlanMovement
 

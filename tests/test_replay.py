@@ -22,19 +22,21 @@ from rcl_interfaces.msg import ParameterEvent
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from elbow_motor_program import MotorProgramPlanner, MovementRequest, plotting
-from elbow_motor_program.bag import BagReader, BagWriter, qos_profile
-from elbow_motor_program.bag_commands import export_csv, export_plot
-from elbow_motor_program.bag_player_node import BagPlayerNode
-from elbow_motor_program.cli import main
-from elbow_motor_program.errors import LogError
-from elbow_motor_program.plant import PlantSimulator
-from elbow_motor_program.recorder_node import RecorderNode
-from elbow_motor_program.replay import EXACT, replay_offline
-from elbow_motor_program.ros_conversions import matrix_to_multiarray
-from elbow_motor_program.ros_qos import PARAMETERS_QOS, PROGRAM_QOS
-from elbow_motor_program.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program.topics import JOINT_NAME, JOINT_STATES_TOPIC, PARAMETERS_TOPIC
+from elbow_motor_program import MotorProgramPlanner
+from elbow_motor_program import MovementRequest
+from elbow_motor_program import plotting
+from elbow_motor_program.recording.bag import BagReader, BagWriter, qos_profile
+from elbow_motor_program.recording.export import export_csv, export_plot
+from elbow_motor_program.ros.bag_player_node import BagPlayerNode
+from elbow_motor_program.apps.cli import main
+from elbow_motor_program.core.errors import LogError
+from elbow_motor_program.core.plant import PlantSimulator
+from elbow_motor_program.ros.recorder_node import RecorderNode
+from elbow_motor_program.recording.replay import EXACT, replay_offline
+from elbow_motor_program.ros.conversions import matrix_to_multiarray
+from elbow_motor_program.ros.qos import PARAMETERS_QOS, PROGRAM_QOS
+from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program.core.names import JOINT_NAME, JOINT_STATES_TOPIC, PARAMETERS_TOPIC
 
 from ros_helpers import next_domain, spin_until, spinning
 

@@ -14,8 +14,11 @@ import sys
 import numpy as np
 import pytest
 
-from elbow_motor_program import analysis, reproduce
-from elbow_motor_program.cli import build_parser
+from elbow_motor_program.core import scaling
+
+from elbow_motor_program.reproduction import analysis
+from elbow_motor_program.reproduction import reproduce
+from elbow_motor_program.apps.cli import build_parser
 
 D = math.radians
 
@@ -98,7 +101,7 @@ def test_plotting_neither_selects_a_backend_nor_uses_pyplot(tmp_path):
 
 def test_fig2_fast_movement(results):
     ref = results.reference
-    assert ref.request == analysis.REFERENCE
+    assert ref.request == scaling.REFERENCE
     assert analysis.bell_shaped(ref)
     acceleration, deceleration = analysis.phase_durations(ref)
     assert acceleration < deceleration
@@ -140,11 +143,11 @@ def test_fig4_pulse_height(results):
 
 def test_fig5_best_scaling_pulse_height(results):
     ref, sweep = results.reference, results.ph_sweep
-    errors = {p.request.p_h: analysis.scaling_error(p, ref).error for p in sweep}
+    errors = {p.request.p_h: scaling.scaling_error(p, ref).error for p in sweep}
     tuned = results.fig5
     assert 0.3 <= tuned.program.request.p_h <= 0.5, "paper: about 0.3; ours: about 0.4"
     assert tuned.fit.error < min(errors[1.0], errors[0.2])
-    parts = [analysis.phase_errors(p, ref, analysis.scaling_error(p, ref)) for p in sweep]
+    parts = [analysis.phase_errors(p, ref, scaling.scaling_error(p, ref)) for p in sweep]
     assert np.ptp([a for a, _ in parts]) > 2 * np.ptp([d for _, d in parts]), \
         "deceleration phases line up; the differences are in the acceleration phase"
     ratios = [np.divide(*analysis.phase_durations(p)) for p in sweep]
@@ -156,18 +159,18 @@ def test_fig6_pulse_height_tuned_per_duration(results):
     heights = [p.request.p_h for p in programs]
     assert heights[0] == 1.0 and increasing([-h for h in heights])
     for scaled, untuned in zip(results.fig6, results.fast_sweep):
-        assert scaled.fit.error <= analysis.scaling_error(untuned, results.reference).error + 1e-9
+        assert scaled.fit.error <= scaling.scaling_error(untuned, results.reference).error + 1e-9
         assert scaled.fit.error < 0.03
     assert increasing([-analysis.agonist_inputs(p)[0].max() for p in programs]), \
         "agonist activation grows with speed"
-    assert increasing([-analysis.peak_velocity(p) for p in programs])
+    assert increasing([-scaling.peak_velocity(p) for p in programs])
     assert all(analysis.triphasic_bursts(p) for p in programs)
 
 
 def test_fig7_duration_tuned_per_amplitude(results):
     programs = [s.program for s in results.fig7]
     durations = [p.request.duration for p in programs]
-    assert [round(math.degrees(analysis.amplitude(p))) for p in programs] == [24, 48, 72]
+    assert [round(math.degrees(scaling.amplitude(p))) for p in programs] == [24, 48, 72]
     assert all(s.fit.error < 0.03 for s in results.fig7)
     # Exact amplitude scaling: the same tuned duration until (10) is active (72 deg), then longer.
     assert abs(durations[0] - durations[1]) < 0.015
@@ -198,4 +201,4 @@ def test_verdicts(run):
 
 def test_cli_registers_the_reproduce_command(tmp_path):
     args = build_parser().parse_args(["reproduce", "--out", str(tmp_path), "--quick"])
-    assert args.run is reproduce._run and args.out == Path(tmp_path) and args.quick
+    assert args.command == "reproduce" and args.out == Path(tmp_path) and args.quick

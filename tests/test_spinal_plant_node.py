@@ -14,10 +14,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from elbow_motor_program import MovementRequest
-from elbow_motor_program.ros_conversions import matrix_to_multiarray
-from elbow_motor_program.ros_qos import PROGRAM_QOS
-from elbow_motor_program.spinal_plant_node import MAX_CATCH_UP, SpinalPlantNode
-from elbow_motor_program.topics import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PROGRAM_TOPIC,
+from elbow_motor_program.ros.conversions import matrix_to_multiarray
+from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.spinal_plant_node import MAX_CATCH_UP, SpinalPlantNode
+from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PROGRAM_TOPIC,
                                         STATE_LAYOUT, STATE_TOPIC, TORQUE_TOPIC)
 from ros_helpers import spin_until, spinning
 

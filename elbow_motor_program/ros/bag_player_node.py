@@ -5,7 +5,7 @@ offers what the recorded publishers offered (a transient-local topic such as
 ``/motor_program/program`` keeps its last message for late joiners); each message is published
 as its stored CDR payload when ``(log time - first log time) / rate`` has passed on the wall
 clock (absolute deadlines: no drift over long bags). :func:`main` runs the node with
-:func:`~elbow_motor_program.ros_main.run_node` like the other executables: the replay starts
+:func:`~elbow_motor_program.ros.main.run_node` like the other executables: the replay starts
 from a one-shot timer and ends by shutting the context down.
 """
 
@@ -13,10 +13,10 @@ import time
 
 from rclpy.node import Node
 
-from .bag import BagReader
-from .bag_ros import message_class, playback_qos
-from .errors import LogError
-from .ros_main import run_node
+from elbow_motor_program.recording.bag import BagReader
+from elbow_motor_program.ros.bag_types import message_class, playback_qos
+from elbow_motor_program.core.errors import LogError
+from elbow_motor_program.ros.main import run_node
 
 
 #: After a subscriber is seen, time for the other side to match the publisher too [s].

@@ -9,7 +9,7 @@ the nodes in ``parameter_nodes`` are fetched whenever such a node appears and pu
 so recorded) on ``/recorder/parameters`` as rcl_interfaces/ParameterEvent snapshots
 (transient local); later changes come with ``/parameter_events``.
 
-Chunks are written at least every ``max_chunk_duration`` seconds (see elbow_motor_program.bag),
+Chunks are written at least every ``max_chunk_duration`` seconds (see elbow_motor_program.recording.bag),
 so after a crash the bag is readable up to its last chunk; SIGINT and SIGTERM close it
 properly. A folder that cannot be created or a file system with less than ``min_free_space``
 bytes free stops the node at start with the path and the reason. A topic whose advertised type
@@ -24,12 +24,12 @@ from rclpy.node import Node
 from rcl_interfaces.msg import Parameter, ParameterDescriptor, ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
 
-from .bag import BagWriter, message_definition, new_bag_path
-from .bag_ros import message_class, qos_to_metadata, recording_qos
-from .errors import LogError
-from .ros_main import run_node
-from .ros_qos import PARAMETERS_QOS
-from .topics import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC,
+from elbow_motor_program.recording.bag import BagWriter, message_definition, new_bag_path
+from elbow_motor_program.ros.bag_types import message_class, qos_to_metadata, recording_qos
+from elbow_motor_program.core.errors import LogError
+from elbow_motor_program.ros.main import run_node
+from elbow_motor_program.ros.qos import PARAMETERS_QOS
+from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC,
                      PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PLANNED_TOPIC, PLANNER_NODE,
                      PLANT_NODE, PROGRAM_TOPIC, STATE_TOPIC, TORQUE_TOPIC)
 

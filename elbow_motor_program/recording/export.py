@@ -1,4 +1,4 @@
-"""The ``reindex`` and ``export`` subcommands (no ROS).
+"""Export of recorded runs to CSV files and figures (no ROS); the CLI is in apps.cli.
 
 ``export BAG --csv DIR`` writes one CSV per topic (times in s from the bag's first message,
 SI units in the column names) and, for topics of 2-D arrays (programs) and plan responses,
@@ -12,16 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag import BagReader, reindex
-from .errors import LogError
-from .replay import UNITS, parameter_value
-from .ros_conversions import multiarray_to_matrix
-from .topics import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PROGRAM_TOPIC, STATE_TOPIC,
+from elbow_motor_program.recording.bag import BagReader
+from elbow_motor_program.core.errors import LogError
+from elbow_motor_program.recording.decoding import parameter_value
+from elbow_motor_program.core.arrays import multiarray_to_matrix
+from elbow_motor_program.core.names import (UNITS, COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PROGRAM_TOPIC, STATE_TOPIC,
                      TORQUE_TOPIC)
 
 #: Row names of the 3 x K programs.
 PROGRAM_ROWS = ("t", "beta", "N")
-#: Units of the PlanMovement fields (the plant's signals are in replay.UNITS).
+#: Units of the PlanMovement fields (the plant's signals are in core.names.UNITS).
 FIELD_UNITS = {"p0": "rad", "pf": "rad", "p_h": "-", "duration": "s", "ri_gain": "1/rad",
                "cost": "N*m*rad/s", "solve_time": "s", "final_error": "rad",
                "max_deviation": "rad"}
@@ -143,7 +143,7 @@ def export_csv(bag, folder):
 
 def export_plot(bag, path):
     """Draw the recorded run into ``path`` (PNG, PDF, ... by its suffix)."""
-    from .plotting import save, subplots
+    from elbow_motor_program.plotting import save, subplots
     reader = BagReader(bag)
     start = reader.start_time
     series = {}
@@ -195,43 +195,3 @@ def export_plot(bag, path):
             axis.legend(fontsize=8)
     save(figure, path)
     return Path(path)
-
-
-def _run_reindex(args):
-    report = reindex(args.bag)
-    if report.was_complete:
-        print(f"{report.mcap_path} was complete; metadata.yaml rewritten "
-              f"({report.messages} messages in {report.chunks} chunks)")
-    else:
-        print(f"recovered {report.mcap_path}: {report.messages} messages in {report.chunks} "
-              f"chunks, dropped {report.dropped_bytes} bytes of incomplete tail; summary, footer "
-              f"and metadata.yaml written")
-    return 0
-
-
-def _run_export(args):
-    if args.csv is None and args.plot is None:
-        raise LogError("nothing to export: give --csv DIR and/or --plot FILE")
-    if args.csv is not None:
-        written = export_csv(args.bag, args.csv)
-        print(f"wrote {len(written)} topic files to {args.csv}")
-    if args.plot is not None:
-        print(f"wrote {export_plot(args.bag, args.plot)}")
-    return 0
-
-
-def add_parser(subparsers):
-    """The ``reindex`` and ``export`` subcommands."""
-    parser = subparsers.add_parser(
-        "reindex", help="repair a bag whose recorder was killed",
-        description="Drop the incomplete tail of the bag's MCAP file, append its summary and "
-                    "footer, and rewrite metadata.yaml (like ros2 bag reindex, plus the repair).")
-    parser.add_argument("bag", help="bag folder (or its .mcap file)")
-    parser.set_defaults(run=_run_reindex)
-    parser = subparsers.add_parser(
-        "export", help="export a bag to CSV files and/or a figure",
-        description="Export a recorded run: one CSV per topic (SI units) and/or a plot.")
-    parser.add_argument("bag", help="bag folder (or its .mcap file)")
-    parser.add_argument("--csv", type=Path, metavar="DIR", help="folder for the CSV files")
-    parser.add_argument("--plot", type=Path, metavar="FILE", help="figure file (.png, .pdf, ...)")
-    parser.set_defaults(run=_run_export)

@@ -86,8 +86,8 @@ def run_client(processes, request_fields, timeout=60.0):
 
     from elbow_motor_program_interfaces.srv import PlanMovement
 
-    from .ros_qos import PROGRAM_QOS
-    from .topics import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_SERVICE, PROGRAM_TOPIC
+    from elbow_motor_program.ros.qos import PROGRAM_QOS
+    from elbow_motor_program.core.names import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_SERVICE, PROGRAM_TOPIC
 
     context = rclpy.context.Context()
     rclpy.init(context=context)
@@ -145,7 +145,7 @@ def run_client(processes, request_fields, timeout=60.0):
 
 def summarise(response, start, joint_states):
     """Planned vs executed numbers (angles in degrees, labelled) and the aligned trajectories."""
-    from .ros_conversions import multiarray_to_matrix
+    from elbow_motor_program.core.arrays import multiarray_to_matrix
     prediction = multiarray_to_matrix(response.prediction, rows=len(response.prediction_names))
     planned = dict(zip(response.prediction_names, prediction))
     t_plan = multiarray_to_matrix(response.commands, rows=3)[0]
@@ -166,7 +166,7 @@ def summarise(response, start, joint_states):
 
 
 def figure(trajectories, path):
-    from .plotting import save, subplots
+    from elbow_motor_program.plotting import save, subplots
     t_plan, planned, t_exec, joint_states = trajectories
     fig, (position, velocity) = subplots(1, 2, figsize=(11, 4))
     position.plot(t_plan, np.degrees(planned["theta"]), label="planned θ")

@@ -4,7 +4,7 @@ import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 
-from .errors import ElbowMotorProgramError
+from elbow_motor_program.core.errors import ElbowMotorProgramError
 
 
 def run_node(make_node, logger_name, args=None, threads=1):

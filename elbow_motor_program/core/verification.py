@@ -12,7 +12,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from . import model
+from elbow_motor_program.core import model
 
 
 @dataclass

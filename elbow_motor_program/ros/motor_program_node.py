@@ -14,7 +14,7 @@ MultiThreadedExecutor, so parameter services stay responsive during a solve; sol
 serialised (one IPOPT instance per grid), concurrent callers are answered in turn.
 
 A request with ``duration = 0`` has its duration chosen by velocity scaling (Sect. 4.4 of the
-paper, :func:`elbow_motor_program.analysis.scaled_duration`): the t_f whose velocity profile,
+paper, :func:`elbow_motor_program.core.scaling.scaled_duration`): the t_f whose velocity profile,
 normalised by eqs. (16)-(17), best superimposes on the reference movement (Fig. 2: 36 deg in
 0.22 s at P_h = 1); the response's ``duration`` is the one chosen. The reference is planned and
 the warm-start solver built at start-up, so such a request takes 0.3-0.6 s
@@ -32,17 +32,17 @@ from std_msgs.msg import Float64MultiArray
 
 from elbow_motor_program_interfaces.srv import PlanMovement
 
-from .analysis import scaled_duration, warm_up
-from .errors import ElbowMotorProgramError, InvalidInputError, check_range
-from .parameters import PARAMETER_SPECS
-from .planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
+from elbow_motor_program.core.scaling import scaled_duration, warm_up
+from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInputError, check_range
+from elbow_motor_program.core.parameters import PARAMETER_SPECS
+from elbow_motor_program.core.planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
                       MotorProgramPlanner, MovementRequest, SolverOptions)
-from .ros_conversions import matrix_to_multiarray
-from .ros_main import run_node
-from .ros_qos import PROGRAM_QOS
-from .ros_parameters import (check_model_parameter_change, declare_model_parameters,
+from elbow_motor_program.ros.conversions import matrix_to_multiarray
+from elbow_motor_program.ros.main import run_node
+from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
                              float_descriptor, integer_descriptor, model_parameters_of)
-from .topics import (PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PLAN_SERVICE, PLANNED_TOPIC,
+from elbow_motor_program.core.names import (PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PLAN_SERVICE, PLANNED_TOPIC,
                      PROGRAM_TOPIC)
 
 class MotorProgramNode(Node):

@@ -20,3 +20,10 @@ PARAMETER_EVENTS_TOPIC = "/parameter_events"
 
 #: Row order of ``/spinal_plant/state`` (std_msgs/Float64MultiArray, 1-D).
 STATE_LAYOUT = ("beta", "N", "c", "u_f", "u_e", "K_f", "K_e", "sigma", "torque")
+
+#: SI units of the plant's signals and of the values on its topics.
+UNITS = {"t": "s", "theta": "rad", "theta_dot": "rad/s", "beta": "rad", "N": "-", "c": "-",
+         "a_f": "-", "a_e": "-", "u_f": "-", "u_e": "-", "K_f": "N*m/rad", "K_e": "N*m/rad",
+         "sigma": "N*m/rad", "torque": "N*m", "position": "rad", "velocity": "rad/s",
+         "effort": "N*m"}
+

@@ -52,16 +52,16 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from .errors import InvalidInputError, check_range
-from .parameters import PARAMETER_SPECS
-from .plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, OPTION_RANGES, PlantOptions,
+from elbow_motor_program.core.errors import InvalidInputError, check_range
+from elbow_motor_program.core.parameters import PARAMETER_SPECS
+from elbow_motor_program.core.plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, OPTION_RANGES, PlantOptions,
                     PlantSimulator)
-from .ros_conversions import multiarray_to_matrix
-from .ros_main import run_node
-from .ros_qos import PROGRAM_QOS
-from .ros_parameters import (check_model_parameter_change, declare_model_parameters,
+from elbow_motor_program.core.arrays import multiarray_to_matrix
+from elbow_motor_program.ros.main import run_node
+from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
                              float_descriptor, model_parameters_of)
-from .topics import (COMMAND_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC,
+from elbow_motor_program.core.names import (COMMAND_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC,
                      PROGRAM_TOPIC, STATE_LAYOUT, STATE_TOPIC, TORQUE_TOPIC)
 
 DIAGNOSTICS_PERIOD = 1.0  # s

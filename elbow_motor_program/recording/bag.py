@@ -37,7 +37,7 @@ import zlib
 
 import yaml
 
-from .errors import LogError
+from elbow_motor_program.core.errors import LogError
 
 METADATA_FILE = "metadata.yaml"
 METADATA_VERSION = 9

@@ -1,7 +1,7 @@
 """The minimal-effort optimal control problem of Sect. 3, solved by direct transcription.
 
 Transcription: multiple shooting on a uniform grid of ``intervals`` intervals, one classical RK4
-step per interval (:func:`elbow_motor_program.model.rk4_step`), controls [beta_dot, N] held
+step per interval (:func:`elbow_motor_program.core.model.rk4_step`), controls [beta_dot, N] held
 constant on each interval, so beta is linear between samples and N holds N[k] on [t_k, t_k+1),
 which is how the plant and every controller execute a program. The cost (1) is integrated with the
 same RK4 weights. Constraint (10) is imposed at every grid node, (9) and (11) as variable bounds,
@@ -19,10 +19,10 @@ import time
 import casadi
 import numpy as np
 
-from . import model
-from .errors import InvalidInputError, check_range
-from .parameters import ModelParameters, symbolic_parameters
-from .verification import Verification, resimulate
+from elbow_motor_program.core import model
+from elbow_motor_program.core.errors import InvalidInputError, check_range
+from elbow_motor_program.core.parameters import ModelParameters, symbolic_parameters
+from elbow_motor_program.core.verification import Verification, resimulate
 
 MIN_INTERVALS = 10
 MAX_INTERVALS = 2000

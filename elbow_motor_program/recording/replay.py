@@ -1,10 +1,10 @@
-"""The ``replay`` subcommand: a bag back onto ROS topics, or re-executed offline in the plant.
+"""Offline replay: a recorded run re-executed in the plant simulator (no ROS).
 
-Live (default): :mod:`elbow_motor_program.bag_player_node` republishes the recorded messages
-with their original relative timing (the only path of this module that imports rclpy).
+Live replay (republishing a bag on ROS topics) is the ROS layer's
+:mod:`elbow_motor_program.ros.bag_player_node`; both are reached through ``elbow-motor-program replay``.
 
-Offline (``--offline``, no ROS): the recorded run is re-executed in
-:class:`~elbow_motor_program.plant.PlantSimulator` with the parameters the ``spinal_plant`` node
+Offline (``--offline``): the recorded run is re-executed in
+:class:`~elbow_motor_program.core.plant.PlantSimulator` with the parameters the ``spinal_plant`` node
 had (its snapshot on ``/recorder/parameters``, then the changes on ``/parameter_events``) and
 compared with the recorded ``/joint_states`` and ``/spinal_plant/state``. Plant time is the
 joint-state stamps' time. The simulation starts at rest at a joint sample shortly before the
@@ -28,12 +28,13 @@ import math
 
 import numpy as np
 
-from .bag import BagReader
-from .errors import InvalidInputError, LogError
-from .parameters import PARAMETER_SPECS, ModelParameters
-from .plant import COMMAND_TIMEOUT, OPTION_PARAMETERS, PlantOptions, PlantSimulator
-from .ros_conversions import multiarray_to_matrix
-from .topics import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PARAMETER_EVENTS_TOPIC,
+from elbow_motor_program.recording.bag import BagReader
+from elbow_motor_program.recording.decoding import parameter_value
+from elbow_motor_program.core.errors import InvalidInputError, LogError
+from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
+from elbow_motor_program.core.plant import COMMAND_TIMEOUT, OPTION_PARAMETERS, PlantOptions, PlantSimulator
+from elbow_motor_program.core.arrays import multiarray_to_matrix
+from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PARAMETER_EVENTS_TOPIC,
                      PARAMETERS_TOPIC, PLANT_NODE, PROGRAM_TOPIC, STATE_TOPIC, TORQUE_TOPIC)
 
 #: An input step that reproduces the recording to this much (rad, rad/s, N*m) is the plant's.
@@ -83,18 +84,6 @@ class OfflineReport:
     @property
     def max_theta_error(self):
         return self.max_errors["theta"]
-
-
-_PARAMETER_FIELDS = {1: "bool_value", 2: "integer_value", 3: "double_value", 4: "string_value",
-                     5: "byte_array_value", 6: "bool_array_value", 7: "integer_array_value",
-                     8: "double_array_value", 9: "string_array_value"}
-
-
-def parameter_value(value):
-    """The Python value of a decoded rcl_interfaces/ParameterValue (None if not set)."""
-    field = _PARAMETER_FIELDS.get(value.type)
-    result = getattr(value, field) if field else None
-    return result.tolist() if isinstance(result, np.ndarray) else result
 
 
 class _Recording:
@@ -339,65 +328,3 @@ def _report(recording, rerun, steps, windows, states, unmatched):
         (recording.inputs[unmatched].log_time - start_ns) * 1e-9)
     return OfflineReport(programs, kinds, len(states), source, errors, first_unmatched,
                          rejected)
-
-
-#: SI units of the plant's signals and of the values on its topics.
-UNITS = {"t": "s", "theta": "rad", "theta_dot": "rad/s", "beta": "rad", "N": "-", "c": "-",
-         "a_f": "-", "a_e": "-", "u_f": "-", "u_e": "-", "K_f": "N*m/rad", "K_e": "N*m/rad",
-         "sigma": "N*m/rad", "torque": "N*m", "position": "rad", "velocity": "rad/s",
-         "effort": "N*m"}
-
-
-def _run(args):
-    if not args.offline:
-        from .bag_player_node import main as play
-        return play(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
-                    delay=args.delay, wait_for=args.wait_for or ())
-    report = replay_offline(args.bag)
-    inputs = ", ".join(f"{kind} {count}" for kind, count in report.inputs.items())
-    rejected = ", ".join(f"{kind} {count}" for kind, count in report.rejected.items())
-    if rejected:
-        inputs += f"; rejected by the plant: {rejected}"
-    print(f"offline replay of {args.bag}: inputs ({inputs}), {report.samples} joint states "
-          f"compared; plant parameters: {report.parameters_source}")
-    for number, program in enumerate(report.programs, 1):
-        print(f"  program {number} received at {program.received:.3f} s: started "
-              f"{1000 * program.start_offset:+.1f} ms from its reception, {program.samples} "
-              f"samples, largest |d theta| = {program.max_theta_error:.2e} rad")
-    print("largest |recorded - re-executed|: " + ", ".join(
-        f"{name} {value:.2e} {UNITS.get(name.split('.')[-1], '')}".rstrip()
-        for name, value in report.max_errors.items()))
-    print(f"  (theta: {math.degrees(report.max_theta_error):.2e} deg)")
-    if report.first_unmatched is not None:
-        kind, received = report.first_unmatched
-        print(f"  the {kind} received at {received:.3f} s is the first input that no step "
-              f"reproduces: the run differs from there on")
-    ok = report.max_theta_error <= args.tolerance
-    print("matches the recording" if ok else
-          f"DIFFERS from the recording by more than {args.tolerance:g} rad")
-    return 0 if ok else 1
-
-
-def add_parser(subparsers):
-    """The ``replay`` subcommand."""
-    parser = subparsers.add_parser(
-        "replay", help="republish a bag on ROS topics, or re-execute it offline",
-        description="Republish a recorded run with its original timing (like ros2 bag play), "
-                    "or with --offline re-execute its programs in the plant simulator without "
-                    "ROS and compare with the recorded joint states.")
-    parser.add_argument("bag", help="bag folder (or its .mcap file)")
-    parser.add_argument("--rate", type=float, default=1.0,
-                        help="playback speed factor (default 1: real time)")
-    parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")
-    parser.add_argument("--loop", action="store_true", help="replay again and again")
-    parser.add_argument("--wait-for", nargs="+", metavar="TOPIC",
-                        help="start once these topics have subscribers (e.g. the controller's "
-                             "/joint_states): discovery can take seconds")
-    parser.add_argument("--delay", type=float, default=0.5,
-                        help="seconds to wait before playing, after --wait-for (default 0.5)")
-    parser.add_argument("--offline", action="store_true",
-                        help="re-execute in the plant simulator instead (no ROS)")
-    parser.add_argument("--tolerance", type=float, default=1e-6,
-                        help="--offline: largest accepted |theta difference| in rad "
-                             "(default 1e-6); exit status 1 beyond it")
-    parser.set_defaults(run=_run)

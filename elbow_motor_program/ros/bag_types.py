@@ -6,7 +6,7 @@ import importlib
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.type_support import check_for_type_support
 
-from .errors import LogError
+from elbow_motor_program.core.errors import LogError
 
 #: History kept by the recorder's subscriptions and the player's publishers for volatile topics:
 #: 1 s of a 1 kHz topic, so a busy moment of the recorder loses nothing.

@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import math
 from types import SimpleNamespace
 
-from .errors import InvalidInputError, check_range
+from elbow_motor_program.core.errors import InvalidInputError, check_range
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """``elbow-motor-program reproduce`` (``make reproduce``): the paper's Figs. 2-7 and its claims.
 
 Every movement of Sects. 4.1-4.4 is planned on worker processes (both cores, warm-started chains,
-:class:`~elbow_motor_program.analysis.ParallelRunner`), the figures are drawn in the paper's
+:class:`~elbow_motor_program.reproduction.analysis.ParallelRunner`), the figures are drawn in the paper's
 panel layouts, and a markdown report states each claim of the paper, our numbers and a verdict.
 SI units inside; degrees only in labels and text.
 """
@@ -9,17 +9,18 @@ SI units inside; degrees only in labels and text.
 from dataclasses import dataclass
 import math
 from pathlib import Path
-import sys
 import time
 from typing import NamedTuple
 
 import numpy as np
 
-from . import analysis
-from .analysis import (REFERENCE, ParallelRunner, plan_varied, reference_movement, scaled_duration,
-                       scaled_pulse_height, scaling_error, shortest_duration)
-from .parameters import ModelParameters
-from .planner import MovementRequest
+from elbow_motor_program.core import scaling
+from elbow_motor_program.core.scaling import (REFERENCE, reference_movement, scaled_duration,
+                                              scaled_pulse_height, scaling_error)
+from elbow_motor_program.reproduction import analysis
+from elbow_motor_program.reproduction.analysis import ParallelRunner, plan_varied, shortest_duration
+from elbow_motor_program.core.parameters import ModelParameters
+from elbow_motor_program.core.planner import MovementRequest
 
 D = math.radians
 
@@ -168,7 +169,7 @@ def compute(settings=Settings()):
 
 def _curves(axis, programs, labels, draw):
     """Draw ``draw(program)`` -> [(x, y, style)] for each program in one colour per program."""
-    from .plotting import family_colours
+    from elbow_motor_program.plotting import family_colours
     for program, label, colour in zip(programs, labels, family_colours(len(programs))):
         for index, (x, y, style) in enumerate(draw(program)):
             options = {"color": colour, "label": label if index == 0 else None, "lw": 1.2}
@@ -190,7 +191,7 @@ EXCITATION = ("excitation N (-)", lambda p: [(p.t, p.N, "step")])
 def _family_figure(title, programs, labels, panels, last=None, size=(13, 7)):
     """A 2 x 3 figure: ``panels`` (ylabel, draw), None for a panel the caller draws, in order;
     then ``last(axis)`` on the next panel if given."""
-    from .plotting import panel_grid
+    from elbow_motor_program.plotting import panel_grid
     figure, axes = panel_grid(2, 3, title, size)
     for axis, panel in zip(axes, panels):
         if panel is not None:
@@ -204,11 +205,11 @@ def _family_figure(title, programs, labels, panels, last=None, size=(13, 7)):
 
 def _normalised(axis, reference, programs, fits, labels):
     """Normalised velocities (eqs. 16-17, each shifted by its fitted s) and the reference."""
-    from .plotting import family_colours
+    from elbow_motor_program.plotting import family_colours
     for program, fit, label, colour in zip(programs, fits, labels, family_colours(len(programs))):
-        t, v = analysis.normalised_velocity(program, reference)
+        t, v = scaling.normalised_velocity(program, reference)
         axis.plot(t - fit.shift, v, color=colour, label=label, lw=1.2)
-    axis.plot(reference.t, analysis.velocity(reference), "k", lw=2.2, alpha=0.6, label="reference")
+    axis.plot(reference.t, scaling.velocity(reference), "k", lw=2.2, alpha=0.6, label="reference")
     axis.set_xlabel("normalised time t′ − s (s)")
     axis.set_ylabel("normalised velocity V′ (rad/s)")
     axis.legend(fontsize=7)
@@ -222,7 +223,7 @@ def _values_plot(axis, x, y, xlabel, ylabel, marker="o-"):
 
 def draw_figures(results, directory):
     """Figs. 2-7 as PNG files in ``directory``; returns {figure number: path}."""
-    from .plotting import program_figure, save
+    from elbow_motor_program.plotting import program_figure, save
     directory.mkdir(parents=True, exist_ok=True)
     r, settings = results, results.settings
     reference = r.reference
@@ -250,7 +251,7 @@ def draw_figures(results, directory):
                                   "pulse height P_h (-)", "cost J"))
     save(figure, paths[4])
 
-    from .plotting import panel_grid
+    from elbow_motor_program.plotting import panel_grid
     figure, (left, right) = panel_grid(1, 2, (
         "Fig. 5: Fig. 4's movements normalised by eqs. (16)-(17) against Fig. 2"), (12, 4.5))
     shown = [p for p in r.ph_sweep if p.request.p_h in FIG5_SHOWN] or r.ph_sweep
@@ -270,7 +271,7 @@ def draw_figures(results, directory):
             (6, r.fig6, [f"t_f = {s.program.request.duration:.2f} s, P_h = "
                          f"{s.program.request.p_h:.2f}" for s in r.fig6],
              "Fig. 6: 36°, P_h tuned so that the velocity scales with Fig. 2's"),
-            (7, r.fig7, [f"{math.degrees(analysis.amplitude(s.program)):.0f}°, t_f = "
+            (7, r.fig7, [f"{math.degrees(scaling.amplitude(s.program)):.0f}°, t_f = "
                          f"{s.program.request.duration:.3f} s" for s in r.fig7],
              f"Fig. 7: P_h = {settings.fig7_pulse_height:g}, t_f tuned so that the velocity "
              "scales with Fig. 2's")):
@@ -383,8 +384,8 @@ def _rest_optima(r):
 
 def _pair_check(r):
     small, large = r.scaling_pair
-    return (f"Checked: {math.degrees(analysis.amplitude(small)):.0f}° and "
-            f"{math.degrees(analysis.amplitude(large)):.0f}° planned independently at P_h = "
+    return (f"Checked: {math.degrees(scaling.amplitude(small)):.0f}° and "
+            f"{math.degrees(scaling.amplitude(large)):.0f}° planned independently at P_h = "
             f"{small.request.p_h:g} in {small.request.duration:g} s have N(t) equal to "
             f"{np.max(np.abs(small.N - large.N)):.0e} and a J ratio of "
             f"{large.cost / small.cost:.4f}.")
@@ -451,7 +452,7 @@ def _fig2_claims(r):
         Claim("Fig. 2", "Sigmoidal trajectory with a bell-shaped velocity profile.",
               f"theta rises monotonically from {_degrees(ref.request.p0)} to "
               f"{_degrees(ref.request.pf)}; one velocity peak, "
-              f"{analysis.peak_velocity(ref):.2f} rad/s at {1000 * ref.t[np.argmax(ref.theta_dot)]:.0f} ms.",
+              f"{scaling.peak_velocity(ref):.2f} rad/s at {1000 * ref.t[np.argmax(ref.theta_dot)]:.0f} ms.",
               CONFIRMED if analysis.bell_shaped(ref) else NOT_CONFIRMED),
         Claim("Fig. 2", "The velocity is asymmetric: a shorter acceleration phase, a longer "
               "deceleration phase.",
@@ -645,7 +646,7 @@ def _fig6_claims(r):
     heights = [p.request.p_h for p in programs]
     errors = [s.fit.error for s in family]
     plain = [scaling_error(p, r.reference).error for p in untuned]
-    speeds = [analysis.peak_velocity(p) for p in programs]
+    speeds = [scaling.peak_velocity(p) for p in programs]
     agonist = [analysis.agonist_inputs(p)[0].max() for p in programs]
     triphasic = sum(analysis.triphasic_bursts(p) is not None for p in programs)
     named = f"for t_f = {_list(durations, '{:g}')} s"
@@ -680,10 +681,10 @@ def _fig6_claims(r):
 def _fig7_claims(r):
     family = r.fig7
     programs = [s.program for s in family]
-    degrees = [math.degrees(analysis.amplitude(p)) for p in programs]
+    degrees = [math.degrees(scaling.amplitude(p)) for p in programs]
     durations = [p.request.duration for p in programs]
     errors = [s.fit.error for s in family]
-    speeds = [analysis.peak_velocity(p) for p in programs]
+    speeds = [scaling.peak_velocity(p) for p in programs]
     agonist = [analysis.agonist_inputs(p)[0].max() for p in programs]
     accelerations = [analysis.peak_acceleration(p) for p in programs]
     stiffness = [p.sigma.max() for p in programs]
@@ -875,33 +876,3 @@ def reproduce(out, settings=Settings()):
     found = claims(results)
     write_report(results, found, figures, Path(out) / "reproduction.md", figures_s)
     return results, found, results.compute_s + time.perf_counter() - start
-
-
-def add_parser(subparsers):
-    """Register ``elbow-motor-program reproduce``."""
-    command = subparsers.add_parser(
-        "reproduce", help="regenerate the paper's Figs. 2-7 and a claim-by-claim report",
-        description="Plan every movement of the paper's Figs. 2-7 on two processes, draw the "
-                    "figures and write reproduction.md with each claim and our numbers.")
-    command.add_argument("--out", type=Path, default=Path("reproduction_out"),
-                         help="output folder for reproduction.md and figures/ "
-                              "(default ./reproduction_out)")
-    command.add_argument("--quick", action="store_true",
-                         help="fewer movements per figure (the tests' set)")
-    command.set_defaults(run=_run)
-
-
-def _run(args):
-    results, found, total = reproduce(args.out, QUICK if args.quick else Settings())
-    for claim in found:
-        print(f"{claim.figure}: {claim.verdict}: {claim.paper}")
-    ok, worst, _ = verification_summary(results)
-    print(f"reproduction: {results.solves} solves, computation {results.compute_s:.1f} s, "
-          f"total {total:.1f} s ({'under' if total < TIME_TARGET_S else 'OVER'} the "
-          f"{TIME_TARGET_S:g} s target); wrote {Path(args.out) / 'reproduction.md'}")
-    return 0 if ok else 1
-
-
-if __name__ == "__main__":
-    from .cli import main
-    sys.exit(main(["reproduce", "--out", "docs"]))

@@ -1,0 +1,28 @@
+"""2-D arrays in the row-major std_msgs/Float64MultiArray layout, read without ROS.
+
+Works on any object with ``data`` and ``layout`` (a live message or one decoded from a bag), so
+the recording tools and the nodes share it; building such a message is the ROS layer's job
+(:func:`elbow_motor_program.ros.conversions.matrix_to_multiarray`).
+"""
+
+import numpy as np
+
+from elbow_motor_program.core.errors import InvalidInputError
+
+
+def multiarray_to_matrix(message, rows=None):
+    """The 2-D array of a row-major Float64MultiArray; raises InvalidInputError if the layout
+    does not match the data (or, with ``rows``, if the row count differs)."""
+    data = np.asarray(message.data, dtype=float)
+    dims = message.layout.dim
+    if len(dims) != 2:
+        raise InvalidInputError(
+            f"layout has {len(dims)} dimensions; a 2-D array (rows x samples) is required")
+    n_rows, n_columns = int(dims[0].size), int(dims[1].size)
+    offset = int(message.layout.data_offset)
+    if n_rows * n_columns + offset != data.size:
+        raise InvalidInputError(
+            f"layout says {n_rows} x {n_columns} (+{offset} offset) but data has {data.size} values")
+    if rows is not None and n_rows != rows:
+        raise InvalidInputError(f"array has {n_rows} rows; {rows} are required")
+    return data[offset:].reshape(n_rows, n_columns)
