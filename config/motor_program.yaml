@@ -2,6 +2,7 @@
 #   --ros-args --params-file config/motor_program.yaml). SI units; ranges in the descriptors.
 motor_program:
   ros__parameters:
+    joint_name: elbow     # the joint (joint_states name; programs carry it) (read-only)
     # Table 1 of the paper
     m_f: 0.3              # flexor torque/stiffness ratio [rad]
     m_e: 0.3              # extensor torque/stiffness ratio [rad]

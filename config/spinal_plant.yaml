@@ -2,6 +2,7 @@
 #   --ros-args --params-file config/spinal_plant.yaml). SI units; ranges in the descriptors.
 spinal_plant:
   ros__parameters:
+    joint_name: elbow     # the joint (joint_states name; programs carry it) (read-only)
     # Table 1 of the paper
     m_f: 0.3              # flexor torque/stiffness ratio [rad]
     m_e: 0.3              # extensor torque/stiffness ratio [rad]
@@ -25,8 +26,9 @@ spinal_plant:
     integration_step: 0.001     # fixed RK4 step [s]
     end_stop_stiffness: 5000.0  # end-stop stiffness [N*m/rad]
     end_stop_damping: 40.0      # end-stop damping [N*m*s/rad]
-    command_timeout: 0.1        # watchdog on /spinal_plant/descending_command [s]
+    command_timeout: 0.1        # watchdog on ~/descending_command [s]
     program_start_tolerance: 0.08726646259971647  # refuse a program whose beta[0] is farther than 5 deg from the joint [rad]
+    max_beta_rate: 300.0        # refuse programs and streamed commands faster than this [rad/s]
     # Timing
     publish_rate: 200.0           # ticks (integrate + publish) per second [Hz] (read-only)
     simulated_time_per_tick: 0.0  # 0: follow the clock (real time); > 0: fixed simulated time per tick [s] (read-only)

@@ -3,7 +3,7 @@
 <package format="3">
   <name>elbow_motor_program_interfaces</name>
   <version>0.1.0</version>
-  <description>Service definitions of the elbow motor program (PlanMovement).</description>
+  <description>Interfaces of the elbow motor program: PlanMovement (service), MotorProgram and PlantStatus (messages).</description>
   <maintainer email="maintainers@users.noreply.github.com">elbow_motor_program maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,7 @@
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
   <depend>std_msgs</depend>
+  <depend>builtin_interfaces</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

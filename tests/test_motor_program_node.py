@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64MultiArray
 
-from elbow_motor_program import MotorProgram
+from elbow_motor_program import ModelParameters, MotorProgram
 from elbow_motor_program import MotorProgramPlanner
 from elbow_motor_program import MovementRequest
 from elbow_motor_program.core.scaling import scaled_duration
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.names import PLAN_SERVICE, PLANNED_TOPIC, PROGRAM_TOPIC
+from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 from elbow_motor_program.core.arrays import multiarray_to_matrix
 from elbow_motor_program_interfaces.srv import PlanMovement
 
@@ -152,17 +153,19 @@ def test_program_reaches_a_late_subscriber(server):
     node, client_node, client, executor = server
     assert call(executor, client, plan_request(execute=True)).success
     received = []
-    client_node.create_subscription(Float64MultiArray, PROGRAM_TOPIC, received.append, PROGRAM_QOS)
+    client_node.create_subscription(MotorProgramMessage, PROGRAM_TOPIC, received.append, PROGRAM_QOS)
     assert spin_until(executor, lambda: received, timeout=10), "transient-local program not received"
-    commands = multiarray_to_matrix(received[-1], rows=3)
+    commands = program_commands(received[-1])
     assert commands[1, -1] == pytest.approx(D(116), abs=1e-6) and commands[0, -1] == pytest.approx(0.25)
+    assert received[-1].joint_name == "elbow" and len(received[-1].theta) == commands.shape[1]
+    assert received[-1].model_hash == ModelParameters().digest()
 
 
 def test_not_executed_programs_are_not_sent_to_the_plant(server):
     node, client_node, client, executor = server
     received, planned = [], []
-    client_node.create_subscription(Float64MultiArray, PROGRAM_TOPIC, received.append, PROGRAM_QOS)
-    client_node.create_subscription(Float64MultiArray, PLANNED_TOPIC, planned.append, PROGRAM_QOS)
+    client_node.create_subscription(MotorProgramMessage, PROGRAM_TOPIC, received.append, PROGRAM_QOS)
+    client_node.create_subscription(MotorProgramMessage, PLANNED_TOPIC, planned.append, PROGRAM_QOS)
     assert call(executor, client, plan_request(execute=False)).success
     assert spin_until(executor, lambda: planned, timeout=10), "the plan is on " + PLANNED_TOPIC
     assert not spin_until(executor, lambda: received, timeout=1.0)
@@ -170,9 +173,9 @@ def test_not_executed_programs_are_not_sent_to_the_plant(server):
 
 def test_solver_parameters_rebuild_the_solver_only_when_changed(server):
     node, _, client, executor = server
-    planner = node._planners[100]
+    planner = node._planner(100)
     assert call(executor, client, plan_request()).success
-    assert node._planners[100] is planner, "same options: no rebuild"
+    assert node._planner(100) is planner, "same options: no rebuild"
     assert node.set_parameters([Parameter("max_iterations", value=10)])[0].successful
     response = call(executor, client, plan_request())
     assert not response.success and response.solver_status == "Maximum_Iterations_Exceeded"

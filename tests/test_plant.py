@@ -11,7 +11,7 @@ from elbow_motor_program import InvalidInputError
 from elbow_motor_program import ModelParameters
 from elbow_motor_program import MovementRequest
 from elbow_motor_program.core import model
-from elbow_motor_program.core.plant import (MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES, SIGNALS,
+from elbow_motor_program.core.plant import (MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES, SIGNALS, beta_range,
                                        PlantOptions, PlantSimulator, execute_program)
 
 D = math.radians
@@ -122,16 +122,47 @@ def test_non_finite_commands_are_rejected_counted_and_the_last_command_holds():
     assert np.all(np.isfinite([getattr(state, name) for name in SIGNALS]))
 
 
-def test_safety_clamps_keep_muscle_inputs_in_range():
-    """N beyond [0, 1] is clamped; beta far from theta is clamped to constraint (10)."""
+def test_commands_outside_the_envelope_are_refused_whole_and_the_command_holds(fig2):
+    """N beyond [0, 1], beta beyond the joint range widened by (10), a beta step: refused."""
     plant = PlantSimulator(theta=D(90))
-    plant.set_command(D(150), 3.0)
-    for _ in range(300):
+    plant.set_command(D(92), 0.3)
+    plant.advance_to(0.05)
+    low, high = beta_range(PARAMS)
+    for beta, n, reason in ((D(92), 3.0, "N = 3 .* outside the allowed \\[0, 1\\]"),
+                            (D(92), -0.1, "N = -0.1"),
+                            (high + 0.01, 0.3, "outside the allowed"),
+                            (low - 0.01, 0.3, "outside the allowed")):
+        with pytest.raises(InvalidInputError, match=reason):
+            plant.set_command(beta, n)
+    commands = fig2.commands()
+    too_high = commands.copy()
+    too_high[2, 40] = 1.2
+    with pytest.raises(InvalidInputError, match="N = 1.2 at sample 40"):
+        plant.load_program(too_high)
+    assert plant.rejected_commands == 5
+    plant.advance_to(0.1)
+    state = plant.state
+    assert (state.beta_command, state.N, state.mode) == (pytest.approx(D(92)), 0.3, "stream")
+    holding = PlantSimulator(theta=D(90))  # a stream that starts with a step of beta
+    with pytest.raises(InvalidInputError, match="beta rate of 1047 rad/s .* max_beta_rate = 300"):
+        holding.set_command(D(150), 0.3)
+    slow = PlantSimulator(theta=D(90), options=PlantOptions(max_beta_rate=10.0))
+    with pytest.raises(InvalidInputError, match=r"beta rate of \d+\.\d+ rad/s .* max_beta_rate = 10 "):
+        slow.load_program(commands)
+
+
+def test_stream_within_the_envelope_is_followed_and_muscle_inputs_stay_in_range():
+    """A ramp of beta far ahead of theta at full excitation: accepted, and constraint (10)
+    saturates the muscle inputs (u_f, u_e in [0, c]) as the spinal circuit does."""
+    plant = PlantSimulator(theta=D(90))
+    for k in range(1, 301):
+        plant.set_command(D(90) + k * 0.004, 1.0)
         plant.step()
         state = plant.state
         assert state.N == 1.0
         assert state.beta - state.theta <= PARAMS.beta_offset_max + 1e-12
         assert state.u_f >= 0.0 and state.u_e >= -1e-12
+    assert plant.rejected_commands == 0
 
 
 def test_watchdog_timeout_returns_to_holding_posture():

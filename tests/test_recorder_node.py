@@ -20,10 +20,10 @@ from elbow_motor_program.core.errors import LogError
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.recorder_node import DEFAULT_TOPICS, RecorderNode
 from elbow_motor_program.recording.replay import parameter_value
-from elbow_motor_program.core.arrays import multiarray_to_matrix
+from elbow_motor_program.core.arrays import multiarray_to_matrix, program_commands
 from elbow_motor_program.ros.qos import PARAMETERS_QOS
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program.core.names import (JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PLAN_SERVICE,
+from elbow_motor_program.core.names import (resolve, JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PLAN_SERVICE,
                                         TORQUE_TOPIC)
 from elbow_motor_program_interfaces.srv import PlanMovement
 
@@ -47,7 +47,7 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     snapshots = []
     probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
     with spinning(ros_context, recorder, server, plant, probe, threads=1) as executor:
-        assert spin_until(executor, lambda: all(recorder.bag.topic(t) for t in DEFAULT_TOPICS),
+        assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in DEFAULT_TOPICS),
                           timeout=15)
         assert spin_until(executor, lambda: len(snapshots) == 2, timeout=10)
         spin_until(executor, lambda: False, timeout=0.3)  # let the subscriptions match
@@ -73,13 +73,13 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     decoded = {topic: [reader.decode(m) for m in items] for topic, items in messages.items()}
     assert_same(request, decoded["/motor_program/plan/request"][0])
     assert_same(response, decoded["/motor_program/plan/response"][0])
-    program = multiarray_to_matrix(decoded["/motor_program/program"][0], rows=3)
+    program = program_commands(decoded["/motor_program/program"][0])
     assert program.tolist() == multiarray_to_matrix(response.commands, rows=3).tolist()
     assert [list(m.data) for m in decoded["/spinal_plant/descending_command"]] == [
         [2.0, 0.2], [2.05, 0.2], [2.1, 0.2]]
     assert [m.data for m in decoded["/spinal_plant/external_torque"]] == [0.5]
     snapshots = {e.node: {p.name: parameter_value(p.value) for p in e.new_parameters}
-                 for e in decoded["/recorder/parameters"]}
+                 for e in decoded[PARAMETERS_TOPIC]}
     assert snapshots["/spinal_plant"]["inertia"] == 0.1
     assert snapshots["/motor_program"]["intervals"] == 100
     changes = [(e.node, p.name, parameter_value(p.value)) for e in decoded["/parameter_events"]

@@ -33,7 +33,8 @@ from elbow_motor_program.core.errors import LogError
 from elbow_motor_program.core.plant import PlantSimulator
 from elbow_motor_program.ros.recorder_node import RecorderNode
 from elbow_motor_program.recording.replay import EXACT, replay_offline
-from elbow_motor_program.ros.conversions import matrix_to_multiarray
+from elbow_motor_program.ros.conversions import commands_message
+from elbow_motor_program_interfaces.msg import MotorProgram
 from elbow_motor_program.ros.qos import PARAMETERS_QOS, PROGRAM_QOS
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 from elbow_motor_program.core.names import JOINT_NAME, JOINT_STATES_TOPIC, PARAMETERS_TOPIC
@@ -61,7 +62,7 @@ def recorded_run(tmp_path_factory):
             Parameter("max_chunk_duration", value=0.1),
             Parameter("parameter_nodes", value=["/spinal_plant"])])
         probe = Node("probe", context=context)
-        program = probe.create_publisher(Float64MultiArray, "/motor_program/program", PROGRAM_QOS)
+        program = probe.create_publisher(MotorProgram, "/motor_program/program", PROGRAM_QOS)
         torque = probe.create_publisher(Float64, "/spinal_plant/external_torque", 10)
         command = probe.create_publisher(Float64MultiArray, "/spinal_plant/descending_command", 10)
         snapshots = []
@@ -76,13 +77,13 @@ def recorded_run(tmp_path_factory):
             assert spin_until(executor, lambda: snapshots and all(
                 recorder.bag.topic(t) for t in topics), timeout=15)
             wait(0.3)
-            program.publish(matrix_to_multiarray(programs[0]))
+            program.publish(commands_message(programs[0], "elbow"))
             wait(0.6)
             torque.publish(Float64(data=0.2))  # program 2 still starts within 5 deg of theta
             wait(0.3)
-            program.publish(matrix_to_multiarray(programs[1]))
+            program.publish(commands_message(programs[1], "elbow"))
             wait(0.6)
-            program.publish(matrix_to_multiarray([[0.1, 0.0], [D(95), D(95)], [0.1, 0.1]]))
+            program.publish(commands_message([[0.1, 0.0], [D(95), D(95)], [0.1, 0.1]], "elbow"))
             wait(0.1)  # times not increasing: rejected, the plant holds
             for beta in (D(96), D(97), D(98)):
                 command.publish(Float64MultiArray(data=[beta, 0.15]))
@@ -101,7 +102,7 @@ def test_offline_replay_reproduces_the_run(recorded_run, capsys):
     report = replay_offline(recorded_run)
     assert report.inputs == {"program": 3, "torque": 2, "command": 3, "parameters": 1}
     assert report.rejected == {"program": 1}  # as by the plant node
-    assert report.parameters_source.startswith("/recorder/parameters")
+    assert report.parameters_source.startswith(PARAMETERS_TOPIC)
     assert report.max_theta_error < EXACT and report.first_unmatched is None
     assert max(report.max_errors.values()) < 1e-9, report.max_errors
     assert {"state.beta", "state.sigma", "state.torque", "theta_dot"} <= set(report.max_errors)
@@ -300,7 +301,8 @@ def test_export_writes_csv_and_plot(recorded_run, tmp_path):
     written = export_csv(recorded_run, tmp_path / "csv")
     names = {path.name for path in written}
     assert {"joint_states.csv", "spinal_plant__state.csv", "motor_program__program.csv",
-            "recorder__parameters.csv", "spinal_plant__external_torque.csv"} <= names
+            "motor_program_recorder__parameters.csv", "spinal_plant__external_torque.csv",
+            "spinal_plant__status.csv"} <= names
     reader = BagReader(recorded_run)
     joints = read_csv(tmp_path / "csv" / "joint_states.csv")
     assert len(joints) == reader.counts()["/joint_states"]
@@ -312,7 +314,7 @@ def test_export_writes_csv_and_plot(recorded_run, tmp_path):
     program = read_csv(tmp_path / "csv" / "motor_program__program_000.csv")
     assert list(program[0]) == ["t [s]", "beta [rad]", "N [-]"] and len(program) == 61
     assert float(program[-1]["beta [rad]"]) == pytest.approx(D(116))
-    parameters = read_csv(tmp_path / "csv" / "recorder__parameters.csv")
+    parameters = read_csv(tmp_path / "csv" / "motor_program_recorder__parameters.csv")
     assert {"node": "/spinal_plant", "name": "inertia", "value": "0.12"}.items() <= next(
         row for row in parameters if row["name"] == "inertia").items()
     assert main(["export", str(recorded_run), "--plot", str(tmp_path / "run.png")]) == 0

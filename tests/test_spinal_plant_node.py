@@ -11,10 +11,11 @@ import yaml
 
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64, Float64MultiArray
 
 from elbow_motor_program import MovementRequest
-from elbow_motor_program.ros.conversions import matrix_to_multiarray
+from elbow_motor_program.ros.conversions import commands_message
+from elbow_motor_program_interfaces.msg import MotorProgram
 from elbow_motor_program.ros.qos import PROGRAM_QOS
 from elbow_motor_program.ros.spinal_plant_node import MAX_CATCH_UP, SpinalPlantNode
 from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PROGRAM_TOPIC,
@@ -36,7 +37,7 @@ class Harness:
         self.joint_states, self.arrivals, self.states = [], [], []
         self.probe.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_state, 50)
         self.probe.create_subscription(Float64MultiArray, STATE_TOPIC, self.states.append, 50)
-        self.program = self.probe.create_publisher(Float64MultiArray, PROGRAM_TOPIC, PROGRAM_QOS)
+        self.program = self.probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
         self.command = self.probe.create_publisher(Float64MultiArray, COMMAND_TOPIC, 10)
         self.torque = self.probe.create_publisher(Float64, TORQUE_TOPIC, 10)
         self.executor = None
@@ -75,7 +76,7 @@ def harness(ros_context):
 def test_program_in_joint_states_out_final_angle_reached(harness, planner):
     program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
     harness.wait_for_plant_subscriptions()
-    harness.program.publish(matrix_to_multiarray(program.commands()))
+    harness.program.publish(commands_message(program.commands(), "elbow"))
     assert harness.spin_until(lambda: harness.plant.plant.mode == "program")
     start = harness.plant.plant.t
     assert harness.spin_until(lambda: harness.plant.plant.t > start + 0.5)
@@ -110,18 +111,20 @@ def test_watchdog_returns_to_holding_when_the_stream_stops(harness):
 
 def test_bad_messages_are_counted_and_the_node_stays_alive(harness):
     harness.wait_for_plant_subscriptions()
-    two_rows = matrix_to_multiarray([[0.0, 0.1], [1.0, 1.1]])
-    with_nan = matrix_to_multiarray([[0.0, 0.1], [1.0, math.nan], [0.1, 0.1]])
-    backwards = matrix_to_multiarray([[0.1, 0.0], [1.0, 1.1], [0.1, 0.1]])
-    bad_layout = Float64MultiArray(data=[0.0, 1.0, 0.1])
-    bad_layout.layout.dim = [MultiArrayDimension(size=3, stride=3)]
-    for count, message in enumerate((two_rows, with_nan, backwards, bad_layout), start=1):
+    uneven = MotorProgram(joint_name="elbow", t=[0.0, 0.1], beta=[D(80), D(81)], n=[0.1])
+    with_nan = commands_message([[0.0, 0.1], [D(80), math.nan], [0.1, 0.1]], "elbow")
+    backwards = commands_message([[0.1, 0.0], [D(80), D(81)], [0.1, 0.1]], "elbow")
+    other_joint = commands_message([[0.0, 0.1], [D(80), D(81)], [0.1, 0.1]], "shoulder")
+    over_excited = commands_message([[0.0, 0.1], [D(80), D(81)], [1.5, 0.1]], "elbow")
+    for count, message in enumerate((uneven, with_nan, backwards, other_joint, over_excited),
+                                    start=1):
         harness.program.publish(message)  # one at a time: the program QoS keeps only the last
         assert harness.spin_until(lambda: harness.plant.rejected_messages == count)
     harness.command.publish(Float64MultiArray(data=[1.0, 0.2, 0.3]))
     harness.command.publish(Float64MultiArray(data=[math.nan, 0.2]))
     harness.torque.publish(Float64(data=math.inf))
-    assert harness.spin_until(lambda: harness.plant.rejected_messages == 7)
+    assert harness.spin_until(lambda: harness.plant.rejected_messages == 8)
+    assert harness.plant.programs_refused == 5 and harness.plant.programs_executed == 0
     count = len(harness.joint_states)
     assert harness.spin_until(lambda: len(harness.joint_states) > count + 5)  # still publishing
     assert harness.plant.plant.mode == "hold"
@@ -215,20 +218,20 @@ def test_stale_program_is_refused_by_a_restarted_plant(ros_context, planner):
     program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
     overrides = FAST + [Parameter("initial_position", value=D(116))]
     with running(ros_context, overrides) as harness:
-        harness.program.publish(matrix_to_multiarray(program.commands()))
+        harness.program.publish(commands_message(program.commands(), "elbow"))
         assert harness.spin_until(lambda: harness.plant.rejected_messages == 1)
         start = harness.plant.plant.t
         assert harness.spin_until(lambda: harness.plant.plant.t > start + 0.3)
         assert harness.plant.plant.mode == "hold"
         assert all(abs(m.position[0] - D(116)) < 1e-6 for m in harness.joint_states)
         # a program too long is refused as well
-        harness.program.publish(matrix_to_multiarray([[0.0, 61.0], [D(116), D(117)], [0.1, 0.1]]))
+        harness.program.publish(commands_message([[0.0, 61.0], [D(116), D(117)], [0.1, 0.1]], "elbow"))
         assert harness.spin_until(lambda: harness.plant.rejected_messages == 2)
         # with a wider tolerance the same program runs
         result = harness.plant.set_parameters([Parameter("program_start_tolerance",
                                                          value=D(40))])[0]
         assert result.successful and harness.plant.plant.options.program_start_tolerance == D(40)
-        harness.program.publish(matrix_to_multiarray(program.commands()))
+        harness.program.publish(commands_message(program.commands(), "elbow"))
         assert harness.spin_until(lambda: harness.plant.plant.mode == "program")
         assert harness.plant.rejected_messages == 2
 
@@ -241,7 +244,8 @@ def test_yaml_lists_every_parameter_and_loads(ros_context):
         declared = (set(node.list_parameters([], 0).names)
                     - {"use_sim_time", "start_type_description_service"})
         assert set(values) == declared
-        assert all(node.get_parameter(name).value == pytest.approx(value)
+        assert all(node.get_parameter(name).value == (
+            pytest.approx(value) if isinstance(value, float) else value)
                    for name, value in values.items())
     finally:
         node.destroy_node()
@@ -260,4 +264,4 @@ def test_diagnostics_report_the_counters(harness):
         timeout=5)
     values = {v.key: v.value for v in reports[-1].status[0].values}
     assert {"late_cycles", "skipped_time", "watchdog_timeouts", "mode", "simulated_time"} <= set(values)
-    assert reports[-1].status[0].name == "spinal_plant"
+    assert reports[-1].status[0].name == "/spinal_plant"

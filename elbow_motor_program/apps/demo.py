@@ -82,19 +82,21 @@ def run_client(processes, request_fields, timeout=60.0):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
+    from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus
     from elbow_motor_program_interfaces.srv import PlanMovement
 
-    from elbow_motor_program.ros.qos import PROGRAM_QOS
-    from elbow_motor_program.core.names import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_SERVICE, PROGRAM_TOPIC
+    from elbow_motor_program.core.arrays import stamp_seconds
+    from elbow_motor_program.core.names import (DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_SERVICE,
+                                                PLANT_NODE, PROGRAM_TOPIC, STATUS_TOPIC, node_name)
+    from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
 
     context = rclpy.context.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("demo_client", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    joint_states, arrivals, diagnostics = [], [], {}
+    joint_states, arrivals, diagnostics, starts = [], [], {}, []
 
     def on_joint_state(message):
         stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
@@ -102,11 +104,16 @@ def run_client(processes, request_fields, timeout=60.0):
 
     def on_diagnostics(message):
         for status in message.status:
-            if status.name == "spinal_plant":
+            if status.name == node_name(PLANT_NODE):
                 diagnostics.update({v.key: v.value for v in status.values})
 
+    def on_status(message):
+        if message.mode == PlantStatus.EXECUTING and message.programs_executed >= 1:
+            starts.append(stamp_seconds(message.start_stamp))  # the plant's own t = 0
+
     node.create_subscription(JointState, JOINT_STATES_TOPIC, on_joint_state, 100)
-    node.create_subscription(Float64MultiArray, PROGRAM_TOPIC,
+    node.create_subscription(PlantStatus, STATUS_TOPIC, on_status, STATUS_QOS)
+    node.create_subscription(MotorProgram, PROGRAM_TOPIC,
                              lambda _: arrivals.append(node.get_clock().now().nanoseconds * 1e-9),
                              PROGRAM_QOS)
     node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10)
@@ -131,12 +138,12 @@ def run_client(processes, request_fields, timeout=60.0):
         if not response.success:
             raise ChainError(f"planning failed: {response.message}")
         spin_until(lambda: arrivals, "the program on " + PROGRAM_TOPIC)
-        end = arrivals[0] + response.duration + HOLD_AFTER
+        spin_until(lambda: starts, "the plant's status: program started")
+        end = starts[0] + response.duration + HOLD_AFTER
         spin_until(lambda: joint_states[-1][0] > end, "the plant to execute the program")
         diagnostics.clear()
         spin_until(lambda: diagnostics, "the plant's diagnostics")
-        start = float(diagnostics["program_start_stamp"])  # the plant's own t = 0 of the program
-        return response, start, np.array(joint_states), dict(diagnostics)
+        return response, starts[0], np.array(joint_states), dict(diagnostics)
     finally:
         executor.shutdown()
         node.destroy_node()

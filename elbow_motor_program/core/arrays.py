@@ -26,3 +26,20 @@ def multiarray_to_matrix(message, rows=None):
     if rows is not None and n_rows != rows:
         raise InvalidInputError(f"array has {n_rows} rows; {rows} are required")
     return data[offset:].reshape(n_rows, n_columns)
+
+
+def program_commands(message):
+    """The 3 x K command array (rows t, beta, N) of a MotorProgram message (live or decoded from
+    a bag); raises InvalidInputError unless t, beta and n have one common length."""
+    lengths = {len(message.t), len(message.beta), len(message.n)}
+    if len(lengths) != 1:
+        raise InvalidInputError(
+            f"program arrays differ in length (t {len(message.t)}, beta {len(message.beta)}, "
+            f"n {len(message.n)}); one length is required")
+    return np.vstack([np.asarray(message.t, dtype=float), np.asarray(message.beta, dtype=float),
+                      np.asarray(message.n, dtype=float)])
+
+
+def stamp_seconds(stamp):
+    """A builtin_interfaces/Time (live or decoded) as seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9

@@ -5,6 +5,7 @@ place the ROS nodes take their parameter descriptors from.
 """
 
 from dataclasses import asdict, dataclass, fields, replace
+import hashlib
 import math
 from types import SimpleNamespace
 
@@ -107,6 +108,12 @@ class ModelParameters:
     def beta_offset_max(self):
         """Upper bound of beta - theta in constraint (10): 1 / (2 r_e) [rad]."""
         return 1.0 / (2.0 * self.r_e)
+
+    def digest(self):
+        """A short hash of every value (16 hex digits): what a program carries so that a plant
+        can tell it was planned with other parameters."""
+        text = ",".join(f"{name}={getattr(self, name)!r}" for name in self.names())
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def as_vector(self):
         """The values in :meth:`names` order (the layout of :func:`symbolic_parameters`)."""

@@ -37,7 +37,8 @@ class MovementRequest:
         p0: initial joint angle P0 [rad] (0 = full extension, flexion positive).
         pf: final joint angle Pf [rad].
         p_h: pulse height, the upper bound of N(t) in (11) [-], 0 < p_h <= 1.
-        duration: movement window t_f [s], > 0.
+        duration: movement window t_f [s], > 0; None: chosen by velocity scaling
+            (only through :func:`elbow_motor_program.core.planning.plan`).
     """
 
     p0: float
@@ -45,15 +46,23 @@ class MovementRequest:
     p_h: float = 1.0
     duration: float = 0.25
 
-    def validated(self, params):
-        """The request with every field checked against ``params``; raises InvalidInputError."""
+    def validated(self, params, auto_duration=False):
+        """The request with every field checked against ``params``; raises InvalidInputError.
+        With ``auto_duration`` a duration of None (chosen by velocity scaling) is accepted."""
         low, high = params.theta_min, params.theta_max
+        duration = self.duration
+        if duration is not None or not auto_duration:
+            if duration is None:
+                raise InvalidInputError(
+                    "duration = None (chosen by velocity scaling) is planned by "
+                    "elbow_motor_program.core.planning.plan, not by the planner itself")
+            duration = check_range("duration", duration, 0.0, MAX_DURATION, unit="s",
+                                   low_open=True)
         return MovementRequest(
             p0=_check_angle("p0", self.p0, low, high),
             pf=_check_angle("pf", self.pf, low, high),
             p_h=check_range("p_h", self.p_h, 0.0, 1.0, low_open=True),
-            duration=check_range("duration", self.duration, 0.0, MAX_DURATION, unit="s",
-                                 low_open=True),
+            duration=duration,
         )
 
 
@@ -88,6 +97,9 @@ class SolverOptions:
             "print_level": int(self.print_level),
             "linear_solver": self.linear_solver,
             "mu_strategy": self.mu_strategy,
+            # IPOPT relaxes bounds by up to 1e-8 internally; the result must lie within the
+            # original ones (N >= 0, activations >= 0: a plant refuses N = -1e-8).
+            "honor_original_bounds": "yes",
             "sb": "yes",
         }
         if warm:

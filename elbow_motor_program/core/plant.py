@@ -9,7 +9,11 @@ the piecewise commands are followed exactly whatever the step.
 
 Safety:
 
-* N is clamped to [0, 1] (every (sub-)step).
+* The safety envelope (:func:`check_envelope`): a program or streamed command that asks for
+  beta outside the joint range widened by the largest offset (10) allows
+  ([theta_min - 1/(2 r_f), theta_max + 1/(2 r_e)]), N outside [0, 1], or a beta rate beyond
+  ``PlantOptions.max_beta_rate`` is refused whole with a sentence (never clipped); the current
+  command holds.
 * beta - theta is clamped to constraint (10), [-1/(2 r_f), 1/(2 r_e)], inside the compiled step
   at every RK4 stage, on that stage's theta (``model.rk4_step(..., clamp_offset=True)``): the
   muscle inputs u_f, u_e stay in [0, c], and a program that lies on the bound (as optimal
@@ -60,11 +64,13 @@ OPTION_RANGES = {
     "stop_stiffness": ("N*m/rad", 10.0, 1e6),
     "stop_damping": ("N*m*s/rad", 0.0, 1e4),
     "program_start_tolerance": ("rad", 0.0, math.pi),
+    "max_beta_rate": ("rad/s", 0.1, 1e4),
 }
 #: The spinal_plant node's parameters that set PlantOptions fields.
 OPTION_PARAMETERS = {"integration_step": "step", "end_stop_stiffness": "stop_stiffness",
                      "end_stop_damping": "stop_damping",
-                     "program_start_tolerance": "program_start_tolerance"}
+                     "program_start_tolerance": "program_start_tolerance",
+                     "max_beta_rate": "max_beta_rate"}
 #: Default watchdog on streamed commands [s]: the plant holds after this silence.
 COMMAND_TIMEOUT = 0.1
 #: Largest program accepted: samples, and seconds (of its span, and of the delay of its start).
@@ -84,12 +90,17 @@ class PlantOptions:
             the default inertia (2 sqrt(stiffness * I) = 45).
         program_start_tolerance: largest |beta[0] - theta| [rad] of a program loaded with the
             joint at theta (5 deg): a program planned from another posture is refused.
+        max_beta_rate: largest |d beta / dt| [rad/s] accepted in a program or between streamed
+            commands. 300 rad/s admits every feasible program on the planner's default grid (the
+            fastest 36 deg movement, 0.203 s on 100 intervals, peaks at 246 rad/s; Fig. 2 at
+            0.22 s at 49 rad/s) and refuses a step of beta (a jump of 0.3 rad within 1 ms).
     """
 
     step: float = 0.001
     stop_stiffness: float = 5000.0
     stop_damping: float = 40.0
     program_start_tolerance: float = math.radians(5.0)
+    max_beta_rate: float = 300.0
 
     def __post_init__(self):
         for name, (unit, low, high) in OPTION_RANGES.items():
@@ -210,6 +221,39 @@ def validate_commands(commands, max_samples=MAX_PROGRAM_SAMPLES, max_duration=MA
     return array[0].copy(), array[1].copy(), array[2].copy()
 
 
+def beta_range(p):
+    """The beta the plant accepts [rad]: the joint range (9) widened by the largest offset
+    (10) allows, [theta_min - 1/(2 r_f), theta_max + 1/(2 r_e)]."""
+    low, high = model.offset_bounds(p)
+    return p.theta_min + low, p.theta_max + high
+
+
+def check_envelope(t, beta, n, p, max_beta_rate, what="program"):
+    """Raise InvalidInputError, naming the first offending sample, unless every beta lies in
+    :func:`beta_range`, every N in [0, 1] and every |d beta / dt| within ``max_beta_rate``."""
+    beta, n = np.atleast_1d(np.asarray(beta, dtype=float)), np.atleast_1d(np.asarray(n, dtype=float))
+    low, high = beta_range(p)
+    outside = np.flatnonzero((beta < low) | (beta > high))
+    if outside.size:
+        k = outside[0]
+        raise InvalidInputError(
+            f"{what} asks for beta = {beta[k]:.4g} rad ({math.degrees(beta[k]):.1f} deg) at sample "
+            f"{k}, outside the allowed [{low:.4g}, {high:.4g}] rad ([{math.degrees(low):.1f}, "
+            f"{math.degrees(high):.1f}] deg: the joint range widened by constraint (10))")
+    outside = np.flatnonzero((n < 0.0) | (n > 1.0))
+    if outside.size:
+        k = outside[0]
+        raise InvalidInputError(
+            f"{what} asks for N = {n[k]:.4g} at sample {k}, outside the allowed [0, 1]")
+    if len(beta) > 1:
+        rates = np.abs(np.diff(beta) / np.diff(np.asarray(t, dtype=float)))
+        k = int(np.argmax(rates))
+        if rates[k] > max_beta_rate:
+            raise InvalidInputError(
+                f"{what} asks for a beta rate of {rates[k]:.4g} rad/s (samples {k}-{k + 1}), "
+                f"beyond max_beta_rate = {max_beta_rate:g} rad/s")
+
+
 def end_stop_torque(theta, theta_dot, p, stiffness, damping):
     """End-stop torque [N*m] (floats or CasADi symbols): a spring-damper beyond a joint limit
     of constraint (9), pushing out of the stop only, never pulling."""
@@ -297,6 +341,7 @@ class PlantSimulator:
         self._n_applied = p.c_rest
         self._tau_in[0] = 0.0
         self._schedule = self._hold(theta)
+        self._commanded_at = float(t)  # when the last streamed command was given
 
     @property
     def t(self):
@@ -345,6 +390,7 @@ class PlantSimulator:
         angle now (a stale program, planned from another posture)."""
         try:
             t, beta, n = validate_commands(commands)
+            check_envelope(t, beta, n[:-1], self._params, self._options.max_beta_rate)
         except InvalidInputError as error:
             self._reject(str(error))
         start = self.t if start_time is None else float(start_time)
@@ -363,10 +409,22 @@ class PlantSimulator:
     def set_command(self, beta, n, timeout=None):
         """Stream one command (beta [rad], N [-]) from now on. With ``timeout`` [s] it is a
         watchdog: if no new command comes within ``timeout`` of simulated time, the plant holds
-        beta with N = c_rest (and counts a watchdog timeout). Non-finite values are rejected."""
+        beta with N = c_rest (and counts a watchdog timeout). Non-finite values and commands
+        outside the envelope (:func:`check_envelope`) are rejected. The rate is taken from the
+        command in force: over the time since the previous sample while a stream runs, over one
+        integration step when a stream starts (a step of beta from a hold or a program)."""
         beta, n = float(beta), float(n)
         if not (math.isfinite(beta) and math.isfinite(n)):
             self._reject(f"command (beta = {beta}, N = {n}) is not finite")
+        previous = self._schedule.command_at(self.t)[0]
+        streaming = self.mode == "stream"
+        elapsed = max(self.t - self._commanded_at if streaming else 0.0, self._options.step)
+        try:
+            check_envelope([0.0, elapsed], [previous, beta], [n], self._params,
+                           self._options.max_beta_rate, "descending command")
+        except InvalidInputError as error:
+            self._reject(str(error))
+        self._commanded_at = self.t
         if timeout is None:
             self._schedule = _Schedule([self.t], [beta], [], (beta, n), (beta, n),
                                        ("stream",) * 3)
@@ -399,7 +457,7 @@ class PlantSimulator:
         """One RK4 (sub-)step from start to end with beta linear from beta_start to beta_end
         (commands; constraint (10) is clamped inside the compiled step) and N held."""
         x = self._x
-        n_applied = self._params.c_rest if n is None else min(max(n, 0.0), 1.0)
+        n_applied = self._params.c_rest if n is None else n  # in [0, 1]: checked on arrival
         duration = end - start
         x_in = self._x_in
         x_in[:] = x

@@ -15,7 +15,7 @@ import numpy as np
 from elbow_motor_program.recording.bag import BagReader
 from elbow_motor_program.core.errors import LogError
 from elbow_motor_program.recording.decoding import parameter_value
-from elbow_motor_program.core.arrays import multiarray_to_matrix
+from elbow_motor_program.core.arrays import multiarray_to_matrix, stamp_seconds
 from elbow_motor_program.core.names import (UNITS, COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PROGRAM_TOPIC, STATE_TOPIC,
                      TORQUE_TOPIC)
 
@@ -75,6 +75,18 @@ def _rows(reader, topic, folder, start):
                     values = getattr(decoded, field)
                     if i < len(values):
                         row[f"{joint}.{field} [{UNITS[field]}]"] = float(values[i])
+        elif type_name.endswith("msg/MotorProgram"):
+            path = folder / f"{_slug(topic)}_{number:03d}.csv"
+            columns = {"t": decoded.t, "beta": decoded.beta, "N": decoded.n,
+                       "theta": decoded.theta, "theta_dot": decoded.theta_dot}
+            columns = {name: values for name, values in columns.items()
+                       if len(values) == len(decoded.t)}
+            _write_csv(path, [dict(zip(map(_column, columns), values))
+                              for values in zip(*columns.values())])
+            row.update({"stamp [s]": stamp_seconds(decoded.header.stamp),
+                        "joint": decoded.joint_name, _column("cost"): decoded.cost,
+                        "model_hash": decoded.model_hash, "samples": len(decoded.t),
+                        "file": path.name})
         elif type_name == "std_msgs/msg/Float64MultiArray" and len(decoded.layout.dim) == 2:
             matrix = multiarray_to_matrix(decoded)
             names = PROGRAM_ROWS if matrix.shape[0] == len(PROGRAM_ROWS) else [

@@ -33,9 +33,10 @@ from elbow_motor_program.recording.decoding import parameter_value
 from elbow_motor_program.core.errors import InvalidInputError, LogError
 from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
 from elbow_motor_program.core.plant import COMMAND_TIMEOUT, OPTION_PARAMETERS, PlantOptions, PlantSimulator
-from elbow_motor_program.core.arrays import multiarray_to_matrix
-from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PARAMETER_EVENTS_TOPIC,
-                     PARAMETERS_TOPIC, PLANT_NODE, PROGRAM_TOPIC, STATE_TOPIC, TORQUE_TOPIC)
+from elbow_motor_program.core.arrays import program_commands
+from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC,
+                                            PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC, PLANT_NODE,
+                                            PROGRAM_TOPIC, STATE_TOPIC, TORQUE_TOPIC, node_name)
 
 #: An input step that reproduces the recording to this much (rad, rad/s, N*m) is the plant's.
 EXACT = 1e-9
@@ -107,13 +108,13 @@ class _Recording:
                 if len(names) == len(decoded.data):
                     self.states.append((log_time, dict(zip(names, map(float, decoded.data)))))
             elif topic == PROGRAM_TOPIC:
-                program = multiarray_to_matrix(decoded, rows=3)
+                program = program_commands(decoded)
                 self.inputs.append(_Input(log_time, "program", program))
             elif topic == COMMAND_TOPIC and len(decoded.data) == 2:
                 self.inputs.append(_Input(log_time, "command", tuple(map(float, decoded.data))))
             elif topic == TORQUE_TOPIC:
                 self.inputs.append(_Input(log_time, "torque", float(decoded.data)))
-            elif topic in (PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC) and decoded.node == PLANT_NODE:
+            elif topic in (PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC) and decoded.node == node_name(PLANT_NODE):
                 values = {p.name: parameter_value(p.value)
                           for p in [*decoded.new_parameters, *decoded.changed_parameters]}
                 if topic == PARAMETERS_TOPIC and self.snapshot is None:
@@ -318,7 +319,7 @@ def _report(recording, rerun, steps, windows, states, unmatched):
             (rerun.s0 + steps[position] * rerun.step_ns - estimate) * 1e-9,
             last - first + 1,
             float(np.max(np.abs(recorded["theta"][window] - simulated["theta"][window])))))
-    source = ("/recorder/parameters snapshot of /spinal_plant" if recording.snapshot is not None
+    source = (f"{PARAMETERS_TOPIC} snapshot of {node_name(PLANT_NODE)}" if recording.snapshot is not None
               else "defaults (no parameter snapshot of /spinal_plant in the bag)")
     kinds = {}
     for entry in recording.inputs:

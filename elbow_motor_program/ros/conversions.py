@@ -1,9 +1,11 @@
-"""numpy arrays -> row-major std_msgs/Float64MultiArray messages (reading: core.arrays)."""
+"""Core results -> ROS messages: row-major Float64MultiArray, MotorProgram, Time (reading the
+messages back is ROS-free: :mod:`elbow_motor_program.core.arrays`)."""
 
+from builtin_interfaces.msg import Time
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-
+from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 
 def matrix_to_multiarray(matrix, labels=("signal", "sample")):
     """A row-major Float64MultiArray of a 2-D array, dims and strides as std_msgs defines them."""
@@ -17,3 +19,29 @@ def matrix_to_multiarray(matrix, labels=("signal", "sample")):
     message.layout.data_offset = 0
     message.data = matrix.ravel().tolist()
     return message
+
+
+def program_message(program, joint_name, stamp_ns=0):
+    """A MotorProgram message of a core MotorProgram, t = 0 to be executed at ``stamp_ns``
+    (node clock, ns; 0 = on arrival)."""
+    message = commands_message(program.commands(), joint_name, stamp_ns)
+    message.theta = np.asarray(program.theta, dtype=float)
+    message.theta_dot = np.asarray(program.theta_dot, dtype=float)
+    message.cost = float(program.cost)
+    message.model_hash = program.parameters.digest()
+    return message
+
+
+def commands_message(commands, joint_name, stamp_ns=0):
+    """A MotorProgram message of a 3 x K command array (rows t [s], beta [rad], N [-]), t = 0 at
+    ``stamp_ns`` (node clock, ns; 0 = on arrival): for controllers that make their own."""
+    t, beta, n = np.asarray(commands, dtype=float)
+    message = MotorProgramMessage(joint_name=joint_name, t=t, beta=beta, n=n)
+    message.header.stamp = time_message(stamp_ns)
+    return message
+
+
+def time_message(nanoseconds):
+    """A builtin_interfaces/Time of a node-clock time in ns."""
+    seconds, nanoseconds = divmod(int(nanoseconds), 1_000_000_000)
+    return Time(sec=seconds, nanosec=nanoseconds)

@@ -1,24 +1,22 @@
 """ROS 2 node ``motor_program``: the motor-program planning service.
 
-Service ``/motor_program/plan`` (elbow_motor_program_interfaces/srv/PlanMovement) returns the
-optimal beta(t), N(t) and the predicted movement. Programs are published, with a reliable,
-transient-local QoS (a late subscriber still gets the last one), on ``/motor_program/program``
-when the request asks to ``execute`` them, and every successful plan on
-``/motor_program/planned``. Every request is published on ``/motor_program/plan/request`` when
-it arrives and its response on ``/motor_program/plan/response`` before it is returned
-(PlanMovement_Request / _Response messages, reliable, volatile), so recorders and monitors see
-the calls; these are DDS payloads a recorder stores as they are (Jazzy's service introspection
-would need them re-serialised with ``serialize_message``, which pads with uninitialised
-bytes). Solves run in a callback group of their own on a
-MultiThreadedExecutor, so parameter services stay responsive during a solve; solves are
-serialised (one IPOPT instance per grid), concurrent callers are answered in turn.
+Names are node-relative (a namespace moves them; defaults in the root namespace):
 
-A request with ``duration = 0`` has its duration chosen by velocity scaling (Sect. 4.4 of the
-paper, :func:`elbow_motor_program.core.scaling.scaled_duration`): the t_f whose velocity profile,
-normalised by eqs. (16)-(17), best superimposes on the reference movement (Fig. 2: 36 deg in
-0.22 s at P_h = 1); the response's ``duration`` is the one chosen. The reference is planned and
-the warm-start solver built at start-up, so such a request takes 0.3-0.6 s
-(``benchmarks/bench_scaling.py``).
+* service ``~/plan`` (elbow_motor_program_interfaces/srv/PlanMovement): the optimal beta(t), N(t)
+  and the predicted movement; ``commands``/``prediction`` stay Float64MultiArray;
+* ``~/program`` (elbow_motor_program_interfaces/msg/MotorProgram, reliable, transient local):
+  programs requested with ``execute``, stamped (header.stamp zero: execute on arrival), carrying
+  the joint name and the hash of the model parameters they were planned with, for the plant;
+* ``~/planned`` (MotorProgram): every successful plan, for monitors;
+* ``~/plan/request``, ``~/plan/response`` (PlanMovement_Request / _Response): every call, for
+  recorders (see docs/architecture.md for why not service introspection).
+
+A request with ``duration = 0`` has its duration chosen by velocity scaling (Sect. 4.4,
+:func:`elbow_motor_program.core.planning.plan`); the response's ``duration`` is the one chosen.
+The reference is planned and the warm-start solver built at start-up. Solves run in a callback
+group of their own on a MultiThreadedExecutor, so parameter services stay responsive; solves
+are serialised, concurrent callers are answered in turn. Planners are cached per (grid, solver
+options) in the core's bounded LRU cache; the warm start is the last successful program.
 """
 
 import math
@@ -28,22 +26,24 @@ import time
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from std_msgs.msg import Float64MultiArray
 
+from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 from elbow_motor_program_interfaces.srv import PlanMovement
 
-from elbow_motor_program.core.scaling import scaled_duration, warm_up
+from elbow_motor_program.core import names
 from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInputError, check_range
 from elbow_motor_program.core.parameters import PARAMETER_SPECS
 from elbow_motor_program.core.planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
-                      MotorProgramPlanner, MovementRequest, SolverOptions)
-from elbow_motor_program.ros.conversions import matrix_to_multiarray
+                                              MovementRequest, SolverOptions)
+from elbow_motor_program.core.planning import plan, planner_for
+from elbow_motor_program.core.scaling import warm_up
+from elbow_motor_program.ros.conversions import matrix_to_multiarray, program_message
 from elbow_motor_program.ros.main import run_node
-from elbow_motor_program.ros.qos import PROGRAM_QOS
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
-                             float_descriptor, integer_descriptor, model_parameters_of)
-from elbow_motor_program.core.names import (PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PLAN_SERVICE, PLANNED_TOPIC,
-                     PROGRAM_TOPIC)
+                                                float_descriptor, integer_descriptor,
+                                                model_parameters_of)
+from elbow_motor_program.ros.qos import PROGRAM_QOS
+
 
 class MotorProgramNode(Node):
     """Answers PlanMovement requests with the core planner; thin: convert, validate, call."""
@@ -62,17 +62,24 @@ class MotorProgramNode(Node):
         self.declare_parameter("warm_start", False, ParameterDescriptor(
             description="warm-start each solve from the last successful program on the same grid "
                         "(faster for neighbouring requests; off: every answer is reproducible)"))
+        self.declare_parameter("joint_name", names.JOINT_NAME, ParameterDescriptor(
+            description="joint the programs move (their joint_name; the plant's joint_states name)",
+            read_only=True))
         self.add_on_set_parameters_callback(self._validate_parameters)
 
-        self._planners = {}
-        self._last_program = {}
+        self._last_program = None  # warm start: the last successful program (any grid)
         self._solve_lock = threading.Lock()
-        self._program_publisher = self.create_publisher(Float64MultiArray, PROGRAM_TOPIC, PROGRAM_QOS)
-        self._planned_publisher = self.create_publisher(Float64MultiArray, PLANNED_TOPIC, PROGRAM_QOS)
-        self._request_publisher = self.create_publisher(PlanMovement.Request, PLAN_REQUEST_TOPIC, 10)
-        self._response_publisher = self.create_publisher(PlanMovement.Response, PLAN_RESPONSE_TOPIC, 10)
+        declared = names.declared
+        self._program_publisher = self.create_publisher(
+            MotorProgramMessage, declared("program"), PROGRAM_QOS)
+        self._planned_publisher = self.create_publisher(
+            MotorProgramMessage, declared("planned"), PROGRAM_QOS)
+        self._request_publisher = self.create_publisher(
+            PlanMovement.Request, declared("plan_request"), 10)
+        self._response_publisher = self.create_publisher(
+            PlanMovement.Response, declared("plan_response"), 10)
         self._service = self.create_service(
-            PlanMovement, PLAN_SERVICE, self._serve,
+            PlanMovement, declared("plan_service"), self._serve,
             callback_group=MutuallyExclusiveCallbackGroup())
         # Build the default grid, its reference movement and warm-start solver up front.
         try:
@@ -81,7 +88,8 @@ class MotorProgramNode(Node):
             self.get_logger().warning(
                 f"velocity scaling unavailable with these parameters, requests with duration = 0 "
                 f"will be refused until they change: {error}")
-        self.get_logger().info(f"ready: {PLAN_SERVICE}, programs on {PROGRAM_TOPIC}")
+        self.get_logger().info(
+            f"ready: {self._service.srv_name}, programs on {self._program_publisher.topic_name}")
 
     def _validate_parameters(self, parameters):
         """On-set callback: refuse model parameters that do not make a valid ModelParameters
@@ -91,17 +99,13 @@ class MotorProgramNode(Node):
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _planner(self, intervals):
-        """The planner of this grid for the solver options in force (IPOPT options are fixed
-        per solver instance, so a change of them rebuilds it, and only then). Call with the
-        solve lock held or before serving."""
+        """The planner of this grid for the solver options in force, from the core's bounded
+        cache (IPOPT options are fixed per solver instance: a change of them builds another)."""
         options = SolverOptions(
             tolerance=self.get_parameter("tolerance").value,
             max_iterations=self.get_parameter("max_iterations").value,
             max_wall_time=self.get_parameter("max_wall_time").value)
-        planner = self._planners.get(intervals)
-        if planner is None or planner.options != options:
-            planner = self._planners[intervals] = MotorProgramPlanner(intervals, options)
-        return planner
+        return planner_for(intervals, options)
 
     def _serve(self, request, response):
         """Publish the request, answer it, publish the response."""
@@ -127,10 +131,10 @@ class MotorProgramNode(Node):
             return response
         fill_response(response, program)
         if program.success:
-            commands = matrix_to_multiarray(program.commands())
-            self._planned_publisher.publish(commands)
+            message = program_message(program, self.get_parameter("joint_name").value)
+            self._planned_publisher.publish(message)
             if request.execute:
-                self._program_publisher.publish(commands)
+                self._program_publisher.publish(message)
         self.get_logger().info(
             f"plan {inputs}: {'ok' if program.success else 'FAILED'} "
             f"({program.solver.status}, {program.solver.iterations} it), "
@@ -149,21 +153,16 @@ class MotorProgramNode(Node):
             gain = check_range("ri_gain", request.ri_gain, spec.low, spec.high, unit=spec.unit)
             changes = {"r_f": gain, "r_e": gain}
         params = model_parameters_of(self, changes)
+        duration = None if request.duration == 0.0 else request.duration
+        movement = MovementRequest(request.p0, request.pf, request.p_h, duration)
         with self._solve_lock:
             planner = self._planner(intervals)
-            warm = self._last_program.get(intervals) if self.get_parameter("warm_start").value else None
-            if request.duration == 0.0:
-                scaled = scaled_duration(planner, request.p0, request.pf, request.p_h, params,
-                                         warm_start=warm)
-                program = scaled.program
-                program.message += (f" Duration {program.request.duration:.3f} s chosen by velocity"
-                                    f" scaling (scaling error {scaled.fit.error:.4f},"
-                                    f" {scaled.solves} solves).")
-            else:
-                movement = MovementRequest(request.p0, request.pf, request.p_h, request.duration)
-                program = planner.plan(movement, params, warm_start=warm)
+            warm = self._last_program if self.get_parameter("warm_start").value else None
+            if warm is not None and warm.intervals != intervals:
+                warm = None
+            program = plan(movement, params, planner=planner, warm_start=warm)
             if program.success:
-                self._last_program[intervals] = program
+                self._last_program = program
         return program
 
 

@@ -1,12 +1,13 @@
 """ROS 2 node ``motor_program_recorder``: records a run of the chain as a rosbag2 bag (MCAP).
 
 Each start creates one bag folder ``run_YYYY_MM_DD-HH_MM_SS`` inside ``output_dir`` (logged).
-Topics (parameter ``topics``) are subscribed as their publishers appear, with their discovered
+Topics (parameter ``topics``, names relative to the recorder's namespace, so a recorder started
+in ``/left_arm`` records that arm's chain) are subscribed as their publishers appear, with their discovered
 type and a QoS adapted to the publishers (reliable / transient local only if all of them are),
 and stored as the DDS payloads arrive (raw CDR; log time = reception time, publish time =
 the source timestamp, sequence = the publisher's sequence number). The parameters in force of
 the nodes in ``parameter_nodes`` are fetched whenever such a node appears and published (and
-so recorded) on ``/recorder/parameters`` as rcl_interfaces/ParameterEvent snapshots
+so recorded) on ``~/parameters`` as rcl_interfaces/ParameterEvent snapshots
 (transient local); later changes come with ``/parameter_events``.
 
 Chunks are written at least every ``max_chunk_duration`` seconds (see elbow_motor_program.recording.bag),
@@ -29,15 +30,14 @@ from elbow_motor_program.ros.bag_types import message_class, qos_to_metadata, re
 from elbow_motor_program.core.errors import LogError
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.qos import PARAMETERS_QOS
-from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC,
-                     PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PLANNED_TOPIC, PLANNER_NODE,
-                     PLANT_NODE, PROGRAM_TOPIC, STATE_TOPIC, TORQUE_TOPIC)
+from elbow_motor_program.core import names
 
-DEFAULT_TOPICS = [
-    PLAN_REQUEST_TOPIC, PLAN_RESPONSE_TOPIC, PROGRAM_TOPIC, PLANNED_TOPIC, JOINT_STATES_TOPIC,
-    STATE_TOPIC, COMMAND_TOPIC, TORQUE_TOPIC, PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC,
-]
-DEFAULT_PARAMETER_NODES = [PLANNER_NODE, PLANT_NODE]
+#: What is recorded by default: the chain's names relative to the recorder's namespace.
+DEFAULT_TOPICS = [names.relative(key) for key in (
+    "plan_request", "plan_response", "program", "planned", "joint_states", "plant_state",
+    "plant_status", "descending_command", "external_torque", "parameter_events",
+    "recorder_parameters")]
+DEFAULT_PARAMETER_NODES = [names.PLANNER_NODE, names.PLANT_NODE]
 DISCOVERY_PERIOD = 0.1  # s
 _SEQUENCE_MASK = 0xFFFFFFFF  # MCAP sequence numbers are 32 bits
 
@@ -54,10 +54,14 @@ class RecorderNode(Node):
         declare = self.declare_parameter
         output_dir = declare("output_dir", "bags", _read_only(
             "folder in which each run gets a bag folder of its own")).value
-        self._pending = list(declare("topics", DEFAULT_TOPICS, _read_only(
-            "topics to record (subscribed when a publisher appears)")).value)
-        nodes = declare("parameter_nodes", DEFAULT_PARAMETER_NODES, _read_only(
-            "nodes whose parameters are snapshotted on /recorder/parameters")).value
+        self._pending = [self.resolve_topic_name(topic) for topic in declare(
+            "topics", DEFAULT_TOPICS, _read_only(
+                "topics to record, relative to this node's namespace or absolute (subscribed "
+                "when a publisher appears)")).value]
+        nodes = [names.resolve(node, self.get_namespace()) for node in declare(
+            "parameter_nodes", DEFAULT_PARAMETER_NODES, _read_only(
+                "nodes whose parameters are snapshotted on ~/parameters, relative to this "
+                "node's namespace or absolute")).value]
         duration = declare("max_chunk_duration", 0.5, _read_only(
             "longest time a message waits in memory before its chunk is written [s]")).value
         self.bag = BagWriter(
@@ -70,7 +74,7 @@ class RecorderNode(Node):
             min_free_space=declare("min_free_space", 64 * 2**20, _read_only(
                 "free space required at start [bytes]")).value)
         self._parameter_publisher = self.create_publisher(
-            ParameterEvent, PARAMETERS_TOPIC, PARAMETERS_QOS)
+            ParameterEvent, names.declared("recorder_parameters"), PARAMETERS_QOS)
         # Two clients per node, not rclpy's AsyncParameterClient (six): every client is in
         # the executor's wait set, which is rebuilt for every message received.
         self._parameter_clients = {

@@ -1,43 +1,50 @@
 """ROS 2 node ``spinal_plant``: the spinal circuit, muscles and forearm simulated in real time.
 
+Names are node-relative (a namespace moves them with the planner; defaults in the root namespace).
+
 Subscriptions:
 
-* ``/motor_program/program`` (std_msgs/Float64MultiArray, 3 x K, rows t [s], beta [rad], N [-];
-  reliable, transient local, depth 1, as the planner publishes it): executed from its arrival,
-  its times counted from the arrival (a program whose first time is 0.5 s starts 0.5 s after it
-  arrives); afterwards the final posture holds (beta = Pf, N = c_rest). Refused (counted and
-  logged, the current command holds) when its start posture beta[0] is more than
-  ``program_start_tolerance`` (5 deg) from the joint angle at its arrival: the topic is transient
-  local, so a restarted plant receives the last program again, planned from wherever the joint
-  was then. Refused too with more than ``plant.MAX_PROGRAM_SAMPLES`` (100000) samples, lasting
-  more than ``plant.MAX_PROGRAM_DURATION`` (60 s, t[-1] - t[0]) or starting later than that.
-* ``/spinal_plant/descending_command`` (std_msgs/Float64MultiArray, data [beta, N]): streamed
-  commands for external controllers; if none arrives for ``command_timeout`` seconds the plant
-  holds (beta = last beta, N = c_rest). The latest command source (program or stream) wins.
-* ``/spinal_plant/external_torque`` (std_msgs/Float64, N*m, flexion positive).
+* ``motor_program/program`` (elbow_motor_program_interfaces/msg/MotorProgram, reliable,
+  transient local, as the planner publishes it): executed from ``header.stamp`` (t = 0 on the
+  plant clock, the clock of the joint-state stamps), or from its arrival if the stamp is zero or
+  already past (a late program starts late, never in its middle: no jump); afterwards the final
+  posture holds (beta = Pf, N = c_rest). Refused whole, with the reason in the log and on
+  ``~/status`` (the current command holds): a program for another joint, a malformed one, one
+  outside the safety envelope (:func:`elbow_motor_program.core.plant.check_envelope`: beta beyond
+  the joint range widened by (10), N outside [0, 1], a beta rate beyond ``max_beta_rate``), one
+  whose start posture beta[0] is more than ``program_start_tolerance`` (5 deg) from the joint
+  angle (the topic is transient local: a restarted plant receives the last program again,
+  planned from wherever the joint was then), more than ``plant.MAX_PROGRAM_SAMPLES`` samples or
+  longer than ``plant.MAX_PROGRAM_DURATION``. A program planned with other model parameters
+  than the plant's (its ``model_hash``) is executed with a warning (log, status, diagnostics).
+* ``~/descending_command`` (std_msgs/Float64MultiArray, data [beta, N]): streamed commands, in
+  the same envelope; if none arrives for ``command_timeout`` seconds the plant holds (beta =
+  last beta, N = c_rest). The latest command source (program or stream) wins.
+* ``~/external_torque`` (std_msgs/Float64, N*m, flexion positive).
 
 Publications, every tick (``publish_rate``) that integrated at least one step (so the stamps
-increase strictly; a tick right after a late one may find nothing to integrate):
+increase strictly):
 
-* ``/joint_states`` (sensor_msgs/JointState): joint ``elbow``, position [rad], velocity [rad/s],
-  effort = net muscle torque T [N*m]; stamped with the simulated instant of the sample.
-* ``/spinal_plant/state`` (std_msgs/Float64MultiArray, 1-D, :data:`STATE_LAYOUT`):
-  beta, N, c, u_f, u_e, K_f, K_e, sigma, torque (applied commands after the safety clamps).
+* ``joint_states`` (sensor_msgs/JointState): joint ``joint_name`` (``elbow``), position [rad],
+  velocity [rad/s], effort = net muscle torque T [N*m]; stamped with the simulated instant.
+* ``~/state`` (std_msgs/Float64MultiArray, 1-D, :data:`STATE_LAYOUT`): beta, N, c, u_f, u_e,
+  K_f, K_e, sigma, torque (beta after the saturation of (10)).
+* ``~/status`` (elbow_motor_program_interfaces/msg/PlantStatus, reliable, transient local): when
+  a program is accepted, starts, ends or is refused and when a stream takes over: which program
+  (its stamp), its t = 0 as a joint-state stamp and as simulated time, and a sentence.
 
-Once a second: ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, status ``spinal_plant``) with
-the counters (late cycles, rejected messages, skipped time, watchdog timeouts), the command mode,
-the simulated time, the lag behind the clock and ``program_start_stamp`` (the joint-state stamp
-of the last program's t = 0, to align executed and planned trajectories); level WARN while late
-cycles or rejections keep occurring.
+Once a second: ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, absolute by ROS convention; the
+status is named after the node's full name) with the counters (late cycles, rejected messages,
+skipped time, watchdog timeouts, parameter mismatches), the mode, the simulated time and the lag
+behind the clock; level WARN while late cycles or rejections keep occurring.
 
 Timing: each tick integrates whole fixed steps up to the node clock (a late tick catches up with
 extra steps; the step never stretches; :attr:`SpinalPlantNode.clock_lag` is how far the
 simulation is behind the clock afterwards, less than one step). A tick that comes more than 1.5
 periods after the previous one is counted as late. If the simulation is more than
 :data:`MAX_CATCH_UP` (0.5 s) behind, it skips ahead instead: the gap is added to
-``skipped_time`` and not integrated (the simulation pauses, a running program resumes where it
-was). With ``simulated_time_per_tick`` > 0 every tick advances the simulation by exactly that
-time instead (deterministic, faster or slower than real time).
+``skipped_time`` and not integrated. With ``simulated_time_per_tick`` > 0 every tick advances
+the simulation by exactly that time instead (deterministic, faster or slower than real time).
 
 Malformed messages are rejected, counted (:attr:`SpinalPlantNode.rejected_messages`) and
 logged with a throttled warning; the node keeps running.
@@ -47,22 +54,25 @@ import math
 import threading
 
 from rclpy.node import Node
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
+from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus
+
+from elbow_motor_program.core import names
+from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.errors import InvalidInputError, check_range
+from elbow_motor_program.core.names import STATE_LAYOUT
 from elbow_motor_program.core.parameters import PARAMETER_SPECS
-from elbow_motor_program.core.plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, OPTION_RANGES, PlantOptions,
-                    PlantSimulator)
-from elbow_motor_program.core.arrays import multiarray_to_matrix
+from elbow_motor_program.core.plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, OPTION_RANGES,
+                                            PlantOptions, PlantSimulator)
+from elbow_motor_program.ros.conversions import time_message
 from elbow_motor_program.ros.main import run_node
-from elbow_motor_program.ros.qos import PROGRAM_QOS
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
-                             float_descriptor, model_parameters_of)
-from elbow_motor_program.core.names import (COMMAND_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC,
-                     PROGRAM_TOPIC, STATE_LAYOUT, STATE_TOPIC, TORQUE_TOPIC)
+                                                float_descriptor, model_parameters_of)
+from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
 
 DIAGNOSTICS_PERIOD = 1.0  # s
 
@@ -93,7 +103,13 @@ NODE_PARAMETERS = {
                                 "largest |beta[0] - theta| of a program at its arrival; "
                                 "farther programs (planned from another posture) are refused",
                                 False),
+    "max_beta_rate": (PlantOptions.max_beta_rate, *OPTION_RANGES["max_beta_rate"],
+                      "largest |d beta/dt| of a program or between streamed commands; "
+                      "faster ones are refused whole", False),
 }
+#: PlantStatus.mode of each simulator mode.
+STATUS_MODES = {"hold": PlantStatus.HOLDING, "waiting": PlantStatus.WAITING,
+                "program": PlantStatus.EXECUTING, "stream": PlantStatus.STREAMING}
 
 
 class SpinalPlantNode(Node):
@@ -106,6 +122,9 @@ class SpinalPlantNode(Node):
             descriptor = float_descriptor(description, unit, low, high)
             descriptor.read_only = read_only
             self.declare_parameter(name, float(default), descriptor)
+        self.joint_name = self.declare_parameter("joint_name", names.JOINT_NAME, ParameterDescriptor(
+            description="the joint simulated: its joint_states name; programs for other joints "
+                        "are refused", read_only=True)).value
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -122,22 +141,33 @@ class SpinalPlantNode(Node):
         self._time_per_tick = self._value("simulated_time_per_tick")
         self._ticks = 0
         self._origin_ns = None  # node-clock time of simulated t = 0: the first tick or input
-        self.program_start_stamp = math.nan  # joint-state stamp [s] of the last program's t = 0
+        self.programs_executed = 0
+        self.programs_refused = 0
+        self.parameter_mismatches = 0  # programs planned with other model parameters
+        self._program_stamp = time_message(0)  # header.stamp of the last program accepted
+        self._program_span = (math.nan, math.nan)  # its t = 0 and end, simulated [s]
+        self._status_mode = None  # the mode last reported on ~/status
         self._last_tick_ns = None
         self._reported_timeouts = 0
         self._published_t = None  # simulated time of the last published sample
 
-        self._joint_state = JointState(name=[JOINT_NAME], position=[0.0], velocity=[0.0],
+        self._joint_state = JointState(name=[self.joint_name], position=[0.0], velocity=[0.0],
                                        effort=[0.0])
         self._state = Float64MultiArray()
         self._state.layout.dim = [MultiArrayDimension(
             label=",".join(STATE_LAYOUT), size=len(STATE_LAYOUT), stride=len(STATE_LAYOUT))]
-        self._joint_publisher = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
-        self._state_publisher = self.create_publisher(Float64MultiArray, STATE_TOPIC, 10)
-        self.create_subscription(Float64MultiArray, PROGRAM_TOPIC, self._on_program, PROGRAM_QOS)
-        self.create_subscription(Float64MultiArray, COMMAND_TOPIC, self._on_command, 10)
-        self.create_subscription(Float64, TORQUE_TOPIC, self._on_torque, 10)
-        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        declared = names.declared
+        self._joint_publisher = self.create_publisher(JointState, declared("joint_states"), 10)
+        self._state_publisher = self.create_publisher(Float64MultiArray, declared("plant_state"), 10)
+        self._status_publisher = self.create_publisher(PlantStatus, declared("plant_status"),
+                                                       STATUS_QOS)
+        self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
+                                 PROGRAM_QOS)
+        self.create_subscription(Float64MultiArray, declared("descending_command"),
+                                 self._on_command, 10)
+        self.create_subscription(Float64, declared("external_torque"), self._on_torque, 10)
+        self._diagnostics_publisher = self.create_publisher(
+            DiagnosticArray, declared("diagnostics"), 10)
         self._reported_counters = self.counters
         self.create_timer(self._period, self._tick)
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
@@ -216,19 +246,55 @@ class SpinalPlantNode(Node):
         self.clock_lag = (now_ns - self._origin_ns) * 1e-9 - self.plant.t
 
     def _on_program(self, message):
+        stamp = message.header.stamp
         try:
-            commands = multiarray_to_matrix(message, rows=3)
+            if message.joint_name and message.joint_name != self.joint_name:
+                raise InvalidInputError(
+                    f"program is for joint {message.joint_name!r}; this plant simulates "
+                    f"{self.joint_name!r}")
+            commands = program_commands(message)
             with self._lock:
                 self.follow_clock()
-                self.plant.load_program(commands)
-                self.program_start_stamp = self._stamp_ns(self.plant.t) * 1e-9
+                stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+                start = None
+                if stamp_ns and self._origin_ns is not None:
+                    start = max((stamp_ns - self._origin_ns) * 1e-9, self.plant.t)
+                self.plant.load_program(commands, start_time=start)
+                start = self.plant.t if start is None else start
+                self._program_span = (start, start + commands[0, -1])
+                self._program_stamp = stamp
+                self.programs_executed += 1
+                mismatch = message.model_hash and message.model_hash != self.plant.params.digest()
         except InvalidInputError as error:
+            self.programs_refused += 1
             self._reject("program", error)
+            self._publish_status(f"program refused: {error}", stamp)
             return
-        self.get_logger().info(
-            f"executing a program of {commands.shape[1]} samples over "
-            f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} deg, "
-            f"starting at stamp {self.program_start_stamp:.6f} s")
+        note = ""
+        if mismatch:
+            self.parameter_mismatches += 1
+            note = (" It was planned with other model parameters than this plant's (model_hash "
+                    f"{message.model_hash} vs {self.plant.params.digest()}): the movement will "
+                    "differ from its prediction.")
+            self.get_logger().warning(note.strip())
+        text = (f"executing a program of {commands.shape[1]} samples over "
+                f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} "
+                f"deg from simulated t = {start:.4f} s.{note}")
+        self.get_logger().info(text)
+        self._publish_status(text)
+
+    def _publish_status(self, text, program_stamp=None):
+        """Report the mode and the last program on ~/status."""
+        start, end = self._program_span
+        start_ns = self._stamp_ns(start) if math.isfinite(start) and self._origin_ns else 0
+        mode = self.plant.mode
+        self._status_mode = mode
+        self._status_publisher.publish(PlantStatus(
+            header=self._joint_state.header, mode=STATUS_MODES[mode],
+            program_stamp=self._program_stamp if program_stamp is None else program_stamp,
+            start_stamp=time_message(start_ns), start_time=start, end_time=end,
+            programs_executed=self.programs_executed, programs_refused=self.programs_refused,
+            message=text))
 
     def _on_command(self, message):
         try:
@@ -279,6 +345,11 @@ class SpinalPlantNode(Node):
         if state.t != self._published_t:  # a tick right after a late one may integrate no step:
             self._published_t = state.t    # no duplicate sample (stamps strictly increase)
             self._publish(state)
+            if state.mode != self._status_mode:
+                self._publish_status({"hold": "holding the posture", "program": "program started",
+                                      "stream": "following streamed commands",
+                                      "waiting": "program loaded, waiting for its start"}
+                                     [state.mode])
 
     def _publish(self, state):
         seconds, nanoseconds = divmod(self._stamp_ns(state.t), 1_000_000_000)
@@ -302,13 +373,12 @@ class SpinalPlantNode(Node):
         self._reported_counters = counters
         status = DiagnosticStatus(
             level=DiagnosticStatus.WARN if worsening else DiagnosticStatus.OK,
-            name="spinal_plant", hardware_id="simulated elbow",
+            name=self.get_fully_qualified_name(), hardware_id=f"simulated {self.joint_name}",
             message="late cycles or rejected inputs since the last report" if worsening else "ok",
             values=[KeyValue(key=key, value=f"{value:g}") for key, value in counters.items()]
             + [KeyValue(key="mode", value=self.plant.mode),
                KeyValue(key="simulated_time", value=f"{self.plant.t:.6f}"),
-               KeyValue(key="clock_lag", value=f"{self.clock_lag:.6f}"),
-               KeyValue(key="program_start_stamp", value=f"{self.program_start_stamp:.9f}")])
+               KeyValue(key="clock_lag", value=f"{self.clock_lag:.6f}")])
         self._diagnostics_publisher.publish(
             DiagnosticArray(header=self._joint_state.header, status=[status]))
 
@@ -317,7 +387,10 @@ class SpinalPlantNode(Node):
         """Diagnostics: rejected messages, late ticks, skipped time [s], watchdog timeouts."""
         return {"rejected_messages": self.rejected_messages, "late_cycles": self.late_cycles,
                 "skipped_time": self.skipped_time,
-                "watchdog_timeouts": self.plant.watchdog_timeouts}
+                "watchdog_timeouts": self.plant.watchdog_timeouts,
+                "programs_executed": self.programs_executed,
+                "programs_refused": self.programs_refused,
+                "parameter_mismatches": self.parameter_mismatches}
 
     def destroy_node(self):
         """Destroy the node, then log the counters (to the console: rosout is gone by then)."""
