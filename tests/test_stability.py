@@ -12,6 +12,7 @@ from elbow_motor_program.core.plant import PlantSimulator
 from elbow_motor_program.core.stability import R_RANGE, RINGING_FRACTION, rest_stability
 
 D = math.radians
+THETA0 = D(80)  # rest posture of the pushes
 REPORTED = ModelParameters(r_f=3.0, r_e=3.0, c_rest=0.2)  # the user-experience issue
 #: The issue's linear check: limit "near r = 1.37" at c_rest = 0.1 (two decimals stated).
 ISSUE_LIMIT, ISSUE_LIMIT_TOLERANCE = 1.37, 0.01
@@ -27,7 +28,7 @@ RINGING_TOLERANCE = 0.05
 BRACKET = 1e-3
 
 
-def push_response(params, torque, duration, pulse=0.02, theta0=D(80)):
+def push_response(params, torque, duration, pulse=0.02, theta0=THETA0):
     """The plant at rest at theta0, pushed by ``torque`` [N*m] for ``pulse`` [s], then left
     alone: (t, theta - theta0) over ``duration`` [s] after the push began."""
     plant = PlantSimulator(params, theta=theta0)
@@ -83,7 +84,8 @@ def test_r_limit_brackets_the_loss_of_stability_near_the_issues_value():
 
 
 def test_limit_grows_with_c_rest_and_margin_scales_both_gains():
-    limits = [rest_stability(ModelParameters(c_rest=c)).r_limit for c in (0.05, 0.1, 0.2, 0.5, 1.0)]
+    limits = [rest_stability(ModelParameters(c_rest=c)).r_limit
+              for c in (0.05, 0.1, 0.2, 0.5, 1.0)]
     assert all(b > a for a, b in zip(limits, limits[1:]))  # more co-activation, more viscosity
     asymmetric = ModelParameters(r_f=2.0, r_e=1.0)
     margin = rest_stability(asymmetric).gain_margin

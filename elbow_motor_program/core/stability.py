@@ -13,9 +13,9 @@ beta - theta (the end stops are the plant's, outside the model and inactive insi
 range), so the offset of the equilibrium and its eigenvalues are the same at every theta0.
 """
 
-from dataclasses import dataclass
 import functools
 import math
+from dataclasses import dataclass
 from types import SimpleNamespace
 
 import casadi
@@ -182,9 +182,11 @@ def _with_gains(vector, r_f, r_e):
     return changed
 
 
-def rest_stability(params=ModelParameters(), theta0=None):
+def rest_stability(params=None, theta0=None):
     """:class:`RestStability` of the posture holding beta = ``theta0`` [rad] with N = c_rest
-    (default theta0: the middle of the joint range; the result does not depend on it)."""
+    for ``params`` (default: ModelParameters()); default theta0: the middle of the joint range
+    (the result does not depend on it)."""
+    params = ModelParameters() if params is None else params
     if theta0 is None:
         theta0 = 0.5 * (params.theta_min + params.theta_max)
     vector = np.array(params.as_vector(), dtype=float)
