@@ -27,6 +27,7 @@ spinal_plant:
     end_stop_damping: 40.0      # end-stop damping [N*m*s/rad]
     command_timeout: 0.1        # watchdog on /spinal_plant/descending_command [s]
     program_start_tolerance: 0.08726646259971647  # refuse a program whose beta[0] is farther than 5 deg from the joint [rad]
+    allow_unstable_rest: false  # true: accept parameters whose rest posture oscillates (logged as an error)
     # Timing
     publish_rate: 200.0           # ticks (integrate + publish) per second [Hz] (read-only)
     simulated_time_per_tick: 0.0  # 0: follow the clock (real time); > 0: fixed simulated time per tick [s] (read-only)

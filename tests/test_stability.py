@@ -86,7 +86,7 @@ def test_r_limit_brackets_the_loss_of_stability_near_the_issues_value():
 def test_limit_grows_with_c_rest_and_margin_scales_both_gains():
     limits = [rest_stability(ModelParameters(c_rest=c)).r_limit
               for c in (0.05, 0.1, 0.2, 0.5, 1.0)]
-    assert all(b > a for a, b in zip(limits, limits[1:]))  # more co-activation, more viscosity
+    assert np.all(np.diff(limits) > 0.0)  # more co-activation, more viscosity
     asymmetric = ModelParameters(r_f=2.0, r_e=1.0)
     margin = rest_stability(asymmetric).gain_margin
     scaled = [ModelParameters(r_f=2.0 * k, r_e=1.0 * k) for k in (margin * (1 - BRACKET),

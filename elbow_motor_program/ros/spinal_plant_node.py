@@ -41,13 +41,20 @@ time instead (deterministic, faster or slower than real time).
 
 Malformed messages are rejected, counted (:attr:`SpinalPlantNode.rejected_messages`) and
 logged with a throttled warning; the node keeps running.
+
+Rest-posture stability (:mod:`elbow_motor_program.core.stability`): the margin of the holding
+posture is computed at start and on every model-parameter change, logged, and reported in
+``/diagnostics`` (``rest_growth_rate``, ``rest_damping_ratio``, ``rest_r_limit``, ...). Parameters
+whose rest posture is unstable (e.g. r_f = r_e = 3, c_rest = 0.2) are refused with a reason naming
+r, c_rest and the limit (at start: the node does not start), unless ``allow_unstable_rest`` is
+true: then they run, with an error in the log and diagnostics at level ERROR.
 """
 
 import math
 import threading
 
 from rclpy.node import Node
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
@@ -57,6 +64,7 @@ from elbow_motor_program.core.parameters import PARAMETER_SPECS
 from elbow_motor_program.core.plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, OPTION_RANGES, PlantOptions,
                     PlantSimulator)
 from elbow_motor_program.core.arrays import multiarray_to_matrix
+from elbow_motor_program.core.stability import rest_stability
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.qos import PROGRAM_QOS
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
@@ -68,6 +76,8 @@ DIAGNOSTICS_PERIOD = 1.0  # s
 
 #: Beyond this lag behind the clock the simulation skips ahead instead of catching up [s].
 MAX_CATCH_UP = 0.5
+#: Boolean parameter: accept model parameters whose rest posture is unstable (else refused).
+ALLOW_UNSTABLE_REST = "allow_unstable_rest"
 LATE_FACTOR = 1.5  # a tick later than this many periods after the previous one is late
 WARNING_THROTTLE = 1.0  # s
 
@@ -106,6 +116,7 @@ class SpinalPlantNode(Node):
             descriptor = float_descriptor(description, unit, low, high)
             descriptor.read_only = read_only
             self.declare_parameter(name, float(default), descriptor)
+        self._declare_rest_stability_parameter()
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -126,6 +137,7 @@ class SpinalPlantNode(Node):
         self._last_tick_ns = None
         self._reported_timeouts = 0
         self._published_t = None  # simulated time of the last published sample
+        self._check_rest_stability_at_start()
 
         self._joint_state = JointState(name=[JOINT_NAME], position=[0.0], velocity=[0.0],
                                        effort=[0.0])
@@ -171,6 +183,7 @@ class SpinalPlantNode(Node):
             return SetParametersResult(successful=False, reason=str(error))
         model_changes = {name: value for name, value in changes.items() if name in PARAMETER_SPECS}
         reason = check_model_parameter_change(self, model_changes) if model_changes else None
+        reason = reason or self._rest_stability_refusal(changes)
         if reason:
             return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
@@ -183,6 +196,69 @@ class SpinalPlantNode(Node):
                 self.plant.params = model_parameters_of(self)
             if names & OPTION_PARAMETERS.keys():
                 self.plant.options = self._plant_options()
+        self._update_rest_stability(names)
+
+    # -- rest-posture stability (core.stability; see docs/plant.md) ----------------------------
+    def _declare_rest_stability_parameter(self):
+        self.declare_parameter(ALLOW_UNSTABLE_REST, False, ParameterDescriptor(description=(
+            "accept model parameters whose rest posture is unstable (the plant then cannot hold "
+            "still: it oscillates); logged as an error and reported in /diagnostics")))
+
+    @staticmethod
+    def _assess_rest(params):
+        """(margin or None, None or why ``params`` cannot hold still)."""
+        try:
+            margin = rest_stability(params)
+        except InvalidInputError as error:
+            return None, str(error)
+        return margin, None if margin.stable else margin.summary()
+
+    def _check_rest_stability_at_start(self):
+        """Log the margin; refuse to start (InvalidInputError) on an unstable rest posture
+        unless allow_unstable_rest is set, then log an error."""
+        self.rest_stability, problem = self._assess_rest(self.plant.params)
+        if problem is None:
+            self.get_logger().info(self.rest_stability.summary())
+        elif self._value(ALLOW_UNSTABLE_REST):
+            self.get_logger().error(f"{problem}; running anyway ({ALLOW_UNSTABLE_REST} is true)")
+        else:
+            Node.destroy_node(self)
+            raise InvalidInputError(
+                f"refusing to start: {problem}; set {ALLOW_UNSTABLE_REST} to true to run it anyway")
+
+    def _rest_stability_refusal(self, changes):
+        """On-set check: why ``changes`` are refused (an unstable rest posture without
+        allow_unstable_rest), or None."""
+        if not changes.keys() & (PARAMETER_SPECS.keys() | {ALLOW_UNSTABLE_REST}):
+            return None
+        if changes.get(ALLOW_UNSTABLE_REST, self._value(ALLOW_UNSTABLE_REST)):
+            return None
+        model_changes = {name: value for name, value in changes.items() if name in PARAMETER_SPECS}
+        _, problem = self._assess_rest(model_parameters_of(self, model_changes))
+        if problem is None:
+            return None
+        return f"refused: {problem}; set {ALLOW_UNSTABLE_REST} to true to accept it anyway"
+
+    def _update_rest_stability(self, names):
+        """Post-set: recompute the margin of the parameters now in force and log it."""
+        if not names & (PARAMETER_SPECS.keys() | {ALLOW_UNSTABLE_REST}):
+            return
+        self.rest_stability, problem = self._assess_rest(self.plant.params)
+        if problem is None:
+            self.get_logger().info(self.rest_stability.summary())
+        else:
+            self.get_logger().error(f"{problem}; accepted because {ALLOW_UNSTABLE_REST} is true: "
+                                    f"the plant cannot hold still")
+
+    def _report_rest_stability(self, status):
+        """Add the margin to a diagnostic status; ERROR while the rest posture is unstable."""
+        margin = self.rest_stability
+        values = margin.key_values() if margin is not None else {"rest_stable": "false"}
+        status.values += [KeyValue(key=key, value=value) for key, value in values.items()]
+        if margin is None or not margin.stable:
+            status.level = DiagnosticStatus.ERROR
+            status.message = (f"rest posture unstable, the plant cannot hold still "
+                              f"({ALLOW_UNSTABLE_REST} is true); {status.message}")
 
     # -- inputs --------------------------------------------------------------------------------
     def _reject(self, what, error):
@@ -309,6 +385,7 @@ class SpinalPlantNode(Node):
                KeyValue(key="simulated_time", value=f"{self.plant.t:.6f}"),
                KeyValue(key="clock_lag", value=f"{self.clock_lag:.6f}"),
                KeyValue(key="program_start_stamp", value=f"{self.program_start_stamp:.9f}")])
+        self._report_rest_stability(status)
         self._diagnostics_publisher.publish(
             DiagnosticArray(header=self._joint_state.header, status=[status]))
 
