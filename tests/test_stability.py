@@ -146,3 +146,19 @@ def test_plant_either_side_of_the_r_limit(factor, grows):
     early = np.max(np.abs(deviation[t < 1.0]))
     late = np.max(np.abs(deviation[t > 9.0]))
     assert (late > early) == grows
+
+
+def test_planning_at_r_5_is_fine_holding_is_not(planner):
+    """Fig. 3 plans with r up to 5: a finite-horizon program, followed to Pf by the plant, whose
+    rest posture at Pf then cannot hold (the plant drifts off it at the linear growth rate)."""
+    from elbow_motor_program import MovementRequest
+    from elbow_motor_program.core.plant import execute_program
+    params = ModelParameters(r_f=5.0, r_e=5.0)
+    assert not rest_stability(params).stable
+    program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.22), params)
+    assert program.success, program.message  # verified by its own independent re-simulation
+    trajectory = execute_program(program.commands(), params, duration=4.0)
+    t, deviation = trajectory["t"], np.abs(trajectory["theta"] - D(116))
+    at_end = np.searchsorted(t, 0.22 - 1e-9)
+    assert deviation[at_end] < D(0.5)  # the movement is executed as planned ...
+    assert np.max(deviation[t > 3.0]) > D(5.0)  # ... the hold at Pf is not
