@@ -29,6 +29,7 @@ spinal_plant:
     command_timeout: 0.1        # watchdog on ~/descending_command [s]
     program_start_tolerance: 0.08726646259971647  # refuse a program whose beta[0] is farther than 5 deg from the joint [rad]
     max_beta_rate: 300.0        # refuse programs and streamed commands faster than this [rad/s]
+    allow_unstable_rest: false  # true: accept parameters whose rest posture oscillates (logged as an error)
     # Timing
     publish_rate: 200.0           # ticks (integrate + publish) per second [Hz] (read-only)
     simulated_time_per_tick: 0.0  # 0: follow the clock (real time); > 0: fixed simulated time per tick [s] (read-only)
