@@ -6,9 +6,13 @@ through the file format's own canvas, so no screen is needed.
 """
 
 from math import degrees
+from pathlib import Path
 
 import matplotlib
 from matplotlib.figure import Figure
+import numpy as np
+
+from elbow_motor_program.core.errors import InvalidInputError
 
 
 def subplots(nrows=1, ncols=1, *, figsize=None, constrained_layout=True, **kwargs):
@@ -18,26 +22,50 @@ def subplots(nrows=1, ncols=1, *, figsize=None, constrained_layout=True, **kwarg
     return figure, figure.subplots(nrows, ncols, **kwargs)
 
 
+#: Unit of the cost J of eq. (1), the integral of sigma * beta_dot^2.
+COST_UNIT = "N·m·rad/s"
+
+
+def degrees_axis(axis, unit="deg"):
+    """A right-hand y axis in degrees (``unit`` "deg" or "deg/s") for an axis in radians."""
+    secondary = axis.secondary_yaxis("right", functions=(np.degrees, np.radians))
+    secondary.set_ylabel(f"({unit})")
+    return secondary
+
+
+def failure_reason(program):
+    """Why ``program`` failed, in a few words (for figure banners)."""
+    if not program.solver.converged:
+        return f"IPOPT ended with {program.solver.status}"
+    return "the independent re-simulation does not follow the plan"
+
+
 def program_figure(program, title=None):
-    """The six panels of the paper's Fig. 2 for one MotorProgram; returns the Figure."""
+    """The six panels of the paper's Fig. 2 for one MotorProgram; returns the Figure. A failed
+    program (the solver's last iterate, not a motor program) is drawn dashed under a red
+    FAILED banner."""
     figure, axes = subplots(2, 3, figsize=(13, 7))
     t = program.t
     (a, b, c), (d, e, f) = axes
-    a.plot(t, program.theta, label="joint position θ")
-    a.plot(t, program.beta, ":", label="equilibrium β")
+    failed = not program.success
+    solid, dashed, dotted = ("--", "--", ":") if failed else ("-", "--", ":")
+    a.plot(t, program.theta, solid, label="joint position θ")
+    a.plot(t, program.beta, dotted, label="equilibrium β")
     a.set_ylabel("joint position (rad)")
-    b.plot(t, program.theta_dot)
+    degrees_axis(a)
+    b.plot(t, program.theta_dot, solid)
     b.set_ylabel("joint velocity (rad/s)")
-    c.plot(t, program.torque)
+    degrees_axis(b, "deg/s")
+    c.plot(t, program.torque, solid)
     c.set_ylabel("joint torque (N·m)")
-    d.plot(t, program.sigma, label="joint stiffness σ")
-    d.plot(t, program.K_f, "--", label="flexor K_f")
-    d.plot(t, program.K_e, ":", label="extensor K_e")
+    d.plot(t, program.sigma, solid, label="joint stiffness σ")
+    d.plot(t, program.K_f, dashed, label="flexor K_f")
+    d.plot(t, program.K_e, dotted, label="extensor K_e")
     d.set_ylabel("stiffness (N·m/rad)")
-    e.plot(t, program.u_f, label="flexor u_f")
-    e.plot(t, -program.u_e, "--", label="extensor −u_e")
+    e.plot(t, program.u_f, solid, label="flexor u_f")
+    e.plot(t, -program.u_e, dashed, label="extensor −u_e")
     e.set_ylabel("muscle inputs (-)")
-    f.step(t, program.N, where="post")
+    f.step(t, program.N, where="post", linestyle=solid)
     f.set_ylabel("excitation pulse N (-)")
     for letter, axis in zip("ABCDEF", axes.ravel()):
         axis.set_xlabel("time (s)")
@@ -46,14 +74,40 @@ def program_figure(program, title=None):
         if axis.get_legend_handles_labels()[0]:
             axis.legend(fontsize=8)
     request = program.request
-    figure.suptitle(title or (
+    text = title or (
         f"{degrees(request.p0):.0f}° → {degrees(request.pf):.0f}°, P_h = {request.p_h:g}, "
-        f"t_f = {request.duration:.3f} s, J = {program.cost:.4g}"))
+        f"t_f = {request.duration:.3f} s, J = {program.cost:.4g} {COST_UNIT}")
+    if failed:
+        figure.suptitle(f"FAILED: {failure_reason(program)}: the last iterate, not a motor "
+                        f"program (dashed)\n{text}", color="red", fontweight="bold")
+        for axis in axes.ravel():
+            axis.set_facecolor("#fff0f0")
+    else:
+        figure.suptitle(text)
     return figure
 
 
+def figure_format(path):
+    """The file format of a figure path (its suffix), if matplotlib can write it; else an
+    InvalidInputError naming the path and the formats."""
+    formats = Figure().canvas.get_supported_filetypes()
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in formats:
+        what = f"unknown figure format '.{suffix}'" if suffix else "no file extension"
+        raise InvalidInputError(f"{path}: {what}; give one of "
+                                + ", ".join(f".{name}" for name in sorted(formats)))
+    return suffix
+
+
 def save(figure, path):
-    """Write ``figure`` to ``path`` (PNG, PDF, SVG, ... by its suffix) at 110 dpi."""
+    """Write ``figure`` to ``path`` (PNG, PDF, SVG, ... by its suffix) at 110 dpi; the folder
+    is created if missing."""
+    figure_format(path)
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InvalidInputError(f"cannot create the folder of {path}: {error.strerror}") from None
     figure.savefig(path, dpi=110)
 
 

@@ -1,6 +1,19 @@
 """The ``elbow-motor-program`` command line: every subcommand's arguments and printing.
 
 Degrees appear only here, and are labelled; everything below this module works in SI units.
+Messages name the flags (``--ph``, ``--p0``), angles in degrees, as the user typed them.
+
+Model parameters of ``plan`` (any field of ModelParameters, SI units), lowest precedence first:
+the defaults (Table 1), ``--params-file`` (the node's ROS 2 parameter YAML, section
+``motor_program:`` or ``/**:``, then ``ros__parameters:``; the node's section wins over the
+wildcard), ``--param NAME=VALUE`` (repeatable, the last one of a name wins), then the dedicated
+flags (``--ri-gain``). Of the node's other settings in the file, ``intervals`` is used unless
+``--intervals`` is given; ``tolerance``, ``max_iterations``, ``max_wall_time`` and ``warm_start``
+have no CLI option and are reported as ignored; any other key is refused. program.json records
+the parameters used and, under ``parameter_sources``, where each non-default value came from.
+
+Exit status: 0 success, 1 no (verified) program could be planned or a replay differs, 2 bad
+input (a one-sentence reason on stderr, naming the flag).
 """
 
 import argparse
@@ -9,10 +22,14 @@ import math
 from pathlib import Path
 import sys
 
-from elbow_motor_program.core.errors import ElbowMotorProgramError, LogError
-from elbow_motor_program.core.names import UNITS
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MotorProgramPlanner, MovementRequest
+import yaml
+
+from elbow_motor_program.core.errors import (ElbowMotorProgramError, InvalidInputError, LogError,
+                                             check_range)
+from elbow_motor_program.core.names import PLANNER_NODE, UNITS
+from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
+from elbow_motor_program.core.planner import (MAX_DURATION, MAX_INTERVALS, MIN_INTERVALS,
+                                              MotorProgramPlanner, MovementRequest, SolverOptions)
 from elbow_motor_program.core.scaling import scaled_duration
 from elbow_motor_program.recording.bag import reindex
 from elbow_motor_program.recording.export import export_csv, export_plot
@@ -20,12 +37,22 @@ from elbow_motor_program.recording.replay import replay_offline
 from elbow_motor_program.reproduction import reproduce as reproduction
 
 FIG2 = {"p0_deg": 80.0, "pf_deg": 116.0, "p_h": 1.0, "duration": 0.25}
+DEFAULT_INTERVALS = 100
+#: Settings of the motor_program node that a --params-file may hold besides the model
+#: parameters: the ones the CLI uses (with the flag that overrides them) and the ones it ignores.
+FILE_SETTINGS_USED = {"intervals": "--intervals"}
+FILE_SETTINGS_IGNORED = {"tolerance": SolverOptions.tolerance,
+                         "max_iterations": SolverOptions.max_iterations,
+                         "max_wall_time": SolverOptions.max_wall_time, "warm_start": False}
+#: Messages between two progress lines of a long export (on stderr).
+PROGRESS_EVERY = 50_000
 
 
 def _add_plan(subparsers):
     plan = subparsers.add_parser(
         "plan", help="plan one movement; writes program.json and program.png",
-        description="Plan a minimal-effort movement (defaults: the paper's Fig. 2 movement).")
+        description="Plan a minimal-effort movement (defaults: the paper's Fig. 2 movement). "
+                    "Model parameters: defaults < --params-file < --param < --ri-gain.")
     plan.add_argument("--p0", type=float, default=FIG2["p0_deg"],
                       help="initial joint angle P0 in DEGREES (0 = full extension; default 80)")
     plan.add_argument("--pf", type=float, default=FIG2["pf_deg"],
@@ -35,14 +62,28 @@ def _add_plan(subparsers):
     plan.add_argument("--duration", type=_duration, default=FIG2["duration"],
                       help="movement window t_f in SECONDS, or 'auto': chosen by velocity scaling "
                            "against the Fig. 2 movement (Sect. 4.4; default 0.25)")
-    plan.add_argument("--intervals", type=int, default=100,
-                      help="transcription intervals (default 100)")
+    plan.add_argument("--intervals", type=int, default=None,
+                      help=f"transcription intervals in [{MIN_INTERVALS}, {MAX_INTERVALS}] "
+                           f"(default: the --params-file's, else {DEFAULT_INTERVALS})")
     plan.add_argument("--ri-gain", type=float, default=None,
-                      help="reciprocal-inhibition gain r_f = r_e in 1/rad (default 1.0)")
+                      help="reciprocal-inhibition gain r_f = r_e in 1/rad (default 1.0); "
+                           "overrides --param r_f/r_e and the --params-file")
+    _add_parameter_options(plan)
     plan.add_argument("--out", type=Path, default=Path("motor_program_out"),
-                      help="output folder (default ./motor_program_out)")
+                      help="output folder, created if missing (default ./motor_program_out)")
     plan.add_argument("--no-plot", action="store_true", help="skip program.png")
     plan.set_defaults(run=_run_plan)
+
+
+def _add_parameter_options(parser):
+    parser.add_argument(
+        "--param", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
+        help="set one model parameter in SI units (repeatable): "
+             + ", ".join(f"{name} [{spec.unit}]" for name, spec in PARAMETER_SPECS.items()))
+    parser.add_argument(
+        "--params-file", type=Path, metavar="FILE",
+        help="the motor_program node's ROS 2 parameter YAML (e.g. config/motor_program.yaml): "
+             "its model parameters, and its intervals unless --intervals is given")
 
 
 def _duration(text):
@@ -54,21 +95,174 @@ def _duration(text):
         raise argparse.ArgumentTypeError(f"not a number of seconds nor 'auto': {text!r}") from None
 
 
+def _unknown_parameter(name):
+    return (f"{name!r} is not a model parameter; the model parameters are "
+            + ", ".join(PARAMETER_SPECS))
+
+
+def _assignment(text):
+    """NAME=VALUE of --param, NAME a model parameter (the value is checked with the others)."""
+    name, equals, value = text.partition("=")
+    name = name.strip()
+    if not equals or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    if name not in PARAMETER_SPECS:
+        raise argparse.ArgumentTypeError(_unknown_parameter(name))
+    return name, value.strip()
+
+
+def _read_params_file(path):
+    """({name: value} of the model parameters, {setting: value} of the node's other settings) in
+    a ROS 2 parameter file; one-sentence InvalidInputError naming the file otherwise."""
+    where = f"--params-file {path}"
+    try:
+        document = yaml.safe_load(Path(path).read_text())
+    except OSError as error:
+        raise InvalidInputError(f"{where}: cannot read it: {error.strerror}") from None
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(error, "problem", None) or "malformed"
+        raise InvalidInputError(f"{where}: not valid YAML{at}: {problem}") from None
+    node = PLANNER_NODE.lstrip("/")
+    keys = ("/**", node, PLANNER_NODE)  # later sections override earlier ones
+    if not isinstance(document, dict) or not any(key in document for key in keys):
+        raise InvalidInputError(
+            f"{where}: no '{node}:' or '/**:' section (a ROS 2 parameter file holds "
+            f"'{node}: {{ros__parameters: {{name: value}}}}')")
+    values = {}
+    for key in keys:
+        section = document.get(key)
+        if section is None:
+            continue
+        parameters = section.get("ros__parameters") if isinstance(section, dict) else None
+        if not isinstance(parameters, dict):
+            raise InvalidInputError(f"{where}: section '{key}' has no 'ros__parameters:' mapping")
+        values.update(parameters)
+    model, settings = {}, {}
+    for name, value in values.items():
+        if name in PARAMETER_SPECS:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InvalidInputError(f"{where}: {name} = {value!r} is not a number")
+            model[name] = value
+        elif name in FILE_SETTINGS_USED or name in FILE_SETTINGS_IGNORED:
+            settings[name] = value
+        else:
+            raise InvalidInputError(f"{where}: {_unknown_parameter(str(name))} (and the node's "
+                                    f"settings {', '.join([*FILE_SETTINGS_USED, *FILE_SETTINGS_IGNORED])})")
+    return model, settings
+
+
+def model_parameters(args):
+    """(ModelParameters, {name: source} of the values that differ from the defaults, the file's
+    node settings) from defaults < --params-file < --param < --ri-gain."""
+    values, sources, settings = {}, {}, {}
+    if args.params_file is not None:
+        model, settings = _read_params_file(args.params_file)
+        values.update(model)
+        sources.update(dict.fromkeys(model, f"--params-file {args.params_file}"))
+    for name, value in args.param:
+        values[name], sources[name] = value, f"--param {name}={value}"
+    if getattr(args, "ri_gain", None) is not None:
+        check_range("--ri-gain", args.ri_gain, PARAMETER_SPECS["r_f"].low,
+                    PARAMETER_SPECS["r_f"].high, unit="1/rad")
+        for name in ("r_f", "r_e"):
+            values[name], sources[name] = args.ri_gain, f"--ri-gain {args.ri_gain:g}"
+    try:
+        params = ModelParameters(**values)
+    except InvalidInputError as error:
+        # The sentence starts with the parameter's name: say where its value came from.
+        name = str(error).split(" ", 1)[0]
+        raise InvalidInputError(f"{sources.get(name, name)}: {error}") from None
+    defaults = ModelParameters()
+    changed = {name: source for name, source in sources.items()
+               if getattr(params, name) != getattr(defaults, name)}
+    return params, changed, settings
+
+
+def _intervals(args, settings):
+    if args.intervals is not None:
+        value, name = args.intervals, "--intervals"
+    elif "intervals" in settings:
+        value, name = settings["intervals"], f"--params-file {args.params_file}: intervals"
+    else:
+        return DEFAULT_INTERVALS
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InvalidInputError(f"{name} = {value!r} is not a whole number")
+    return int(check_range(name, value, MIN_INTERVALS, MAX_INTERVALS))
+
+
+def _checked_request(args, params):
+    """The MovementRequest of the flags (duration None for 'auto'), checked with the flags'
+    names and the angles in degrees."""
+    low, high = math.degrees(params.theta_min), math.degrees(params.theta_max)
+    for flag, value in (("--p0", args.p0), ("--pf", args.pf)):
+        check_range(flag, value, -math.inf, math.inf, unit="deg")
+        if not low - 1e-9 <= value <= high + 1e-9:
+            raise InvalidInputError(
+                f"{flag} = {value:g} deg is outside the joint range [{low:g}, {high:g}] deg "
+                f"(constraint (9); theta_min, theta_max)")
+    check_range("--ph", args.ph, 0.0, 1.0, low_open=True)
+    duration = None
+    if args.duration != "auto":
+        try:
+            duration = check_range("--duration", args.duration, 0.0, MAX_DURATION, unit="s",
+                                   low_open=True)
+        except InvalidInputError as error:
+            raise InvalidInputError(
+                f"{error}; give the movement window in seconds, or 'auto' to choose it by "
+                f"velocity scaling") from None
+    elif args.p0 == args.pf:
+        raise InvalidInputError(
+            f"--duration auto: velocity scaling needs a movement, but --p0 = --pf = {args.p0:g} deg")
+    return MovementRequest(math.radians(args.p0), math.radians(args.pf), args.ph,
+                           duration if duration is not None else FIG2["duration"])
+
+
+def _output_folder(path):
+    """Refuse, before any solve, an --out that cannot become a folder."""
+    for folder in (path, *path.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise InvalidInputError(
+                    f"--out {path}: {folder} is an existing file, not a folder; give a folder "
+                    f"for program.json and program.png")
+            return
+
+
 def _run_plan(args):
-    params = ModelParameters()
-    if args.ri_gain is not None:
-        params = params.replace(r_f=args.ri_gain, r_e=args.ri_gain)
-    planner = MotorProgramPlanner(args.intervals)
-    p0, pf = math.radians(args.p0), math.radians(args.pf)
+    params, sources, settings = model_parameters(args)
+    ignored = [f"{name} = {settings[name]!r}" for name, value in FILE_SETTINGS_IGNORED.items()
+               if name in settings and settings[name] != value]
+    intervals = _intervals(args, settings)
+    request = _checked_request(args, params)
+    _output_folder(args.out)
+    if ignored:
+        print(f"note: --params-file {args.params_file}: ignored {', '.join(ignored)} (no CLI "
+              f"option; the CLI plans cold with the default solver options)", file=sys.stderr)
+    planner = MotorProgramPlanner(intervals)
     if args.duration == "auto":
-        scaled = scaled_duration(planner, p0, pf, args.ph, params)
+        try:
+            scaled = scaled_duration(planner, request.p0, request.pf, request.p_h, params)
+        except ElbowMotorProgramError as error:
+            # The inputs are checked above: what remains is a movement that cannot be planned.
+            text = str(error).replace("velocity scaling (duration = 0)", "velocity scaling")
+            print(f"elbow-motor-program plan: no program could be planned with --duration auto: "
+                  f"{text}", file=sys.stderr)
+            return 1
         program = scaled.program
         print(f"duration {program.request.duration:.3f} s chosen by velocity scaling: scaling "
               f"error {scaled.fit.error:.4f} after {scaled.solves} solves")
     else:
-        program = planner.plan(MovementRequest(p0, pf, args.ph, args.duration), params)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "program.json").write_text(json.dumps(program.to_dict(), indent=1))
+        program = planner.plan(request, params)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InvalidInputError(f"--out {args.out}: cannot create it: {error.strerror}") from None
+    data = program.to_dict()
+    data["intervals"] = planner.intervals
+    data["parameter_sources"] = sources
+    (args.out / "program.json").write_text(json.dumps(data, indent=1, allow_nan=False))
     written = [args.out / "program.json"]
     if not args.no_plot:
         from elbow_motor_program.plotting import program_figure, save
@@ -76,15 +270,62 @@ def _run_plan(args):
         written.append(args.out / "program.png")
     print(program.message)
     verification = program.verification
-    print(f"re-simulation ({verification.method}): final error {verification.final_error_deg:.2e} deg,"
-          f" largest deviation {verification.max_deviation_deg:.2e} deg")
+    if math.isfinite(verification.final_error_deg):
+        print(f"re-simulation ({verification.method}): final error "
+              f"{verification.final_error_deg:.2e} deg, largest deviation "
+              f"{verification.max_deviation_deg:.2e} deg")
+    else:
+        print(f"re-simulation: {verification.method}")
     for sentence in program.solver.active_bounds:
         print(f"  active: {sentence}")
     print("wrote " + ", ".join(str(path) for path in written))
     return 0 if program.success else 1
 
 
+def _positive(text):
+    value = _number(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
+
+
+def _non_negative(text):
+    value = _number(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be zero or positive, got {text}")
+    return value
+
+
+def _number(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value
+
+
+#: Flags of live republishing (their defaults) and of --offline re-execution.
+LIVE_OPTIONS = {"rate": 1.0, "topics": None, "loop": False, "wait_for": None, "delay": 0.5}
+OFFLINE_OPTIONS = {"tolerance": 1e-6}
+
+
+def _flag(name):
+    return "--" + name.replace("_", "-")
+
+
 def _run_replay(args):
+    own, other = (OFFLINE_OPTIONS, LIVE_OPTIONS) if args.offline else (LIVE_OPTIONS, OFFLINE_OPTIONS)
+    stray = " and ".join(_flag(name) for name in other if getattr(args, name) not in (None, False))
+    if stray and args.offline:
+        raise InvalidInputError(f"{stray}: only for live republishing; --offline re-executes the "
+                                f"bag untimed, without ROS: drop {stray} or --offline")
+    if stray:
+        raise InvalidInputError(f"{stray}: only with --offline (live republishing compares nothing)")
+    for name, default in own.items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
     if not args.offline:
         from elbow_motor_program.ros.bag_player_node import main as play
         return play(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
@@ -120,19 +361,20 @@ def _add_replay(subparsers):
                     "or with --offline re-execute its programs in the plant simulator without "
                     "ROS and compare with the recorded joint states.")
     parser.add_argument("bag", help="bag folder (or its .mcap file)")
-    parser.add_argument("--rate", type=float, default=1.0,
-                        help="playback speed factor (default 1: real time)")
+    parser.add_argument("--rate", type=_positive, default=None,
+                        help="playback speed factor > 0 (default 1: real time)")
     parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")
     parser.add_argument("--loop", action="store_true", help="replay again and again")
     parser.add_argument("--wait-for", nargs="+", metavar="TOPIC",
                         help="start once these topics have subscribers (e.g. the controller's "
                              "/joint_states): discovery can take seconds")
-    parser.add_argument("--delay", type=float, default=0.5,
+    parser.add_argument("--delay", type=_non_negative, default=None,
                         help="seconds to wait before playing, after --wait-for (default 0.5)")
     parser.add_argument("--offline", action="store_true",
-                        help="re-execute in the plant simulator instead (no ROS)")
-    parser.add_argument("--tolerance", type=float, default=1e-6,
-                        help="--offline: largest accepted |theta difference| in rad "
+                        help="re-execute in the plant simulator instead (no ROS); the live "
+                             "options above are refused with it")
+    parser.add_argument("--tolerance", type=_non_negative, default=None,
+                        help="--offline only: largest accepted |theta difference| in rad "
                              "(default 1e-6); exit status 1 beyond it")
     parser.set_defaults(run=_run_replay)
 
@@ -151,12 +393,39 @@ def _run_reindex(args):
 def _run_export(args):
     if args.csv is None and args.plot is None:
         raise LogError("nothing to export: give --csv DIR and/or --plot FILE")
+    window = (args.start, args.end)
+    if window != (None, None) and args.plot is None:
+        raise InvalidInputError("--from/--to choose the window of --plot; the CSV files hold "
+                                "every message: give --plot FILE")
+    if None not in window and not args.end > args.start:
+        raise InvalidInputError(f"--to {args.end:g} s must be after --from {args.start:g} s")
+    if args.plot is not None:
+        from elbow_motor_program.plotting import figure_format
+        try:
+            figure_format(args.plot)  # before reading the bag: a typo costs nothing
+        except InvalidInputError as error:
+            raise InvalidInputError(f"--plot {error}") from None
+
+    def progress(line):
+        print(f"export: {line}", file=sys.stderr, flush=True)
+
     if args.csv is not None:
-        written = export_csv(args.bag, args.csv)
+        written = export_csv(args.bag, args.csv, progress=progress, every=PROGRESS_EVERY)
         print(f"wrote {len(written)} topic files to {args.csv}")
     if args.plot is not None:
-        print(f"wrote {export_plot(args.bag, args.plot)}")
+        print("wrote " + str(export_plot(args.bag, args.plot, start=args.start, end=args.end,
+                                         progress=progress, every=PROGRESS_EVERY)))
     return 0
+
+
+def _add_export_options(parser):
+    """The plot window of ``export`` (its other options are in :func:`_add_bag_commands`)."""
+    parser.add_argument("--from", dest="start", type=_non_negative, metavar="SECONDS",
+                        help="--plot: start of the plotted window, in s from the bag's first "
+                             "message (default: the start); --plot's folder is created if missing")
+    parser.add_argument("--to", dest="end", type=_positive, metavar="SECONDS",
+                        help="--plot: end of the plotted window, in s from the bag's first "
+                             "message (default: the end)")
 
 def _add_bag_commands(subparsers):
     parser = subparsers.add_parser(
@@ -206,6 +475,7 @@ def build_parser():
     _add_reproduce(subparsers)
     _add_replay(subparsers)
     _add_bag_commands(subparsers)
+    _add_export_options(subparsers.choices["export"])
     return parser
 
 

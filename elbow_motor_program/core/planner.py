@@ -166,8 +166,19 @@ class MotorProgram:
         return np.vstack([getattr(self, name) for name in self.PREDICTION_NAMES])
 
     def to_dict(self):
-        """JSON-ready dictionary in SI units (arrays as lists)."""
-        data = {name: np.asarray(getattr(self, name)).tolist() for name in self.SIGNALS}
+        """JSON-ready dictionary in SI units (arrays as lists); non-finite numbers (the NaN of
+        a verification that did not run, a diverged iterate) become None, i.e. JSON null, so
+        strict parsers accept the file."""
+        def finite(value):
+            if isinstance(value, dict):
+                return {key: finite(item) for key, item in value.items()}
+            if isinstance(value, (list, tuple)):
+                return [finite(item) for item in value]
+            if isinstance(value, float) and not math.isfinite(value):
+                return None
+            return value
+
+        data = {name: np.asarray(getattr(self, name), dtype=float).tolist() for name in self.SIGNALS}
         data.update({
             "cost": float(self.cost),
             "success": bool(self.success),
@@ -181,7 +192,7 @@ class MotorProgram:
                 "method": self.verification.method,
             },
         })
-        return data
+        return finite(data)
 
 
 class MotorProgramPlanner:

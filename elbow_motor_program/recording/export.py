@@ -3,7 +3,9 @@
 ``export BAG --csv DIR`` writes one CSV per topic (times in s from the bag's first message,
 SI units in the column names) and, for topics of 2-D arrays (programs) and plan responses,
 one CSV per message; ``export BAG --plot FILE`` draws the run (joint angle and equilibrium
-angle, velocity, excitation and co-activation, torques) with the program arrivals marked.
+angle, velocity, excitation and co-activation, torques) with the program arrivals marked and
+numbered, optionally only a window of it (``--from``/``--to``, s from the first message); the
+figure's folder is created if missing. Long exports report progress through a callback.
 """
 
 import csv
@@ -13,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from elbow_motor_program.recording.bag import BagReader
-from elbow_motor_program.core.errors import LogError
+from elbow_motor_program.core.errors import InvalidInputError, LogError
 from elbow_motor_program.recording.decoding import parameter_value
 from elbow_motor_program.core.arrays import multiarray_to_matrix
 from elbow_motor_program.core.names import (UNITS, COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PROGRAM_TOPIC, STATE_TOPIC,
@@ -27,6 +29,22 @@ FIELD_UNITS = {"p0": "rad", "pf": "rad", "p_h": "-", "duration": "s", "ri_gain":
                "max_deviation": "rad"}
 #: The 1-D Float64MultiArray topics without a layout label, and their values.
 NAMED_VALUES = {COMMAND_TOPIC: ("beta", "N")}
+#: Messages between two progress reports.
+PROGRESS_EVERY = 50_000
+
+
+class _Progress:
+    """Counts messages and calls ``report(line)`` every ``every`` of them (no-op without it)."""
+
+    def __init__(self, report, every, reader):
+        self.report, self.every, self.count = report, max(int(every), 1), 0
+        self.start, self.length = reader.start_time, (reader.end_time - reader.start_time) * 1e-9
+
+    def __call__(self, message, what=""):
+        self.count += 1
+        if self.report is not None and self.count % self.every == 0:
+            seconds = (message.log_time - self.start) * 1e-9
+            self.report(f"{self.count} messages{what}, at {seconds:.0f} s of {self.length:.0f} s")
 
 
 def _column(name):
@@ -62,10 +80,11 @@ def _stamp(header):
     return header.stamp.sec + 1e-9 * header.stamp.nanosec
 
 
-def _rows(reader, topic, folder, start):
+def _rows(reader, topic, folder, start, progress):
     """CSV rows of one topic (dicts), writing per-message files into ``folder`` on the way."""
     type_name, rows = reader.topics[topic].type, []
     for number, message in enumerate(reader.messages([topic])):
+        progress(message, f" ({topic})")
         decoded = reader.decode(message)
         row = {"time [s]": round((message.log_time - start) * 1e-9, 9)}
         if type_name == "sensor_msgs/msg/JointState":
@@ -124,16 +143,18 @@ def _write_csv(path, rows):
         raise LogError(f"cannot write {path}: {error.strerror}") from None
 
 
-def export_csv(bag, folder):
-    """Write the CSV files of a bag into ``folder``; returns their paths."""
+def export_csv(bag, folder, progress=None, every=PROGRESS_EVERY):
+    """Write the CSV files of a bag into ``folder``; returns their paths. ``progress(line)`` is
+    called every ``every`` messages."""
     reader, folder = BagReader(bag), Path(folder)
+    counter = _Progress(progress, every, reader)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise LogError(f"cannot create {folder}: {error.strerror}") from None
     written = []
     for topic in sorted(reader.topics):
-        rows = _rows(reader, topic, folder, reader.start_time)
+        rows = _rows(reader, topic, folder, reader.start_time, counter)
         if rows:
             path = folder / f"{_slug(topic)}.csv"
             _write_csv(path, rows)
@@ -141,16 +162,38 @@ def export_csv(bag, folder):
     return written
 
 
-def export_plot(bag, path):
-    """Draw the recorded run into ``path`` (PNG, PDF, ... by its suffix)."""
-    from elbow_motor_program.plotting import save, subplots
+def export_plot(bag, path, start=None, end=None, progress=None, every=PROGRESS_EVERY):
+    """Draw the recorded run into ``path`` (PNG, PDF, ... by its suffix; the folder is created
+    if missing), only from ``start`` to ``end`` [s from the first message] if given.
+    ``progress(line)`` is called every ``every`` messages read."""
+    from elbow_motor_program.plotting import degrees_axis, figure_format, save, subplots
+    figure_format(path)  # before reading a long bag
     reader = BagReader(bag)
-    start = reader.start_time
-    series = {}
+    first, length = reader.start_time, (reader.end_time - reader.start_time) * 1e-9
+    low = 0.0 if start is None else float(start)
+    high = math.inf if end is None else float(end)
+    if not 0.0 <= low < high:
+        raise InvalidInputError(f"the plot window {low:g} s to {high:g} s is empty or starts "
+                                f"before the first message (0 s)")
+    if low > length:
+        raise InvalidInputError(f"the plot window starts at {low:g} s, after the end of "
+                                f"{reader.path.name} ({length:.1f} s after its first message)")
+    counter = _Progress(progress, every, reader)
+    series, arrivals = {}, 0
     for message in reader.messages([JOINT_STATES_TOPIC, STATE_TOPIC, TORQUE_TOPIC,
                                     PROGRAM_TOPIC]):
+        counter(message)
+        seconds = (message.log_time - first) * 1e-9
+        if message.topic == PROGRAM_TOPIC:
+            arrivals += 1  # numbered from the bag's start, as replay --offline counts them
+        if seconds > high:
+            break
+        if seconds < low:
+            continue
+        if message.topic == PROGRAM_TOPIC:
+            series.setdefault("programs", []).append((seconds, arrivals))
+            continue
         decoded = reader.decode(message)
-        seconds = (message.log_time - start) * 1e-9
         if message.topic == JOINT_STATES_TOPIC and JOINT_NAME in decoded.name:
             i = list(decoded.name).index(JOINT_NAME)
             series.setdefault("joint", []).append((seconds, *(
@@ -161,11 +204,10 @@ def export_plot(bag, path):
             series.setdefault("state", []).append((seconds, dict(zip(names, decoded.data))))
         elif message.topic == TORQUE_TOPIC:
             series.setdefault("torque", []).append((seconds, decoded.data))
-        elif message.topic == PROGRAM_TOPIC:
-            series.setdefault("programs", []).append(seconds)
+    window = "" if (start, end) == (None, None) else f" between {low:g} s and {high:g} s"
     if "joint" not in series:
         raise LogError(f"{reader.path} holds no {JOINT_STATES_TOPIC} of joint {JOINT_NAME!r} "
-                       f"to plot")
+                       f"to plot{window}")
     figure, axes = subplots(4, 1, figsize=(10, 10), sharex=True)
     t, theta, theta_dot, effort = np.array(series["joint"]).T
     state_t = [seconds for seconds, _ in series.get("state", [])]
@@ -176,8 +218,10 @@ def export_plot(bag, path):
     axes[0].plot(t, theta, label="joint position θ")
     axes[0].plot(state_t, state("beta"), ":", label="equilibrium β")
     axes[0].set_ylabel("angle (rad)")
+    degrees_axis(axes[0])
     axes[1].plot(t, theta_dot)
     axes[1].set_ylabel("velocity (rad/s)")
+    degrees_axis(axes[1], "deg/s")
     axes[2].step(state_t, state("N"), where="post", label="excitation N")
     axes[2].plot(state_t, state("c"), "--", label="co-activation c")
     axes[2].set_ylabel("(-)")
@@ -187,11 +231,21 @@ def export_plot(bag, path):
         axes[3].step(torque_t, torque, where="post", label="external torque")
     axes[3].set_ylabel("torque (N·m)")
     axes[3].set_xlabel(f"time from the first message (s), {reader.path.name}")
-    for axis in axes:
-        for arrival in series.get("programs", []):
-            axis.axvline(arrival, color="grey", alpha=0.4)
+    programs = series.get("programs", [])
+    for index, axis in enumerate(axes):
+        for number, (arrival, _) in enumerate(programs):
+            axis.axvline(arrival, color="tab:red", alpha=0.5, linewidth=1,
+                         label="program arrival" if number == 0 else None)
         axis.grid(alpha=0.3)
         if axis.get_legend_handles_labels()[0]:
-            axis.legend(fontsize=8)
+            axis.legend(fontsize=8, loc="best")
+    for arrival, number in programs:
+        axes[0].annotate(f"program {number}", (arrival, 1.0), xycoords=("data", "axes fraction"),
+                         xytext=(2, -2), textcoords="offset points", va="top", fontsize=8,
+                         color="tab:red", rotation=90)
+    if start is not None or end is not None:
+        axes[3].set_xlim(low, min(high, length))
+    figure.suptitle(f"{reader.path.name}: {len(t)} joint states{window or f' over {length:.1f} s'}"
+                    f", {len(programs)} program{'s' if len(programs) != 1 else ''}")
     save(figure, path)
     return Path(path)
