@@ -100,8 +100,8 @@ def test_the_nodes_own_parameter_file_plans_the_defaults(tmp_path, capsys):
     (["--ph", "1.5"], "--ph = 1.5 is outside the allowed range (0, 1]"),
     (["--p0", "170"], "--p0 = 170 deg is outside the joint range [0, 160] deg"),
     (["--pf", "-5"], "--pf = -5 deg is outside the joint range [0, 160] deg"),
-    (["--duration", "0"], "--duration = 0 s is outside the allowed range (0, 10] s; give the "
-                          "movement window in seconds, or 'auto'"),
+    (["--duration", "0"], ("--duration = 0 s is outside the allowed range (0, 10] s; give the "
+                           "movement window in seconds, or 'auto'")),
     (["--intervals", "5"], "--intervals = 5 is outside the allowed range [10, 2000]"),
 ])
 def test_bad_values_are_refused_naming_the_flag(tmp_path, capsys, argv, text):
@@ -112,8 +112,8 @@ def test_bad_values_are_refused_naming_the_flag(tmp_path, capsys, argv, text):
 
 
 @pytest.mark.parametrize("argv, text", [
-    (["--param", "kapa_f=1"], "argument --param: 'kapa_f' is not a model parameter; the model "
-                              "parameters are m_f, m_e, tau_f"),
+    (["--param", "kapa_f=1"], ("argument --param: 'kapa_f' is not a model parameter; the model "
+                               "parameters are m_f, m_e, tau_f")),
     (["--param", "kappa_f"], "argument --param: expected NAME=VALUE, got 'kappa_f'"),
 ])
 def test_malformed_param_is_an_argparse_error(capsys, argv, text):

@@ -444,10 +444,11 @@ def _add_bag_commands(subparsers):
 
 
 def _run_reproduce(args):
-    results, found, total = reproduction.reproduce(args.out, reproduction.QUICK if args.quick else reproduction.Settings())
+    settings = reproduction.QUICK if args.quick else reproduction.Settings()
+    results, found, total = reproduction.reproduce(args.out, settings)
     for claim in found:
         print(f"{claim.figure}: {claim.verdict}: {claim.paper}")
-    ok, worst, _ = reproduction.verification_summary(results)
+    ok, _, _ = reproduction.verification_summary(results)
     print(f"reproduction: {results.solves} solves, computation {results.compute_s:.1f} s, "
           f"total {total:.1f} s ({'under' if total < reproduction.TIME_TARGET_S else 'OVER'} the "
           f"{reproduction.TIME_TARGET_S:g} s target); wrote {Path(args.out) / 'reproduction.md'}")

@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from elbow_motor_program.recording.bag import BagReader
-from elbow_motor_program.core.errors import InvalidInputError, LogError
-from elbow_motor_program.recording.decoding import parameter_value
 from elbow_motor_program.core.arrays import multiarray_to_matrix
-from elbow_motor_program.core.names import (UNITS, COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PROGRAM_TOPIC, STATE_TOPIC,
-                     TORQUE_TOPIC)
+from elbow_motor_program.core.errors import InvalidInputError, LogError
+from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PROGRAM_TOPIC,
+                                            STATE_TOPIC, TORQUE_TOPIC, UNITS)
+from elbow_motor_program.recording.bag import BagReader
+from elbow_motor_program.recording.decoding import parameter_value
 
 #: Row names of the 3 x K programs.
 PROGRAM_ROWS = ("t", "beta", "N")
@@ -235,7 +235,7 @@ def export_plot(bag, path, start=None, end=None, progress=None, every=PROGRESS_E
     for index, axis in enumerate(axes):
         for number, (arrival, _) in enumerate(programs):
             axis.axvline(arrival, color="tab:red", alpha=0.5, linewidth=1,
-                         label="program arrival" if number == 0 else None)
+                         label="program arrival" if number == 0 and index == 0 else None)
         axis.grid(alpha=0.3)
         if axis.get_legend_handles_labels()[0]:
             axis.legend(fontsize=8, loc="best")
