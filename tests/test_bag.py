@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
+from mcap.writer import MCAP0_MAGIC
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
@@ -23,6 +24,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.msg import normalize_msgtype
 
+from elbow_motor_program.apps.cli import main
 from elbow_motor_program.recording import bag as bag_module
 from elbow_motor_program.recording.bag import (DEFINITION_SEPARATOR, BagReader, BagWriter, message_definition,
                                      qos_profile, reindex, type_hash)
@@ -292,12 +294,13 @@ def test_torn_tails_anywhere_are_recovered(tmp_path, payloads):
     write_bag(tmp_path / "full", payloads, repeat=40, chunk_size=4096)
     complete = BagReader(tmp_path / "full")
     mcap = complete.mcap_path.read_bytes()
-    chunks = complete._scan.chunks
+    chunks = chunk_indexes(complete.mcap_path)
     assert len(chunks) >= 4
     middle = chunks[len(chunks) // 2]
-    cuts = {"in the header": 20, "in a chunk": middle.offset + middle.length // 2,
-            "in its message indexes": middle.offset + middle.length + 5,
-            "after its message indexes": middle.offset + middle.length + middle.index_length,
+    end = middle.chunk_start_offset + middle.chunk_length
+    cuts = {"in the header": 20, "in a chunk": middle.chunk_start_offset + middle.chunk_length // 2,
+            "in its message indexes": end + 5,
+            "after its message indexes": end + middle.message_index_length,
             "in the summary": len(mcap) - 40}
     total = sum(complete.counts().values())
     for where, cut in cuts.items():
@@ -319,18 +322,58 @@ def test_torn_tails_anywhere_are_recovered(tmp_path, payloads):
             assert sum(1 for _ in make_reader(stream).iter_messages()) == expected, where
 
 
-def test_corrupt_chunk_is_reported_and_dropped(tmp_path, payloads):
-    write_bag(tmp_path / "bag", payloads, repeat=40, chunk_size=4096)
-    reader = BagReader(tmp_path / "bag")
-    chunk = reader._scan.chunks[2]
-    data = bytearray(reader.mcap_path.read_bytes())
-    data[chunk.data_offset + 100] ^= 0xFF
-    reader.mcap_path.write_bytes(data)
-    with pytest.raises(LogError, match=r"bag_0\.mcap: the chunk at byte \d+ is corrupt"):
-        list(BagReader(tmp_path / "bag").messages())
-    report = reindex(tmp_path / "bag")
-    assert report.chunks == 2 and not report.was_complete
-    assert len(list(BagReader(tmp_path / "bag").messages())) == report.messages
+def chunk_indexes(mcap_path):
+    """The chunk indexes of a complete file, as the mcap library reads its summary."""
+    with open(mcap_path, "rb") as stream:
+        return make_reader(stream).get_summary().chunk_indexes
+
+
+@pytest.mark.parametrize("torn", [False, True], ids=["complete", "torn"])
+def test_a_corrupt_chunk_in_the_middle_loses_only_itself(tmp_path, payloads, capsys, torn):
+    bag = tmp_path / "bag"
+    times = write_bag(bag, payloads, repeat=40, chunk_size=4096)
+    mcap_path = bag / "bag_0.mcap"
+    chunks = chunk_indexes(mcap_path)
+    assert len(chunks) >= 6
+    bad, last = chunks[len(chunks) // 2], chunks[-1]
+    in_bad = [t for t in times if bad.message_start_time <= t <= bad.message_end_time]
+    lost = list(in_bad)
+    data = bytearray(mcap_path.read_bytes())
+    data[bad.chunk_start_offset + bad.chunk_length // 2] ^= 0xFF  # in the chunk's data
+    if torn:  # and a writer killed while writing the last chunk
+        lost += [t for t in times if t >= last.message_start_time]
+        data = data[:last.chunk_start_offset + last.chunk_length // 2]
+    mcap_path.write_bytes(data)
+    with pytest.raises(LogError, match=r"bag_0\.mcap: the chunk at byte \d+ is corrupt \(CRC mismatch\)"):
+        list(BagReader(bag).messages())
+
+    assert main(["reindex", str(bag)]) == 0
+    output = capsys.readouterr().out
+    kept = [t for t in times if t not in lost]
+    assert [m.log_time for m in BagReader(bag).messages()] == kept
+    assert (bag / "bag_0.mcap.orig").read_bytes() == data  # the original is kept as it was
+    with Reader(bag) as other:
+        assert [timestamp for _, timestamp, _ in other.messages()] == kept
+    with open(mcap_path, "rb") as stream:
+        assert sum(1 for _ in make_reader(stream).iter_messages()) == len(kept)
+    first = bad.chunk_start_offset
+    span = f"bytes {first}-{first + bad.chunk_length + bad.message_index_length}"
+    assert f"{len(kept)} messages from {len(chunks) - 1 - torn} intact chunks" in output
+    assert f"dropped corrupt chunk at {span} ({len(in_bad)} messages" in output
+    assert "CRC mismatch" in output and "original kept as" in output
+    assert ("dropped incomplete tail: bytes" in output) == torn
+    assert main(["reindex", str(bag)]) == 0  # now complete: only metadata.yaml rewritten
+    assert "was complete" in capsys.readouterr().out
+
+
+def test_an_unreadable_bag_is_a_one_line_error(tmp_path, capsys):
+    (tmp_path / "junk.mcap").write_bytes(b"0123456789")
+    (tmp_path / "cut.mcap").write_bytes(MCAP0_MAGIC + b"\x01\x05")
+    for name, reason in [("junk.mcap", "is not an MCAP file"), ("missing", "does not exist"),
+                         ("cut.mcap", "ends before its MCAP header")]:
+        assert main(["reindex", str(tmp_path / name)]) == 2
+        error = capsys.readouterr().err
+        assert error.count("\n") == 1 and reason in error and "Traceback" not in error, error
 
 
 class Clock:
@@ -376,25 +419,31 @@ def test_chunks_are_written_within_their_duration(tmp_path, monkeypatch):
 
 
 class FullDisk:
-    """A file whose writes fail as on a full file system."""
+    """A file whose writes fail as on a full file system once ``full`` is set."""
 
     def __init__(self, file):
-        self.file = file
+        self.file, self.full = file, False
 
     def write(self, data):
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        if self.full:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return self.file.write(data)
 
     def __getattr__(self, name):
         return getattr(self.file, name)
 
 
-def test_a_full_disk_during_the_run_is_an_error_not_a_silent_loss(tmp_path):
-    writer = BagWriter(tmp_path / "bag")
+def test_a_full_disk_during_the_run_is_an_error_not_a_silent_loss(tmp_path, monkeypatch):
+    files = []
+    with monkeypatch.context() as patch:  # the writer's file, as the mcap Writer writes to it
+        patch.setattr(bag_module, "open", lambda *args: files.append(FullDisk(open(*args))) or files[0],
+                      raising=False)
+        writer = BagWriter(tmp_path / "bag")
     channel = writer.add_topic("/counter", "std_msgs/msg/Float64")
     for i in range(10):
         writer.write(channel, float64(i), 1_000 + i)
     writer.flush()
-    writer._file = FullDisk(writer._file)  # the disk fills up
+    files[0].full = True  # the disk fills up
     for i in range(10, 20):
         writer.write(channel, float64(i), 1_000 + i)
     with pytest.raises(LogError, match=r"cannot write .*bag_0\.mcap: No space left on device; "

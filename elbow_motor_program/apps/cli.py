@@ -142,10 +142,23 @@ def _run_reindex(args):
     if report.was_complete:
         print(f"{report.mcap_path} was complete; metadata.yaml rewritten "
               f"({report.messages} messages in {report.chunks} chunks)")
-    else:
-        print(f"recovered {report.mcap_path}: {report.messages} messages in {report.chunks} "
-              f"chunks, dropped {report.dropped_bytes} bytes of incomplete tail; summary, footer "
-              f"and metadata.yaml written")
+        return 0
+    print(f"recovered {report.mcap_path}: {report.messages} messages from {report.chunks} intact "
+          f"chunks; summary, footer and metadata.yaml written; original kept as {report.original}")
+    start = min([report.start_time] + [c.start_time for c in report.dropped_chunks])
+    for chunk in report.dropped_chunks:
+        count = "unknown number of" if chunk.messages is None else chunk.messages
+        print(f"  dropped corrupt chunk at bytes {chunk.offset}-{chunk.offset + chunk.length} "
+              f"({count} messages, log time {(chunk.start_time - start) * 1e-9:.3f}-"
+              f"{(chunk.end_time - start) * 1e-9:.3f} s from the first): {chunk.reason}")
+    if report.tail_bytes:
+        what = ("summary only, no messages" if report.tail_after_data
+                else "incomplete records: its messages cannot be counted")
+        print(f"  dropped incomplete tail: bytes {report.tail_offset}-"
+              f"{report.tail_offset + report.tail_bytes} ({report.tail_bytes} bytes; {what})")
+    if report.unknown_channel_messages:
+        print(f"  dropped {report.unknown_channel_messages} messages of channels without a "
+              f"definition in the file")
     return 0
 
 def _run_export(args):
@@ -160,9 +173,11 @@ def _run_export(args):
 
 def _add_bag_commands(subparsers):
     parser = subparsers.add_parser(
-        "reindex", help="repair a bag whose recorder was killed",
-        description="Drop the incomplete tail of the bag's MCAP file, append its summary and "
-                    "footer, and rewrite metadata.yaml (like ros2 bag reindex, plus the repair).")
+        "reindex", help="repair a bag whose recorder was killed or whose file is damaged",
+        description="Rewrite the bag's MCAP file from every intact chunk (skipping corrupt "
+                    "chunks and the incomplete tail, each reported), with summary and footer, "
+                    "keeping the original as <name>.mcap.orig; then rewrite metadata.yaml. A "
+                    "complete bag only gets metadata.yaml rewritten (like ros2 bag reindex).")
     parser.add_argument("bag", help="bag folder (or its .mcap file)")
     parser.set_defaults(run=_run_reindex)
     parser = subparsers.add_parser(

@@ -4,17 +4,24 @@ A bag is a folder holding ``metadata.yaml`` (rosbag2 metadata version 9, as Jazz
 and one ``<folder name>_0.mcap`` file: profile ``ros2``, schema encoding ``ros2msg`` with the
 complete definition text (dependencies appended in rosbag2's ``===...\\nMSG: pkg/msg/Name``
 format), message encoding ``cdr``, channel metadata ``offered_qos_profiles`` and
-``topic_type_hash``, and a ``rosbag2`` metadata record with the serialised metadata.
+``topic_type_hash``, and a ``rosbag2`` metadata record with the serialised metadata. The MCAP
+records (chunks, CRCs, message indexes, statistics, summary) are written by ``mcap.writer`` and
+read by ``mcap.stream_reader``; this module adds what they lack for a recorder.
 
 Crash safety. Schema and channel records are written and flushed outside chunks as soon as a
-topic is added; messages collect in memory and go to the file as one complete chunk (plus its
-message indexes) when the chunk reaches ``chunk_size`` bytes or ``max_chunk_duration`` seconds
-(checked at every write and by :meth:`BagWriter.poll`). After every chunk ``metadata.yaml`` is
-rewritten atomically, so a writer killed at any instant leaves a bag that is valid up to its
-last complete chunk: :class:`BagReader` reads it as it is, and :func:`reindex` truncates the
-incomplete tail and appends the summary and footer, after which every MCAP/rosbag2 tool opens it.
-Only process crashes are covered: without ``fsync`` a power loss may drop what the operating
-system had not yet written (the CRC of every chunk lets :func:`reindex` detect that).
+topic is added (so no chunk is needed to read any other). Messages collect in memory and go to
+the file as one complete chunk (plus its message indexes) when the chunk reaches ``chunk_size``
+bytes or ``max_chunk_duration`` seconds (checked at every write and by :meth:`BagWriter.poll`).
+After every chunk ``metadata.yaml`` is rewritten atomically, so a writer killed at any instant
+leaves a bag that is valid up to its last complete chunk: :class:`BagReader` reads it as it is,
+and :func:`reindex` rewrites it whole (summary and footer included), after which every
+MCAP/rosbag2 tool opens it. Only process crashes are covered: without ``fsync`` a power loss
+may drop what the operating system had not yet written (chunk CRCs let :func:`reindex` see it).
+
+Recovery. :func:`reindex` keeps every intact chunk: a chunk failing its CRC or its
+decompression is skipped and reported (bytes, log times, message count from its message
+indexes), and so is the incomplete tail. The original file is kept beside the repaired one as
+``<name>.mcap.orig``.
 
 The message-definition text and the RIHS01 type hash of an interface come from the rosidl files
 installed in ``<prefix>/share/<package>/`` (found with ament_index_python): ``msg/<Name>.msg``,
@@ -22,7 +29,6 @@ installed in ``<prefix>/share/<package>/`` (found with ament_index_python): ``ms
 generated ``<Name>.json`` for the hash.
 """
 
-from array import array
 from dataclasses import dataclass, field
 import functools
 import heapq
@@ -33,8 +39,12 @@ import re
 import shutil
 import struct
 import time
-import zlib
 
+from mcap.data_stream import RecordBuilder
+from mcap.exceptions import InvalidMagic, McapError
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, MessageIndex, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, IndexType, Writer
 import yaml
 
 from elbow_motor_program.core.errors import LogError
@@ -47,15 +57,15 @@ LIBRARY = "elbow_motor_program.bag"
 DEFINITION_SEPARATOR = "=" * 80 + "\n"
 #: rosbag2's "infinite" QoS duration.
 INFINITE_DURATION = {"sec": 9223372036, "nsec": 854775807}
+#: Largest uncompressed chunk by default [bytes].
+CHUNK_SIZE = 768 * 1024
+#: Suffix under which :func:`reindex` keeps the original of a rewritten .mcap file.
+ORIGINAL_SUFFIX = ".orig"
 
-_MAGIC = b"\x89MCAP0\r\n"
-_HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _MESSAGE_INDEX, _CHUNK_INDEX = range(1, 9)
-_STATISTICS, _METADATA, _METADATA_INDEX, _SUMMARY_OFFSET, _DATA_END = range(0x0B, 0x10)
-_RECORD = struct.Struct("<BQ")
-_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
-_MESSAGE_FIELDS = struct.Struct("<HIQQ")
-_CHUNK_FIELDS = struct.Struct("<QQQI")
-_COMPRESSIONS = {"none": "", "zstd": "zstd", "lz4": "lz4"}
+_COMPRESSIONS = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
+                 "lz4": CompressionType.LZ4}
+_CHUNK_COMPRESSIONS = {"": "none", "zstd": "zstd", "lz4": "lz4"}
+_MESSAGE_OVERHEAD = 31  # bytes of a message record besides its data (opcode, length, fields)
 _PRIMITIVES = frozenset(
     "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 "
     "string wstring".split())
@@ -175,49 +185,7 @@ def qos_profile(reliability="reliable", durability="volatile", history="keep_las
             "avoid_ros_namespace_conventions": False}
 
 
-# -- MCAP records ------------------------------------------------------------------------------
-def _string(text):
-    data = text.encode()
-    return struct.pack("<I", len(data)) + data
-
-
-def _map(mapping):
-    body = b"".join(_string(key) + _string(value) for key, value in sorted(mapping.items()))
-    return struct.pack("<I", len(body)) + body
-
-
-def _record(opcode, body):
-    return _RECORD.pack(opcode, len(body)) + body
-
-
-class _Cursor:
-    """Reads the fields of one record body."""
-
-    def __init__(self, data, offset=0):
-        self.data, self.offset = data, offset
-
-    def unpack(self, fmt):
-        values = struct.unpack_from(fmt, self.data, self.offset)
-        self.offset += struct.calcsize(fmt)
-        return values if len(values) > 1 else values[0]
-
-    def bytes(self):
-        size = self.unpack("<I")
-        start, self.offset = self.offset, self.offset + size
-        return bytes(self.data[start:self.offset])
-
-    def string(self):
-        return self.bytes().decode()
-
-    def map(self):
-        end = self.unpack("<I") + self.offset
-        result = {}
-        while self.offset < end:
-            key = self.string()
-            result[key] = self.string()
-        return result
-
-
+# -- topics and rosbag2 metadata ---------------------------------------------------------------
 @dataclass
 class TopicInfo:
     """One topic of a bag: its MCAP channel and the rosbag2 topic metadata."""
@@ -232,78 +200,14 @@ class TopicInfo:
     schema_id: int = 0
 
 
-@dataclass
-class _ChunkInfo:
-    """Where a chunk is and what it holds (the summary's chunk index, plus message counts)."""
-
-    offset: int
-    length: int
-    start: int
-    end: int
-    compression: str
-    compressed_size: int
-    uncompressed_size: int
-    crc: int = 0
-    data_offset: int = 0
-    index_offsets: dict = field(default_factory=dict)
-    index_length: int = 0
-    counts: dict = field(default_factory=dict)
-
-    def index_record(self):
-        offsets = b"".join(struct.pack("<HQ", channel, offset)
-                           for channel, offset in sorted(self.index_offsets.items()))
-        return _record(_CHUNK_INDEX, struct.pack("<QQQQ", self.start, self.end, self.offset,
-                                                 self.length)
-                       + struct.pack("<I", len(offsets)) + offsets
-                       + struct.pack("<Q", self.index_length) + _string(self.compression)
-                       + struct.pack("<QQ", self.compressed_size, self.uncompressed_size))
+def _channel_metadata(topic):
+    qos = (yaml.dump(list(topic.offered_qos), Dumper=_YAML_DUMPER, sort_keys=False).strip()
+           if topic.offered_qos else "")
+    return {"offered_qos_profiles": qos, "topic_type_hash": topic.type_hash}
 
 
-def _index_records(chunk, indexes):
-    """The message index records that follow ``chunk`` ({channel: array of log time, offset
-    pairs}); sets the chunk's index offsets, index length and message counts."""
-    records, position = b"", chunk.offset + chunk.length
-    for channel in sorted(indexes):
-        entries = indexes[channel]
-        chunk.index_offsets[channel] = position + len(records)
-        chunk.counts[channel] = len(entries) // 2
-        records += _record(_MESSAGE_INDEX, struct.pack("<HI", channel, 8 * len(entries))
-                           + entries.tobytes())
-    chunk.index_length = len(records)
-    return records
-
-
-def _schema_record(topic):
-    return _record(_SCHEMA, struct.pack("<H", topic.schema_id) + _string(topic.type)
-                   + _string("ros2msg") + _string(topic.definition))
-
-
-def _channel_record(topic):
-    metadata = {"offered_qos_profiles": _qos_text(topic.offered_qos),
-                "topic_type_hash": topic.type_hash}
-    return _record(_CHANNEL, struct.pack("<HH", topic.channel_id, topic.schema_id)
-                   + _string(topic.name) + _string(topic.serialization_format) + _map(metadata))
-
-
-def _qos_text(profiles):
-    if not profiles:
-        return ""
-    return yaml.dump(list(profiles), Dumper=_YAML_DUMPER, sort_keys=False).strip()
-
-
-def _totals(chunks):
-    """({channel: message count}, first log time, last log time) of a list of chunks."""
-    counts = {}
-    for chunk in chunks:
-        for channel, count in chunk.counts.items():
-            counts[channel] = counts.get(channel, 0) + count
-    start = min((chunk.start for chunk in chunks), default=0)
-    return counts, start, max((chunk.end for chunk in chunks), default=start)
-
-
-def _metadata(topics, totals, mcap_name):
+def _metadata(topics, counts, start, end, mcap_name):
     """The rosbag2_bagfile_information mapping of metadata version 9."""
-    counts, start, end = totals
     total = sum(counts.values())
     timing = {"starting_time": {"nanoseconds_since_epoch": start},
               "duration": {"nanoseconds": end - start}}
@@ -329,6 +233,11 @@ def _metadata(topics, totals, mcap_name):
     }
 
 
+def _add_metadata_record(writer, information):
+    writer.add_metadata("rosbag2", {"serialized_metadata": yaml.dump(
+        information, Dumper=_YAML_DUMPER, sort_keys=False)})
+
+
 def _write_metadata_file(folder, information):
     """Replace ``metadata.yaml`` atomically."""
     path = Path(folder) / METADATA_FILE
@@ -341,61 +250,13 @@ def _write_metadata_file(folder, information):
         raise LogError(f"cannot write {path}: {error.strerror}") from None
 
 
-def _summary(topics, chunks, totals, information, position):
-    """Bytes from the rosbag2 metadata record to the closing magic, for a data section that
-    ends at ``position``."""
-    metadata_record = _record(_METADATA, _string("rosbag2") + _map(
-        {"serialized_metadata": yaml.dump(information, Dumper=_YAML_DUMPER, sort_keys=False)}))
-    data_end = _record(_DATA_END, struct.pack("<I", 0))
-    summary_start = position + len(metadata_record) + len(data_end)
-    counts, start, end = totals
-    channel_counts = b"".join(struct.pack("<HQ", c, n) for c, n in sorted(counts.items()))
-    schemas = {topic.schema_id: topic for topic in topics}
-    statistics = struct.pack(
-        "<QHIIIIQQ", sum(counts.values()), len(schemas), len(topics), 0, 1, len(chunks),
-        start, end)
-    groups = [
-        (_SCHEMA, b"".join(_schema_record(schemas[key]) for key in sorted(schemas))),
-        (_CHANNEL, b"".join(_channel_record(topic) for topic in topics)),
-        (_STATISTICS, _record(_STATISTICS, statistics + struct.pack("<I", len(channel_counts))
-                              + channel_counts)),
-        (_CHUNK_INDEX, b"".join(chunk.index_record() for chunk in chunks)),
-        (_METADATA_INDEX, _record(_METADATA_INDEX, struct.pack(
-            "<QQ", position, len(metadata_record)) + _string("rosbag2"))),
-    ]
-    summary, offsets = b"", b""
-    for opcode, group in groups:
-        if group:
-            offsets += _record(_SUMMARY_OFFSET, struct.pack(
-                "<BQQ", opcode, summary_start + len(summary), len(group)))
-            summary += group
-    footer_fields = _RECORD.pack(_FOOTER, 20) + struct.pack(
-        "<QQ", summary_start, summary_start + len(summary))
-    crc = zlib.crc32(footer_fields, zlib.crc32(summary + offsets))
-    return (metadata_record + data_end + summary + offsets + footer_fields
-            + struct.pack("<I", crc) + _MAGIC)
-
-
-def _compressor(compression):
-    if compression == "zstd":
-        import zstandard
-        return zstandard.ZstdCompressor(level=1).compress
-    if compression == "lz4":
-        import lz4.frame
-        return lz4.frame.compress
-    return None
-
-
-def _decompress(compression, data, size):
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-        return lz4.frame.decompress(data)
-    raise LogError(f"unsupported chunk compression {compression!r}")
+def _mcap_writer(file, compression, chunk_size=CHUNK_SIZE):
+    """An ``mcap`` Writer (``chunk_size=None``: it never closes a chunk by itself)."""
+    try:
+        return Writer(file, chunk_size=chunk_size or 2**63, compression=_COMPRESSIONS[compression],
+                      index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA)
+    except McapError as error:  # the compression library is not installed
+        raise LogError(f"compression {compression!r} is not available: {error}") from None
 
 
 # -- writing -----------------------------------------------------------------------------------
@@ -418,7 +279,7 @@ class BagWriter:
     (< ``min_free_space`` bytes) file system raises :class:`LogError` here, not later.
     """
 
-    def __init__(self, path, *, chunk_size=768 * 1024, max_chunk_duration=0.5,
+    def __init__(self, path, *, chunk_size=CHUNK_SIZE, max_chunk_duration=0.5,
                  compression="none", min_free_space=64 * 2**20):
         self.path = Path(path)
         if compression not in _COMPRESSIONS:
@@ -426,15 +287,12 @@ class BagWriter:
         if not max_chunk_duration > 0 or not chunk_size > 0:
             raise LogError("chunk_size and max_chunk_duration must be positive")
         self.chunk_size, self.max_chunk_duration = int(chunk_size), float(max_chunk_duration)
-        self._compression = _COMPRESSIONS[compression]
-        self._compress = _compressor(compression)
         self.mcap_path = self.path / f"{self.path.name}_0.mcap"
-        self.topics = []
-        self._by_name, self._schemas = {}, {}
-        self._chunks, self._counts = [], {}
-        self._first, self._last = 2**64 - 1, 0
-        self._reset_chunk()
-        self._file, self._size, self._failure = None, 0, None
+        self.topics, self._by_name, self._schemas = [], {}, {}
+        self._counts, self._open = {}, {}  # {channel: messages} in written chunks / the open one
+        self._chunks, self._first, self._last = 0, 0, 0
+        self._open_bytes, self._opened, self._open_start, self._open_end = 0, 0.0, 0, 0
+        self._file, self._failure = None, None
         if self.path.exists():
             raise LogError(f"bag folder {self.path} already exists")
         try:
@@ -450,7 +308,11 @@ class BagWriter:
             self._file = open(self.mcap_path, "xb")
         except OSError as error:
             raise LogError(f"cannot create {self.mcap_path}: {error.strerror}") from None
-        self._append(_MAGIC + _record(_HEADER, _string(PROFILE) + _string(LIBRARY)))
+        # Every chunk is closed here (by size or by age, with the Writer's public flush), so
+        # that metadata.yaml is rewritten after each one.
+        self._mcap = _mcap_writer(self._file, compression, chunk_size=None)
+        self._guard(self._mcap.start, PROFILE, LIBRARY)
+        self._guard(self._file.flush)
         self._write_metadata()
 
     # -- topics and messages -------------------------------------------------------------------
@@ -466,19 +328,29 @@ class BagWriter:
             raise LogError(f"{self.path}: topic {name} is already in the bag")
         if type_hash_string is None:
             type_hash_string = type_hash(type_name) if _split_type(type_name)[1] == "msg" else ""
-        schema_id = self._schemas.get(type_name)
-        topic = TopicInfo(
-            name, type_name, message_definition(type_name) if definition is None else definition,
-            type_hash_string,
-            list(offered_qos), serialization_format, len(self.topics) + 1,
-            schema_id or len(self._schemas) + 1)
-        records = b""
-        if schema_id is None:
-            self._schemas[type_name] = topic.schema_id
-            records += _schema_record(topic)
+        topic = TopicInfo(name, type_name,
+                          message_definition(type_name) if definition is None else definition,
+                          type_hash_string, list(offered_qos), serialization_format)
+        records = RecordBuilder()
+        topic.schema_id = self._schemas.get(type_name, 0)
+        if not topic.schema_id:
+            data = topic.definition.encode()
+            topic.schema_id = self._schemas[type_name] = self._mcap.register_schema(
+                type_name, "ros2msg", data)
+            Schema(topic.schema_id, data, "ros2msg", type_name).write(records)
+        metadata = _channel_metadata(topic)
+        topic.channel_id = self._mcap.register_channel(name, serialization_format,
+                                                       topic.schema_id, metadata)
+        Channel(topic.channel_id, name, serialization_format, metadata,
+                topic.schema_id).write(records)
+        # The Writer keeps these records in the open chunk only. Written here too, outside
+        # chunks and at once, they survive a crash and a corrupt chunk (MCAP allows identical
+        # duplicates). Safe between Writer calls: it has nothing buffered then, and takes chunk
+        # offsets from the file position.
+        self._guard(self._write_now, records.end())
         self.topics.append(topic)
         self._by_name[name] = topic
-        self._append(records + _channel_record(topic))
+        self._counts[topic.channel_id] = self._open[topic.channel_id] = 0
         self._write_metadata()
         return topic.channel_id
 
@@ -488,52 +360,40 @@ class BagWriter:
 
     def write(self, channel_id, data, log_time, publish_time=None, sequence=0):
         """Add one serialised message; times in ns since the epoch (publish defaults to log)."""
-        chunk = self._chunk
-        if not chunk:
-            self._chunk_opened = time.monotonic()
-        index = self._indexes.get(channel_id)
-        if index is None:
-            if not 0 < channel_id <= len(self.topics):
-                raise LogError(f"{self.path}: unknown channel id {channel_id}")
-            index = self._indexes[channel_id] = array("Q")
-        index.append(log_time)
-        index.append(len(chunk))
-        chunk += _MESSAGE_RECORD.pack(_MESSAGE, 22 + len(data), channel_id, sequence, log_time,
-                                      log_time if publish_time is None else publish_time)
-        chunk += data
-        if log_time < self._start:
-            self._start = log_time
-        if log_time > self._end:
-            self._end = log_time
-        if (len(chunk) >= self.chunk_size
-                or time.monotonic() - self._chunk_opened >= self.max_chunk_duration):
+        try:
+            self._open[channel_id] += 1
+        except KeyError:
+            raise LogError(f"{self.path}: unknown channel id {channel_id}") from None
+        if not self._open_bytes:
+            self._opened, self._open_start, self._open_end = time.monotonic(), log_time, log_time
+        elif log_time < self._open_start:
+            self._open_start = log_time
+        elif log_time > self._open_end:
+            self._open_end = log_time
+        self._mcap.add_message(channel_id, log_time, data,
+                               log_time if publish_time is None else publish_time, sequence)
+        self._open_bytes += _MESSAGE_OVERHEAD + len(data)
+        if (self._open_bytes >= self.chunk_size
+                or time.monotonic() - self._opened >= self.max_chunk_duration):
             self.flush()
 
     def poll(self):
         """Write the open chunk if it is older than ``max_chunk_duration`` (call periodically)."""
-        if self._chunk and time.monotonic() - self._chunk_opened >= self.max_chunk_duration:
+        if self._open_bytes and time.monotonic() - self._opened >= self.max_chunk_duration:
             self.flush()
 
     def flush(self):
         """Write the open chunk and its message indexes, then rewrite ``metadata.yaml``."""
-        if not self._chunk:
+        if not self._open_bytes:
             return
-        data = bytes(self._chunk)
-        compressed = self._compress(data) if self._compress else data
-        offset = self._size
-        chunk = _record(_CHUNK, _CHUNK_FIELDS.pack(self._start, self._end, len(data),
-                                                    zlib.crc32(data))
-                        + _string(self._compression) + struct.pack("<Q", len(compressed))
-                        + compressed)
-        info = _ChunkInfo(offset, len(chunk), self._start, self._end, self._compression,
-                          len(compressed), len(data))
-        indexes = _index_records(info, self._indexes)
-        self._reset_chunk()
-        self._append(chunk + indexes)
-        self._chunks.append(info)
-        for channel, count in info.counts.items():
-            self._counts[channel] = self._counts.get(channel, 0) + count
-        self._first, self._last = min(self._first, info.start), max(self._last, info.end)
+        self._guard(self._mcap.flush)  # public: finishes the open chunk, flushes the file
+        for channel, count in self._open.items():
+            self._counts[channel] += count
+            self._open[channel] = 0
+        self._first = min(self._first, self._open_start) if self._chunks else self._open_start
+        self._last = max(self._last, self._open_end)
+        self._chunks += 1
+        self._open_bytes = 0
         self._write_metadata()
 
     def close(self):
@@ -545,29 +405,18 @@ class BagWriter:
             return
         self.flush()
         information = self.information()
-        self._append(_summary(self.topics, self._chunks, self._totals(), information,
-                              self._size))
-        try:
-            os.fsync(self._file.fileno())
-            self._file.close()
-        except OSError as error:
-            raise LogError(f"cannot write {self.mcap_path}: {error.strerror}") from None
-        finally:
-            self._file = None
+        self._guard(self._finish, information)
+        self._file = None
         _write_metadata_file(self.path, information)
 
     def information(self):
         """The metadata of what is on disk (complete chunks only)."""
-        return _metadata(self.topics, self._totals(), self.mcap_path.name)
-
-    def _totals(self):
-        return self._counts, *((self._first, self._last) if self._chunks else (0, 0))
+        return _metadata(self.topics, self._counts, self._first, self._last, self.mcap_path.name)
 
     @property
     def message_count(self):
         """Messages in complete chunks plus the open one."""
-        return (sum(self._counts.values())
-                + sum(len(entries) // 2 for entries in self._indexes.values()))
+        return sum(self._counts.values()) + sum(self._open.values())
 
     def __enter__(self):
         return self
@@ -576,20 +425,12 @@ class BagWriter:
         self.close()
 
     # -- internals -----------------------------------------------------------------------------
-    def _reset_chunk(self):
-        self._chunk = bytearray()
-        self._indexes = {}
-        self._start, self._end = 2**64 - 1, 0
-        self._chunk_opened = 0.0
-
-    def _append(self, data):
-        """Write and flush; after a failure the file is left as it is (for :func:`reindex`)."""
+    def _guard(self, action, *args):
+        """Run a writing action; after an OSError the file is left as it is (for reindex)."""
         if self._file is None:
             raise self._failure or LogError(f"{self.mcap_path} is closed")
         try:
-            self._file.write(data)
-            self._file.flush()
-            self._size += len(data)
+            return action(*args)
         except OSError as error:
             file, self._file = self._file, None
             try:
@@ -599,6 +440,17 @@ class BagWriter:
             self._failure = LogError(f"cannot write {self.mcap_path}: {error.strerror}; the "
                                      f"bag is readable up to its last complete chunk")
             raise self._failure from None
+
+    def _write_now(self, data):
+        self._file.write(data)
+        self._file.flush()
+
+    def _finish(self, information):
+        _add_metadata_record(self._mcap, information)
+        self._mcap.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
 
     def _write_metadata(self):
         _write_metadata_file(self.path, self.information())
@@ -617,113 +469,111 @@ class BagMessage:
     data: bytes
 
 
+@dataclass
+class _Place:
+    """A chunk found in a file: its bytes, its header's log times, its message indexes."""
+
+    offset: int
+    length: int  # of the chunk record
+    start_time: int
+    end_time: int
+    compression: str
+    index_length: int = 0
+    counts: dict = None  # {channel: messages} from the message indexes, if there were any
+
+
 class _Scan:
-    """Everything found by one pass over the records of an MCAP file (tolerates a torn tail)."""
+    """One tolerant pass (``mcap`` StreamReader) over the records of an MCAP file: schemas and
+    channels (wherever they are, the summary included), the chunks and loose messages of the
+    data section, and where its readable part ends (a torn or corrupt record stops the pass)."""
 
     def __init__(self, path):
         self.path = Path(path)
-        self.schemas, self.channels, self.chunks, self.loose = {}, {}, [], []
-        self.header = self.data_end = self.footer = False
+        self.header, self.schemas, self.channels, self.chunks, self.loose = None, {}, {}, [], []
+        self.data_end = self.complete = False
         self.valid_end = 0
         try:
             with open(self.path, "rb") as stream:
-                self._read(stream, os.fstat(stream.fileno()).st_size)
+                self.size = os.fstat(stream.fileno()).st_size
+                self._read(stream)
         except OSError as error:
             raise LogError(f"cannot read {self.path}: {error.strerror}") from None
-        self.size = self.path.stat().st_size
 
-    def _read(self, stream, size):
-        if stream.read(len(_MAGIC)) != _MAGIC:
-            raise LogError(f"{self.path} is not an MCAP file (bad magic)")
-        position = self.valid_end = len(_MAGIC)
-        last_chunk = None
-        while position + _RECORD.size <= size:
-            stream.seek(position)
-            opcode, length = _RECORD.unpack(stream.read(_RECORD.size))
-            end = position + _RECORD.size + length
-            if not _HEADER <= opcode <= _DATA_END or end > size:
-                return  # torn or corrupt tail
-            if opcode == _FOOTER:
-                self.footer = True
-                return
-            if opcode == _CHUNK:
-                head = _Cursor(stream.read(min(length, 4096)))
-                start, stop, uncompressed, crc = head.unpack("<QQQI")
-                compression = head.string()
-                compressed = head.unpack("<Q")
-                last_chunk = _ChunkInfo(position, end - position, start, stop, compression,
-                                        compressed, uncompressed, crc,
-                                        position + _RECORD.size + head.offset)
-                if not self.data_end:
-                    self.chunks.append(last_chunk)
-            elif opcode == _MESSAGE_INDEX and last_chunk is not None and not self.data_end:
-                channel = struct.unpack("<H", stream.read(2))[0]
-                last_chunk.index_offsets[channel] = position
-                last_chunk.index_length = end - (last_chunk.offset + last_chunk.length)
-            elif opcode in (_SCHEMA, _CHANNEL):
-                self._definition(opcode, stream.read(length))
-            elif opcode == _MESSAGE and not self.data_end:
-                self.loose.append(position)
-            elif opcode == _DATA_END:
-                self.data_end = True
-            elif opcode == _HEADER:
-                self.header = True
-            position = end
-            if not self.data_end:
-                self.valid_end = end
+    def _read(self, stream):
+        position = self.valid_end = 8  # after the magic
+        try:
+            for record in StreamReader(stream, emit_chunks=True,
+                                       record_size_limit=self.size).records:
+                end = stream.tell()
+                self._add(record, position, end)
+                if not self.data_end or isinstance(record, DataEnd):
+                    self.valid_end = end
+                position = end
+            self.complete = True
+        except InvalidMagic:
+            if self.header is None:
+                raise LogError(f"{self.path} is not an MCAP file (bad magic)") from None
+        except (McapError, struct.error, ValueError):
+            pass  # torn or corrupt: the rest cannot be framed
 
-    def _definition(self, opcode, body):
-        cursor = _Cursor(body)
-        if opcode == _SCHEMA:
-            schema_id = cursor.unpack("<H")
-            self.schemas[schema_id] = (cursor.string(), cursor.string(), cursor.bytes().decode())
-            return
-        channel_id, schema_id = cursor.unpack("<HH")
-        topic, encoding, metadata = cursor.string(), cursor.string(), cursor.map()
-        self.channels[channel_id] = (schema_id, topic, encoding, metadata)
+    def _add(self, record, offset, end):
+        if isinstance(record, Header):
+            self.header = record
+        elif isinstance(record, Schema):
+            self.schemas.setdefault(record.id, record)
+        elif isinstance(record, Channel):
+            self.channels.setdefault(record.id, record)
+        elif self.data_end or isinstance(record, Footer):
+            return  # the summary's indexes are regenerated, never trusted
+        elif isinstance(record, Chunk):
+            self.chunks.append(_Place(offset, end - offset, record.message_start_time,
+                                      record.message_end_time, record.compression))
+        elif isinstance(record, MessageIndex) and self.chunks and offset == _end(self.chunks[-1]):
+            chunk = self.chunks[-1]
+            chunk.index_length += end - offset
+            chunk.counts = {**(chunk.counts or {}), record.channel_id: len(record.records)}
+        elif isinstance(record, Message):
+            self.loose.append(record)
+        elif isinstance(record, DataEnd):
+            self.data_end = True
 
-    @property
-    def complete(self):
-        return self.data_end and self.footer
+    def chunk_records(self, stream, chunk):
+        """The records inside a chunk; LogError if it cannot be decompressed or fails its CRC."""
+        stream.seek(chunk.offset)
+        try:
+            record = next(StreamReader(stream, skip_magic=True, emit_chunks=True).records)
+            if not record.compression and len(record.data) != record.uncompressed_size:
+                raise ValueError("size mismatch")
+            return breakup_chunk(record, validate_crc=True)
+        except Exception as error:  # the decompressors have exception types of their own
+            raise _CorruptChunk(self.path, chunk, error) from None
 
     def topics(self):
         """TopicInfo of every channel whose schema is known, in channel order."""
         result = []
-        for channel_id in sorted(self.channels):
-            schema_id, name, encoding, metadata = self.channels[channel_id]
-            if schema_id not in self.schemas:
+        for channel in sorted(self.channels.values(), key=lambda channel: channel.id):
+            schema = self.schemas.get(channel.schema_id)
+            if schema is None:
                 continue
-            type_name, _, definition = self.schemas[schema_id]
-            qos = yaml.load(metadata.get("offered_qos_profiles") or "[]", Loader=_YAML_LOADER)
+            qos = yaml.load(channel.metadata.get("offered_qos_profiles") or "[]",
+                            Loader=_YAML_LOADER)
             result.append(TopicInfo(
-                name, type_name, definition, metadata.get("topic_type_hash", ""),
-                qos if isinstance(qos, list) else [], encoding, channel_id, schema_id))
+                channel.topic, schema.name, schema.data.decode(),
+                channel.metadata.get("topic_type_hash", ""), qos if isinstance(qos, list) else [],
+                channel.message_encoding, channel.id, schema.id))
         return result
 
-    def chunk_records(self, chunk, stream):
-        """The uncompressed records of a chunk; LogError if its CRC does not match."""
-        stream.seek(chunk.data_offset)
-        data = _decompress(chunk.compression, stream.read(chunk.compressed_size),
-                           chunk.uncompressed_size)
-        if len(data) != chunk.uncompressed_size or (chunk.crc and zlib.crc32(data) != chunk.crc):
-            raise LogError(f"{self.path}: the chunk at byte {chunk.offset} is corrupt "
-                           f"(size or CRC mismatch)")
-        return data
 
-    def messages(self, records):
-        """(channel, sequence, log_time, publish_time, offset, data) of the message records in
-        ``records``, registering schemas and channels found among them."""
-        view, position = memoryview(records), 0
-        while position < len(records):
-            opcode, length = _RECORD.unpack_from(records, position)
-            body = position + _RECORD.size
-            if opcode == _MESSAGE:
-                fields = _MESSAGE_FIELDS.unpack_from(records, body)
-                yield (*fields, position,
-                       bytes(view[body + _MESSAGE_FIELDS.size:body + length]))
-            elif opcode in (_SCHEMA, _CHANNEL):
-                self._definition(opcode, records[body:body + length])
-            position = body + length
+class _CorruptChunk(LogError):
+    def __init__(self, path, chunk, error):
+        self.reason = ("CRC mismatch" if "crc" in str(error) else
+                       f"{type(error).__name__}: {error}".rstrip(": "))
+        super().__init__(f"{path}: the chunk at byte {chunk.offset} is corrupt ({self.reason}); "
+                         f"`elbow-motor-program reindex` recovers the other chunks")
+
+
+def _end(chunk):
+    return chunk.offset + chunk.length + chunk.index_length
 
 
 def _mcap_file(path):
@@ -767,46 +617,40 @@ class BagReader:
 
     @property
     def start_time(self):
-        return min((chunk.start for chunk in self._scan.chunks), default=0)
+        return min([c.start_time for c in self._scan.chunks]
+                   + [m.log_time for m in self._scan.loose], default=0)
 
     @property
     def end_time(self):
-        return max((chunk.end for chunk in self._scan.chunks), default=0)
+        return max([c.end_time for c in self._scan.chunks]
+                   + [m.log_time for m in self._scan.loose], default=0)
 
     def messages(self, topics=None):
         """Iterate :class:`BagMessage` of ``topics`` (names; default all) by log time."""
         wanted = {t.channel_id: t for t in self.topics.values()
                   if topics is None or t.name in topics}
         scan, heap, order = self._scan, [], 0
+        blocks = sorted((chunk.start_time, number, chunk)
+                        for number, chunk in enumerate(scan.chunks))
+        if scan.loose:
+            blocks.insert(0, (0, -1, None))
         try:
             stream = open(self.mcap_path, "rb")
         except OSError as error:
             raise LogError(f"cannot read {self.mcap_path}: {error.strerror}") from None
         with stream:
-            blocks = [(chunk.start, chunk) for chunk in scan.chunks]
-            if scan.loose:
-                blocks.append((0, None))
-            for start, chunk in sorted(blocks, key=lambda block: block[0]):
+            for start, _, chunk in blocks:
                 while heap and heap[0][0] < start:
                     yield heapq.heappop(heap)[2]
-                records = (self._loose(stream) if chunk is None
-                           else scan.chunk_records(chunk, stream))
-                for channel, sequence, log_time, publish_time, _, data in scan.messages(records):
-                    topic = wanted.get(channel)
+                for record in scan.loose if chunk is None else scan.chunk_records(stream, chunk):
+                    topic = wanted.get(record.channel_id) if isinstance(record, Message) else None
                     if topic is not None:
-                        heapq.heappush(heap, (log_time, order, BagMessage(
-                            topic.name, topic.type, log_time, publish_time, sequence, data)))
+                        heapq.heappush(heap, (record.log_time, order, BagMessage(
+                            topic.name, topic.type, record.log_time, record.publish_time,
+                            record.sequence, record.data)))
                         order += 1
             while heap:
                 yield heapq.heappop(heap)[2]
-
-    def _loose(self, stream):
-        records = bytearray()
-        for position in self._scan.loose:
-            stream.seek(position)
-            length = _RECORD.unpack(stream.read(_RECORD.size))[1]
-            records += _RECORD.pack(_MESSAGE, length) + stream.read(length)
-        return bytes(records)
 
     def decode(self, message):
         """The message as an object (a rosbags dataclass), from the definitions in the bag."""
@@ -822,78 +666,190 @@ class BagReader:
 
     def counts(self):
         """{topic: message count} (decodes every chunk)."""
-        names = {t.channel_id: t.name for t in self.topics.values()}
         result = dict.fromkeys(self.topics, 0)
-        with open(self.mcap_path, "rb") as stream:
-            for chunk in self._scan.chunks:
-                for channel, entries in _chunk_indexes(self._scan, chunk, stream).items():
-                    if channel in names:
-                        result[names[channel]] += len(entries) // 2
+        for message in self.messages():
+            result[message.topic] += 1
         return result
 
 
-def _chunk_indexes(scan, chunk, stream):
-    """{channel: array of (log time, offset) pairs} of the messages of a chunk."""
-    indexes = {}
-    for channel, _, log_time, _, offset, _ in scan.messages(scan.chunk_records(chunk, stream)):
-        entries = indexes.setdefault(channel, array("Q"))
-        entries.append(log_time)
-        entries.append(offset)
-    return indexes
+# -- recovery ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DroppedChunk:
+    """A chunk :func:`reindex` could not keep: bytes ``offset`` to ``offset + length`` of the
+    original file (the chunk and its message indexes), the log times its header gives [ns]."""
+
+    offset: int
+    length: int
+    start_time: int
+    end_time: int
+    messages: int | None  # from its message indexes; None if it had none
+    reason: str
 
 
 @dataclass(frozen=True)
 class ReindexReport:
-    """What :func:`reindex` did."""
+    """What :func:`reindex` did. ``chunks``: intact chunks of the original that were kept;
+    ``messages``: messages in the bag now; the incomplete tail is ``tail_bytes`` from byte
+    ``tail_offset`` (``tail_after_data``: only summary bytes, no messages in it)."""
 
     mcap_path: Path
     was_complete: bool
     chunks: int
     messages: int
-    dropped_bytes: int
+    start_time: int = 0
+    dropped_chunks: tuple = ()
+    tail_offset: int = 0
+    tail_bytes: int = 0
+    tail_after_data: bool = False
+    unknown_channel_messages: int = 0
+    original: Path | None = None  # where the original file was kept, if it was rewritten
+
+    @property
+    def dropped_bytes(self):
+        return self.tail_bytes + sum(chunk.length for chunk in self.dropped_chunks)
+
+
+class _Recovery:
+    """The intact content of a scanned file, chunk by chunk, optionally copied to a Writer."""
+
+    def __init__(self, scan):
+        self.scan, self.dropped, self.kept, self.unknown = scan, [], 0, 0
+        self.ids, self.schema_ids, self.topics, self.counts = {}, {}, [], {}
+        self.start, self.end = None, 0
+
+    def run(self, writer=None):
+        """Read every chunk (and loose message); with ``writer``, write what is intact."""
+        scan = self.scan
+        if writer is not None:
+            writer.start(scan.header.profile, LIBRARY)
+            for channel_id in sorted(scan.channels):
+                self._channel(writer, channel_id)
+        with open(scan.path, "rb") as stream:
+            for chunk in scan.chunks:
+                try:
+                    records = scan.chunk_records(stream, chunk)
+                except _CorruptChunk as error:
+                    self.dropped.append(DroppedChunk(
+                        chunk.offset, chunk.length + chunk.index_length, chunk.start_time,
+                        chunk.end_time, None if chunk.counts is None else sum(
+                            chunk.counts.values()), error.reason))
+                    continue
+                self.kept += 1
+                self._copy(writer, records)
+        self._copy(writer, scan.loose)
+        return self
+
+    def information(self, mcap_name):
+        return _metadata(self.topics, self.counts, self.start or 0, self.end, mcap_name)
+
+    def _copy(self, writer, records):
+        for record in records:
+            if isinstance(record, Schema):  # (other writers define them inside chunks)
+                self.scan.schemas.setdefault(record.id, record)
+            elif isinstance(record, Channel):
+                self.scan.channels.setdefault(record.id, record)
+            elif isinstance(record, Message):
+                channel = self._channel(writer, record.channel_id)
+                if channel is None:
+                    self.unknown += 1
+                    continue
+                self.counts[channel] += 1
+                self.start = record.log_time if self.start is None else min(self.start,
+                                                                            record.log_time)
+                self.end = max(self.end, record.log_time)
+                if writer is not None:
+                    writer.add_message(channel, record.log_time, record.data,
+                                       record.publish_time, record.sequence)
+
+    def _channel(self, writer, channel_id):
+        """The channel id in the output of a channel of the input (None if it is unknown)."""
+        if channel_id not in self.ids:
+            channel = self.scan.channels.get(channel_id)
+            schema = self.scan.schemas.get(getattr(channel, "schema_id", 0))
+            if schema is None:  # no definition: these messages cannot be written
+                return None
+            new_id = channel_id
+            if writer is not None:
+                if schema.id not in self.schema_ids:
+                    self.schema_ids[schema.id] = writer.register_schema(
+                        schema.name, schema.encoding, schema.data)
+                new_id = writer.register_channel(channel.topic, channel.message_encoding,
+                                                 self.schema_ids[schema.id], channel.metadata)
+            self.ids[channel_id], self.counts[new_id] = new_id, 0
+            (topic,) = [t for t in self.scan.topics() if t.channel_id == channel_id]
+            topic.channel_id, topic.schema_id = new_id, self.schema_ids.get(schema.id, schema.id)
+            self.topics.append(topic)
+        return self.ids[channel_id]
+
+
+def _reindex_target(path):
+    path = Path(path)
+    if not path.is_dir():
+        if not path.is_file():
+            raise LogError(f"bag {path} does not exist")
+        return path
+    files = sorted(path.glob("*.mcap"))
+    if len(files) != 1:
+        raise LogError(f"bag folder {path} holds {len(files)} .mcap files; reindex needs one")
+    return files[0]
+
+
+def _free_name(path):
+    number, candidate = 0, path
+    while candidate.exists():
+        number += 1
+        candidate = path.with_name(f"{path.name}.{number}")
+    return candidate
 
 
 def reindex(path):
-    """Make a bag whose writer died readable by every tool: drop the torn tail (and any chunk
-    failing its CRC, with everything after it), regenerate missing message indexes, append the
-    summary and footer, and rewrite ``metadata.yaml`` from the MCAP file. A complete bag only
-    gets its ``metadata.yaml`` rewritten."""
-    path = Path(path)
-    folder = path if path.is_dir() else path.parent
-    mcap_path = (sorted(folder.glob("*.mcap")) or [None])[0] if path.is_dir() else path
-    if mcap_path is None:
-        raise LogError(f"bag folder {folder} holds no .mcap file")
+    """Make a bag whose writer died (or whose file was damaged) readable by every tool.
+
+    A complete, intact bag only gets its ``metadata.yaml`` rewritten. Otherwise the file is
+    rewritten with every intact chunk's messages (a chunk failing its CRC or decompression is
+    skipped, also in the middle; the incomplete tail is dropped), a fresh summary and footer;
+    the original stays beside it as ``<name>.mcap.orig`` (``.orig.1``... if taken) and the
+    report says what was dropped. Running it twice is harmless.
+    """
+    mcap_path = _reindex_target(path)
     scan = _Scan(mcap_path)
-    if not scan.header:
+    if scan.header is None:
         raise LogError(f"{mcap_path} ends before its MCAP header: nothing was recorded")
-    cut, tail = scan.valid_end, b""
+    temporary = mcap_path.with_name(mcap_path.name + ".tmp")
+    tail = dict(tail_offset=scan.valid_end, tail_bytes=scan.size - scan.valid_end,
+                tail_after_data=scan.data_end) if not scan.complete else {}
     try:
-        with open(mcap_path, "rb") as stream:
-            for position, chunk in enumerate(scan.chunks):
-                try:
-                    indexes = _chunk_indexes(scan, chunk, stream)
-                except LogError:
-                    cut, scan.chunks = chunk.offset, scan.chunks[:position]
-                    break
-                if set(chunk.index_offsets) != set(indexes):  # torn after the chunk itself
-                    cut = chunk.offset + chunk.length
-                    chunk.index_offsets = {}
-                    tail = _index_records(chunk, indexes)
-                    scan.chunks = scan.chunks[:position + 1]
-                    break
-                chunk.counts = {channel: len(entries) // 2 for channel, entries in indexes.items()}
-        topics, totals = scan.topics(), _totals(scan.chunks)
-        information = _metadata(topics, totals, mcap_path.name)
-        repaired = not scan.complete or cut < scan.valid_end
-        if repaired:
-            with open(mcap_path, "r+b") as stream:
-                stream.truncate(cut)
-                stream.seek(cut)
-                stream.write(tail + _summary(topics, scan.chunks, totals, information,
-                                             cut + len(tail)))
-                os.fsync(stream.fileno())
+        recovery = _Recovery(scan).run() if scan.complete else None
+        if recovery is not None and not recovery.dropped and not recovery.unknown:
+            information = recovery.information(mcap_path.name)
+            _write_metadata_file(mcap_path.parent, information)
+            return ReindexReport(mcap_path, True, recovery.kept, information["message_count"],
+                                 recovery.start or 0)
+        free = shutil.disk_usage(mcap_path.parent).free
+        if free < scan.size:
+            raise LogError(f"only {free / 1e6:.1f} MB free beside {mcap_path}; reindex needs "
+                           f"{scan.size / 1e6:.1f} MB for the repaired copy")
+        compression = _CHUNK_COMPRESSIONS.get(scan.chunks[0].compression if scan.chunks else "",
+                                              "none")
+        with open(temporary, "wb") as file:
+            writer = _mcap_writer(file, compression)
+            recovery = _Recovery(scan).run(writer)
+            information = recovery.information(mcap_path.name)
+            _add_metadata_record(writer, information)
+            writer.finish()
+            file.flush()
+            os.fsync(file.fileno())
+        original = _free_name(mcap_path.with_name(mcap_path.name + ORIGINAL_SUFFIX))
+        try:
+            os.link(mcap_path, original)  # the original stays whole, under its new name too
+        except OSError:  # a file system without hard links
+            os.rename(mcap_path, original)
+        os.replace(temporary, mcap_path)
     except OSError as error:
         raise LogError(f"cannot reindex {mcap_path}: {error.strerror}") from None
-    _write_metadata_file(folder, information)
-    return ReindexReport(mcap_path, not repaired, len(scan.chunks),
-                         information["message_count"], scan.size - cut if repaired else 0)
+    finally:
+        temporary.unlink(missing_ok=True)
+    _write_metadata_file(mcap_path.parent, information)
+    return ReindexReport(mcap_path, False, recovery.kept, information["message_count"],
+                         recovery.start or 0, tuple(recovery.dropped),
+                         unknown_channel_messages=recovery.unknown, original=original, **tail)
