@@ -3,6 +3,7 @@
 motor_program:
   ros__parameters:
     joint_name: elbow     # the joint (joint_states name; programs carry it) (read-only)
+    service_introspection: "off"  # off, metadata or contents: ~/plan/_service_event (read-only)
     # Table 1 of the paper
     m_f: 0.3              # flexor torque/stiffness ratio [rad]
     m_e: 0.3              # extensor torque/stiffness ratio [rad]

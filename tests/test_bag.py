@@ -475,6 +475,24 @@ def test_errors_name_the_path_and_the_reason(tmp_path):
         BagReader(tmp_path / "junk.mcap")
     with pytest.raises(LogError, match="interface package 'no_such_msgs' is not installed"):
         message_definition("no_such_msgs/msg/Thing")
-    with pytest.raises(LogError, match="only the _Request and _Response"):
-        message_definition(f"{SRV}_Event")
+    with pytest.raises(LogError, match="only the _Request, _Response and _Event"):
+        message_definition(f"{SRV}_Goal")
     shutil.rmtree(tmp_path / "bag")
+
+
+def test_service_event_definition_is_rosbag2s_and_why_the_chain_does_not_record_it():
+    """Service introspection events get the definition rosbag2 writes (Jazzy), but the
+    independent reader mcap-ros2-support 0.6.0 rejects it: the reason the planner publishes
+    ~/plan/request and ~/plan/response instead (docs/logging.md, "Service introspection")."""
+    text = message_definition(f"{SRV}_Event")
+    top = text.split(DEFINITION_SEPARATOR)[0]
+    assert top == (f"service_msgs/msg/ServiceEventInfo info\n{SRV}_Request[<=1] request\n"
+                   f"{SRV}_Response[<=1] response\n\n")
+    headers = [line for line in text.splitlines() if line.startswith("MSG: ")]
+    assert {f"MSG: {SRV}_Request", f"MSG: {SRV}_Response",
+            "MSG: service_msgs/msg/ServiceEventInfo", "MSG: builtin_interfaces/msg/Time"} <= set(headers)
+    from mcap.records import Schema
+    from mcap_ros2._vendor.rosidl_adapter.parser import InvalidResourceName
+    with pytest.raises(InvalidResourceName):
+        DecoderFactory().decoder_for("cdr", Schema(id=1, name=f"{SRV}_Event", encoding="ros2msg",
+                                                   data=text.encode()))

@@ -247,3 +247,31 @@ def test_installed_like_ros2_run(ros_context):
         output, _ = process.communicate(timeout=20)
     assert process.returncode == 0, output
     assert "plan p0=1.396 rad" in output and "Traceback" not in output
+
+
+def test_service_introspection_publishes_the_calls_when_asked(ros_context):
+    """service_introspection = contents: every call as PlanMovement_Event on
+    ~/plan/_service_event (REQUEST_RECEIVED with the request, RESPONSE_SENT with the answer)."""
+    from service_msgs.msg import ServiceEventInfo
+    node = MotorProgramNode(context=ros_context, parameter_overrides=[
+        Parameter("service_introspection", value="contents")])
+    client_node = Node("client", context=ros_context)
+    events = []
+    client_node.create_subscription(PlanMovement.Event, PLAN_SERVICE + "/_service_event",
+                                    events.append, 10)
+    with spinning(ros_context, node, client_node) as executor:
+        assert spin_until(executor, lambda: client_node.count_publishers(
+            PLAN_SERVICE + "/_service_event") == 1)
+        client = client_node.create_client(PlanMovement, PLAN_SERVICE)
+        assert call(executor, client, plan_request()).success
+        assert spin_until(executor, lambda: len(events) == 2)
+    kinds = [event.info.event_type for event in events]
+    assert kinds == [ServiceEventInfo.REQUEST_RECEIVED, ServiceEventInfo.RESPONSE_SENT]
+    assert events[0].request[0].pf == pytest.approx(D(116)) and events[1].response[0].success
+
+
+def test_unknown_service_introspection_state_is_refused(ros_context):
+    from elbow_motor_program.core.errors import InvalidInputError
+    with pytest.raises(InvalidInputError, match="service_introspection = 'all' is not one of off"):
+        MotorProgramNode(context=ros_context, parameter_overrides=[
+            Parameter("service_introspection", value="all")])

@@ -118,9 +118,13 @@ def _interface_text(type_name):
     if kind == "msg":
         return _read(_share(package) / "msg" / f"{name}.msg")
     base, _, part = name.rpartition("_")
-    if part not in ("Request", "Response") or not base:
-        raise LogError(f"{type_name}: only the _Request and _Response messages of a service "
-                       f"have a definition here")
+    if part not in ("Request", "Response", "Event") or not base:
+        raise LogError(f"{type_name}: only the _Request, _Response and _Event messages of a "
+                       f"service have a definition here")
+    if part == "Event":  # service introspection: what rosidl generates, as rosbag2 writes it
+        return (f"service_msgs/msg/ServiceEventInfo info\n"
+                f"{package}/srv/{base}_Request[<=1] request\n"
+                f"{package}/srv/{base}_Response[<=1] response\n")
     path = _share(package) / "srv" / f"{base}.srv"
     sections = _SRV_SEPARATOR.split(_read(path), maxsplit=1)
     if len(sections) != 2:
@@ -129,7 +133,8 @@ def _interface_text(type_name):
 
 
 def _dependencies(text, package):
-    """The normalised ``pkg/msg/Name`` types of the fields of a .msg text."""
+    """The normalised ``pkg/msg/Name`` (or ``pkg/srv/Name_Request``) types of the fields of a
+    .msg text."""
     found = set()
     for line in text.splitlines():
         tokens = line.split("#", 1)[0].split()
@@ -139,8 +144,10 @@ def _dependencies(text, package):
         if base in _PRIMITIVES:
             continue
         parts = base.split("/")
-        found.add("/".join((package, "msg", base)) if len(parts) == 1
-                  else "/".join((parts[0], "msg", parts[-1])))
+        if len(parts) == 1:
+            found.add("/".join((package, "msg", base)))
+        else:  # pkg/Name or pkg/msg/Name; pkg/srv/Name_Request in a service event
+            found.add("/".join((parts[0], parts[1] if len(parts) == 3 else "msg", parts[-1])))
     return found
 
 

@@ -9,7 +9,9 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
   the joint name and the hash of the model parameters they were planned with, for the plant;
 * ``~/planned`` (MotorProgram): every successful plan, for monitors;
 * ``~/plan/request``, ``~/plan/response`` (PlanMovement_Request / _Response): every call, for
-  recorders (see docs/architecture.md for why not service introspection).
+  recorders; Jazzy's service introspection (``~/plan/_service_event``) is available with the
+  parameter ``service_introspection`` but is not what the recorder records (docs/logging.md,
+  "Service introspection", has the measured reason).
 
 A request with ``duration = 0`` has its duration chosen by velocity scaling (Sect. 4.4,
 :func:`elbow_motor_program.core.planning.plan`); the response's ``duration`` is the one chosen.
@@ -25,6 +27,8 @@ import time
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
+from rclpy.qos import qos_profile_system_default
+from rclpy.service_introspection import ServiceIntrospectionState
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 
 from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
@@ -65,6 +69,11 @@ class MotorProgramNode(Node):
         self.declare_parameter("joint_name", names.JOINT_NAME, ParameterDescriptor(
             description="joint the programs move (their joint_name; the plant's joint_states name)",
             read_only=True))
+        introspection = self.declare_parameter("service_introspection", "off", ParameterDescriptor(
+            description="Jazzy service introspection of ~/plan on ~/plan/_service_event (for "
+                        "`ros2 service echo`): off, metadata or contents. Recorders use "
+                        "~/plan/request and ~/plan/response (docs/logging.md)",
+            read_only=True)).value
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._last_program = None  # warm start: the last successful program (any grid)
@@ -81,6 +90,7 @@ class MotorProgramNode(Node):
         self._service = self.create_service(
             PlanMovement, declared("plan_service"), self._serve,
             callback_group=MutuallyExclusiveCallbackGroup())
+        self._configure_introspection(introspection)
         # Build the default grid, its reference movement and warm-start solver up front.
         try:
             warm_up(self._planner(self.get_parameter("intervals").value), model_parameters_of(self))
@@ -90,6 +100,17 @@ class MotorProgramNode(Node):
                 f"will be refused until they change: {error}")
         self.get_logger().info(
             f"ready: {self._service.srv_name}, programs on {self._program_publisher.topic_name}")
+
+    def _configure_introspection(self, state):
+        states = {"off": ServiceIntrospectionState.OFF,
+                  "metadata": ServiceIntrospectionState.METADATA,
+                  "contents": ServiceIntrospectionState.CONTENTS}
+        if state not in states:
+            raise InvalidInputError(
+                f"service_introspection = {state!r} is not one of {', '.join(states)}")
+        if state != "off":
+            self._service.configure_introspection(self.get_clock(), qos_profile_system_default,
+                                                  states[state])
 
     def _validate_parameters(self, parameters):
         """On-set callback: refuse model parameters that do not make a valid ModelParameters
