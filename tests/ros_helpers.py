@@ -50,3 +50,11 @@ def call(executor, client, request, timeout=20.0):
     executor.spin_until_future_complete(future, timeout_sec=timeout)
     assert future.done(), f"no answer from {client.srv_name} within {timeout} s"
     return future.result()
+
+
+def matched(executor, *endpoints, timeout=10.0):
+    """Spin until every (publisher, count) in ``endpoints`` is matched with at least ``count``
+    subscriptions (DDS matching, not just discovery in the graph: a volatile message published
+    before the match is lost)."""
+    return spin_until(executor, lambda: all(publisher.get_subscription_count() >= count
+                                            for publisher, count in endpoints), timeout)

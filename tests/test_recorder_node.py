@@ -8,6 +8,7 @@ import subprocess
 import time
 
 import pytest
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import ParameterEvent
@@ -23,11 +24,11 @@ from elbow_motor_program.recording.replay import parameter_value
 from elbow_motor_program.core.arrays import multiarray_to_matrix, program_commands
 from elbow_motor_program.ros.qos import PARAMETERS_QOS
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program.core.names import (resolve, JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PLAN_SERVICE,
-                                        TORQUE_TOPIC)
+from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PARAMETERS_TOPIC,
+                                            PLAN_RESPONSE_TOPIC, PLAN_SERVICE, TORQUE_TOPIC, resolve)
 from elbow_motor_program_interfaces.srv import PlanMovement
 
-from ros_helpers import call, spin_until, spinning
+from ros_helpers import call, matched, spin_until, spinning
 from test_bag import assert_same
 
 
@@ -50,18 +51,25 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in DEFAULT_TOPICS),
                           timeout=15)
         assert spin_until(executor, lambda: len(snapshots) == 2, timeout=10)
-        spin_until(executor, lambda: False, timeout=0.3)  # let the subscriptions match
+        # every recorded publisher matched with the recorder (and the plant, where it listens)
+        assert matched(executor, (server._program_publisher, 2), (server._planned_publisher, 1),
+                       (server._request_publisher, 1), (server._response_publisher, 1),
+                       (command, 2), (torque, 2))
         request = PlanMovement.Request(p0=math.radians(80), pf=math.radians(116), p_h=1.0,
                                        duration=0.25, execute=True)
         response = call(executor, client, request)
         assert response.success
-        spin_until(executor, lambda: False, timeout=0.5)
+        assert spin_until(executor, lambda: plant.programs_executed == 1
+                          and plant.plant.mode == "hold", timeout=10)
         plant.set_parameters([Parameter("command_timeout", value=0.2)])
         torque.publish(Float64(data=0.5))
         for beta in (2.0, 2.05, 2.1):
             command.publish(Float64MultiArray(data=[beta, 0.2]))
-            spin_until(executor, lambda: False, timeout=0.05)
-        spin_until(executor, lambda: False, timeout=0.3)
+            assert spin_until(executor, lambda: plant.plant.state.beta_command == beta)
+        assert spin_until(executor, lambda: recorder.bag.topic_message_count(COMMAND_TOPIC) == 3
+                          and recorder.bag.topic_message_count(TORQUE_TOPIC) == 1
+                          and recorder.bag.topic_message_count(PLAN_RESPONSE_TOPIC) == 1
+                          and recorder.bag.topic_message_count(JOINT_STATES_TOPIC) > 100)
     path = recorder.bag.path
     assert path.parent == tmp_path and path.name.startswith("run_")
 
@@ -192,10 +200,9 @@ def publish_joint_states(ros_context, count, rate=1000.0):
     node = Node("publisher", context=ros_context)
     publisher = node.create_publisher(JointState, "/joint_states", 1000)
     deadline = time.monotonic() + 15
-    while node.count_subscribers("/joint_states") == 0:
+    while publisher.get_subscription_count() == 0:  # matched, not only discovered
         assert time.monotonic() < deadline, "the recorder never subscribed"
-        time.sleep(0.05)
-    time.sleep(0.3)  # let the subscription match
+        time.sleep(0.05)  # nothing to spin here: this node only publishes
     start = time.monotonic()
     for i in range(count):
         message = JointState(name=["elbow"], position=[i * 1e-3], velocity=[0.0], effort=[0.0])
@@ -204,7 +211,7 @@ def publish_joint_states(ros_context, count, rate=1000.0):
         pause = start + (i + 1) / rate - time.monotonic()
         if pause > 0:
             time.sleep(pause)
-    time.sleep(0.3)
+    assert publisher.wait_for_all_acked(Duration(seconds=10)), "the recorder did not receive all"
     node.destroy_node()
 
 

@@ -39,7 +39,7 @@ from elbow_motor_program.ros.qos import PARAMETERS_QOS, PROGRAM_QOS
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 from elbow_motor_program.core.names import JOINT_NAME, JOINT_STATES_TOPIC, PARAMETERS_TOPIC
 
-from ros_helpers import next_domain, spin_until, spinning
+from ros_helpers import matched, next_domain, spin_until, spinning
 
 D = math.radians
 
@@ -76,9 +76,12 @@ def recorded_run(tmp_path_factory):
                       "/spinal_plant/external_torque", "/spinal_plant/descending_command"]
             assert spin_until(executor, lambda: snapshots and all(
                 recorder.bag.topic(t) for t in topics), timeout=15)
-            wait(0.3)
+            assert matched(executor, (program, 2), (torque, 2), (command, 2),
+                           (plant._joint_publisher, 1), (plant._state_publisher, 1))
             program.publish(commands_message(programs[0], "elbow"))
-            wait(0.6)
+            assert spin_until(executor, lambda: plant.programs_executed == 1
+                              and plant.plant.mode == "hold")
+            wait(0.2)
             torque.publish(Float64(data=0.2))  # program 2 still starts within 5 deg of theta
             wait(0.3)
             program.publish(commands_message(programs[1], "elbow"))
@@ -227,11 +230,7 @@ def test_live_replay_keeps_order_and_timing(ros_context, timed_bag, rate):
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     try:
-        deadline = time.monotonic() + 10
-        while listener.count_publishers("/a") == 0 or player.count_subscribers("/a") == 0:
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
-        time.sleep(0.3)
+        player.wait_for_subscribers(["/a", "/b"], timeout=10)  # matched, not only discovered
         assert player.play() == len(recorded)
         deadline = time.monotonic() + 5
         while len(received) < len(recorded) and time.monotonic() < deadline:

@@ -425,6 +425,13 @@ class BagWriter:
         """Messages in complete chunks plus the open one."""
         return sum(self._counts.values()) + sum(self._open.values())
 
+    def topic_message_count(self, name):
+        """Messages of topic ``name`` written so far (0 for an unregistered topic)."""
+        topic = self.topic(name)
+        if topic is None:
+            return 0
+        return self._counts[topic.channel_id] + self._open[topic.channel_id]
+
     def __enter__(self):
         return self
 

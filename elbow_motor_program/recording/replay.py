@@ -15,7 +15,10 @@ input on the step its own clock is in when the callback runs. So each input, in 
 on the step, among those within the ticks around its reception and nearest first (then those
 of up to five ticks later, for a callback that a busy CPU delayed), that reproduces the
 recorded joint states up to the next input to :data:`EXACT` (each try re-runs the
-simulation from the start, about 4 us per simulated step). An input the plant refuses (a
+simulation from the start, about 4 us per simulated step). Programs need no search: the plant
+reports on ``~/status`` (PlantStatus) the joint-state stamp of each accepted program's t = 0,
+and which programs it refused; the re-execution starts them there (bags without status reports
+fall back to the search). An input the plant refuses (a
 malformed or non-finite one, a program from another posture) is refused in the re-execution
 too and changes nothing, as in the node. With the same parameters the run is
 then reproduced to rounding error; the largest differences are reported. The integration step
@@ -36,7 +39,8 @@ from elbow_motor_program.core.plant import COMMAND_TIMEOUT, OPTION_PARAMETERS, P
 from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC,
                                             PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC, PLANT_NODE,
-                                            PROGRAM_TOPIC, STATE_TOPIC, TORQUE_TOPIC, node_name)
+                                            PROGRAM_TOPIC, STATE_TOPIC, STATUS_TOPIC, TORQUE_TOPIC,
+                                            node_name)
 
 #: An input step that reproduces the recording to this much (rad, rad/s, N*m) is the plant's.
 EXACT = 1e-9
@@ -93,8 +97,10 @@ class _Recording:
     def __init__(self, reader):
         self.path = reader.path
         joint, self.states, self.inputs, self.snapshot = [], [], [], None
+        self.program_starts = []  # per program the plant reported on: t = 0 stamp [ns] or None
+        executed = refused = 0
         topics = [PROGRAM_TOPIC, JOINT_STATES_TOPIC, STATE_TOPIC, COMMAND_TOPIC, TORQUE_TOPIC,
-                  PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC]
+                  PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC, STATUS_TOPIC]
         for message in reader.messages(topics):
             decoded = reader.decode(message)
             topic, log_time = message.topic, message.log_time
@@ -114,6 +120,13 @@ class _Recording:
                 self.inputs.append(_Input(log_time, "command", tuple(map(float, decoded.data))))
             elif topic == TORQUE_TOPIC:
                 self.inputs.append(_Input(log_time, "torque", float(decoded.data)))
+            elif topic == STATUS_TOPIC:  # each program accepted (its t = 0) or refused, in order
+                if decoded.programs_executed > executed:
+                    stamp = decoded.start_stamp
+                    self.program_starts.append(stamp.sec * 1_000_000_000 + stamp.nanosec)
+                elif decoded.programs_refused > refused:
+                    self.program_starts.append(None)
+                executed, refused = decoded.programs_executed, decoded.programs_refused
             elif topic in (PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC) and decoded.node == node_name(PLANT_NODE):
                 values = {p.name: parameter_value(p.value)
                           for p in [*decoded.new_parameters, *decoded.changed_parameters]}
@@ -253,8 +266,24 @@ def replay_offline(path):
     rerun = _Rerun(recording)
     inputs, steps, windows, unmatched = recording.inputs, [], [], None
     last_sample = len(recording.stamp) - 1
+    programs = [entry for entry in inputs if entry.kind == "program"]
+    reported = dict(zip(map(id, programs), recording.program_starts)) if len(
+        recording.program_starts) == len(programs) else {}
     for position, entry in enumerate(inputs):
         span = entry.value[0, -1] if entry.kind == "program" else 0.0
+        if id(entry) in reported:  # the plant said when it started it: no search
+            start = reported[id(entry)]
+            k = (rerun.steps(start) if start is not None else rerun.candidates(entry)[0])
+            k = max(k, steps[-1]) if steps else k
+            steps.append(k)
+            first = int(np.searchsorted(rerun.sample_steps, k, side="right"))
+            end = k + int((span + _TAIL) / rerun.options.step)
+            last = min(int(np.searchsorted(rerun.sample_steps, end, side="right")) - 1, last_sample)
+            windows.append((position, first, last))
+            if unmatched is None and rerun.mismatch(
+                    rerun.run(steps, inputs[:position + 1], first, last), first) >= EXACT:
+                unmatched = position  # reproduced at its reported start, or the run differs
+            continue
         following = (rerun.candidates(inputs[position + 1])[0] if position + 1 < len(inputs)
                      else None)
         candidates = ([k for k in rerun.candidates(entry) if not steps or k >= steps[-1]]

@@ -20,7 +20,6 @@ from elbow_motor_program.ros.main import run_node
 
 
 #: After a subscriber is seen, time for the other side to match the publisher too [s].
-MATCH_SETTLING = 0.2
 #: Longest single sleep of the player: how soon it notices Ctrl-C in a silent stretch [s].
 SLEEP_SLICE = 0.1
 
@@ -44,17 +43,20 @@ class BagPlayerNode(Node):
             for name in self.topics}
 
     def wait_for_subscribers(self, topics, timeout=30.0):
-        """Block until every topic in ``topics`` has a subscriber, then let the matches settle;
-        LogError after ``timeout`` [s]; returns early if the context is shut down (Ctrl-C)."""
+        """Block until every topic in ``topics`` has a subscriber matched with this player's
+        publisher (DDS matching, not only discovery: what is published before the match is lost
+        for a volatile subscriber); LogError after ``timeout`` [s]; returns early if the context
+        is shut down (Ctrl-C). A topic not played is waited for in the graph."""
         deadline = time.monotonic() + timeout
         for topic in topics:
-            while self.count_subscribers(topic) == 0:
+            publisher = self._topic_publishers.get(topic)
+            while (publisher.get_subscription_count() if publisher is not None
+                   else self.count_subscribers(topic)) == 0:
                 if not self.context.ok():
                     return
                 if time.monotonic() > deadline:
                     raise LogError(f"no subscriber of {topic} within {timeout:g} s")
                 time.sleep(0.02)
-        self._sleep_until(time.monotonic() + MATCH_SETTLING)
 
     def _sleep_until(self, deadline):
         """Sleep until ``deadline`` (time.monotonic) in slices, so that Ctrl-C is noticed within
