@@ -12,7 +12,7 @@ import sys
 from elbow_motor_program.core.errors import ElbowMotorProgramError, LogError
 from elbow_motor_program.core.names import UNITS
 from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MotorProgramPlanner, MovementRequest
+from elbow_motor_program.core.planner import SOLVERS, MotorProgramPlanner, MovementRequest, SolverOptions
 from elbow_motor_program.core.scaling import scaled_duration
 from elbow_motor_program.recording.bag import reindex
 from elbow_motor_program.recording.export import export_csv, export_plot
@@ -39,6 +39,8 @@ def _add_plan(subparsers):
                       help="transcription intervals (default 100)")
     plan.add_argument("--ri-gain", type=float, default=None,
                       help="reciprocal-inhibition gain r_f = r_e in 1/rad (default 1.0)")
+    plan.add_argument("--solver", choices=SOLVERS, default=SolverOptions.solver,
+                      help=f"NLP solver (default {SolverOptions.solver})")
     plan.add_argument("--out", type=Path, default=Path("motor_program_out"),
                       help="output folder (default ./motor_program_out)")
     plan.add_argument("--no-plot", action="store_true", help="skip program.png")
@@ -58,7 +60,7 @@ def _run_plan(args):
     params = ModelParameters()
     if args.ri_gain is not None:
         params = params.replace(r_f=args.ri_gain, r_e=args.ri_gain)
-    planner = MotorProgramPlanner(args.intervals)
+    planner = MotorProgramPlanner(args.intervals, SolverOptions(solver=args.solver))
     p0, pf = math.radians(args.p0), math.radians(args.pf)
     if args.duration == "auto":
         scaled = scaled_duration(planner, p0, pf, args.ph, params)

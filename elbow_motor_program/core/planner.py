@@ -8,8 +8,19 @@ same RK4 weights. Constraint (10) is imposed at every grid node, (9) and (11) as
 the boundary conditions (15) by fixing the first and last node states.
 
 The NLP is built once per number of intervals (:class:`MotorProgramPlanner`). Every model
-parameter and the duration t_f are NLP parameters; P0, Pf and P_h enter as bounds passed at
-solve time. A solve therefore never rebuilds symbolics, whatever the request or the parameters.
+parameter, the duration t_f and the objective scale are NLP parameters; P0, Pf and P_h enter as
+bounds passed at solve time. A solve therefore never rebuilds symbolics, whatever the request or
+the parameters.
+
+Stage-wise layout (what Fatrop's structure detection needs; IPOPT does not mind): the decision
+vector is x_0, u_0, x_1, u_1, ..., x_N and the constraints, stage by stage, the dynamics defect
+x_k+1 - F(x_k, u_k) then the path constraint (10) on x_k, and (10) on x_N last.
+:attr:`MotorProgram.decision` holds that vector (:func:`split_decision` unpacks it).
+
+Solvers (``SolverOptions.solver``): "ipopt" (default) or "fatrop" (CasADi's structure-exploiting
+interior-point OCP solver). Measured on the Fig. 2 movement (``benchmarks/bench_planner.py``):
+Fatrop takes fewer milliseconds per iteration, but it has no restoration phase and no bound
+relaxation switch, so IPOPT stays the default (see :class:`SolverOptions`).
 """
 
 from dataclasses import asdict, dataclass, field
@@ -22,7 +33,7 @@ import numpy as np
 from elbow_motor_program.core import model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
 from elbow_motor_program.core.parameters import ModelParameters, symbolic_parameters
-from elbow_motor_program.core.verification import Verification, resimulate
+from elbow_motor_program.core.verification import Verification, resimulate, warm_up_verification
 
 MIN_INTERVALS = 10
 MAX_INTERVALS = 2000
@@ -67,9 +78,29 @@ def _check_angle(name, value, low, high):
     return angle
 
 
+SOLVERS = ("ipopt", "fatrop")
+SOLVER_NAMES = {"ipopt": "IPOPT", "fatrop": "Fatrop"}
+
+
 @dataclass(frozen=True)
 class SolverOptions:
-    """IPOPT settings. ``tolerance`` is IPOPT's ``tol``; ``max_iterations`` its ``max_iter``."""
+    """NLP solver settings (invalid values raise InvalidInputError). ``tolerance`` is the solver's ``tol``; ``max_iterations`` its
+    ``max_iter``; ``solver`` "ipopt" or "fatrop".
+
+    ``objective_scale`` multiplies the cost (1) inside the NLP (an NLP parameter, so changing it
+    rebuilds nothing); the reported J is unscaled. Measured on Fig. 2: 0.01 cuts IPOPT from 26 to
+    20 iterations and Fatrop from 28-64 to 20-24 (J of the paper's movements is 40-1500).
+
+    ``max_wall_time`` bounds IPOPT's solve. It does not cover the build of a new grid (about
+    0.3 s per solver, done once in :class:`MotorProgramPlanner`), nor the verification (about
+    1 ms); Fatrop has no wall-time limit, only ``max_iterations``.
+
+    IPOPT runs with ``bound_relax_factor = 0``: its default relaxes every bound by 1e-8, and on
+    slow movements (sigma near its bound 0) the optimiser turned that relaxation into a negative
+    sigma and a negative J (3 s movement: J = -0.00086). Fatrop has no such switch; its result is
+    clipped to the bounds when the violation is within ``tolerance`` (``_clip_to_bounds``), and a
+    larger violation is reported as a failed solve.
+    """
 
     tolerance: float = 1e-8
     acceptable_tolerance: float = 1e-6
@@ -78,6 +109,14 @@ class SolverOptions:
     print_level: int = 0
     linear_solver: str = "mumps"
     mu_strategy: str = "adaptive"  # measured: 26 iterations instead of 63 ("monotone") on Fig. 2
+    solver: str = "ipopt"
+    objective_scale: float = 0.01
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise InvalidInputError(
+                f"solver = {self.solver!r} is not one of {', '.join(map(repr, SOLVERS))}")
+        check_range("objective_scale", self.objective_scale, 0.0, math.inf, low_open=True)
 
     def ipopt(self, warm):
         options = {
@@ -88,6 +127,7 @@ class SolverOptions:
             "print_level": int(self.print_level),
             "linear_solver": self.linear_solver,
             "mu_strategy": self.mu_strategy,
+            "bound_relax_factor": 0.0,
             "sb": "yes",
         }
         if warm:
@@ -97,16 +137,32 @@ class SolverOptions:
                             "warm_start_slack_bound_push": 1e-3})
         return options
 
+    def fatrop(self, warm):
+        # mu_init measured on Fig. 2, an extension, P_h = 0.3 and t_f = 0.22 s (objective scale
+        # 0.01): cold 3.0 gave 19-23 iterations (0.1, Fatrop's default: 24-28); from a
+        # neighbouring solution 1e-3 gave 12 (1e-2: 14, 0.1: 22). This Fatrop has no
+        # warm_start_init_point option and CasADi does not hand it multipliers: its warm start
+        # is the previous primal solution.
+        return {
+            "tol": self.tolerance,  # this Fatrop refuses acceptable_tol
+            "max_iter": int(self.max_iterations),
+            "print_level": int(self.print_level),
+            "mu_init": 1e-3 if warm else 3.0,
+        }
+
 
 @dataclass
 class SolverReport:
-    """Diagnostics of one solve."""
+    """Diagnostics of one solve. ``status``: IPOPT's return status; for Fatrop "Solve_Succeeded"
+    or "Fatrop_<its status>"; "Bounds_Violated" if a converged result left a bound by more than
+    the tolerance."""
 
     status: str
     converged: bool
     iterations: int
     wall_s: float
     warm_started: bool
+    solver: str = "ipopt"
     active_bounds: list = field(default_factory=list)
 
 
@@ -198,61 +254,76 @@ class MotorProgramPlanner:
         self.options = options
         start = time.perf_counter()
         self._nlp = self._build_nlp(self.intervals)
-        self._solvers = {False: casadi.nlpsol("motor_program", "ipopt", self._nlp,
-                                              {"ipopt": options.ipopt(False), "print_time": False})}
+        self._solvers = {}
+        self._solver(False)
+        warm_up_verification(self.intervals)
         self.build_time = time.perf_counter() - start
 
     @staticmethod
     def _build_nlp(n):
-        states = casadi.SX.sym("x", 6, n + 1)
-        controls = casadi.SX.sym("u", 2, n)
+        stages = casadi.SX.sym("w", 8, n)  # column k: [x_k; u_k]
+        last = casadi.SX.sym("x_N", 6)
         duration = casadi.SX.sym("t_f")
+        scale = casadi.SX.sym("objective_scale")
         parameter_vector = casadi.SX.sym("model", len(ModelParameters.names()))
         p = symbolic_parameters(parameter_vector)
         x, u = casadi.SX.sym("x1", 6), casadi.SX.sym("u1", 2)
         h = casadi.SX.sym("h")
         x_next, effort = model.rk4_step(x, u, h, p)
         step = casadi.Function("rk4_step", [x, u, h, parameter_vector], [x_next, effort])
-        next_states, efforts = step.map(n)(states[:, :-1], controls, duration / n, parameter_vector)
-        defects = casadi.vec(states[:, 1:] - next_states)
-        beta_offsets = (states[2, :] - states[0, :]).T
+        states = stages[:6, :]
+        next_states, efforts = step.map(n)(states, stages[6:, :], duration / n, parameter_vector)
+        defects = casadi.horzcat(states[:, 1:], last) - next_states
+        offsets = states[2, :] - states[0, :]
         return {
-            "x": casadi.vertcat(casadi.vec(states), casadi.vec(controls)),
-            "p": casadi.vertcat(duration, parameter_vector),
-            "f": casadi.sum2(efforts),
-            "g": casadi.vertcat(defects, beta_offsets),
+            "x": casadi.vertcat(casadi.vec(stages), last),
+            "p": casadi.vertcat(duration, parameter_vector, scale),
+            "f": scale * casadi.sum2(efforts),
+            "g": casadi.vertcat(casadi.vec(casadi.vertcat(defects, offsets)), last[2] - last[0]),
         }
 
     def _solver(self, warm):
-        if warm not in self._solvers:
-            self._solvers[warm] = casadi.nlpsol(
-                "motor_program_warm", "ipopt", self._nlp,
-                {"ipopt": self.options.ipopt(True), "print_time": False})
-        return self._solvers[warm]
+        key = (self.options.solver, warm)
+        if key not in self._solvers:
+            name = f"motor_program_{self.options.solver}{'_warm' if warm else ''}"
+            if self.options.solver == "fatrop":
+                equality = ([True] * 6 + [False]) * self.intervals + [False]
+                options = {"structure_detection": "auto", "equality": equality, "expand": True,
+                           "fatrop": self.options.fatrop(warm), "print_time": False}
+            else:
+                options = {"ipopt": self.options.ipopt(warm), "print_time": False}
+            self._solvers[key] = casadi.nlpsol(name, self.options.solver, self._nlp, options)
+        return self._solvers[key]
+
+    def bounds(self, request, params):
+        """(lbx, ubx, lbg, ubg) of the stage-wise NLP for a validated ``request``."""
+        n = self.intervals
+        state_low = np.tile([[params.theta_min], [-np.inf], [-np.inf], [0.0], [0.0], [0.0]], n + 1)
+        state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
+        state_low[:, 0] = state_high[:, 0] = model.rest_state(request.p0, params)
+        state_low[:, -1] = state_high[:, -1] = model.rest_state(request.pf, params)
+        control_low = np.tile([[-np.inf], [0.0]], n)
+        control_high = np.tile([[np.inf], [request.p_h]], n)
+        lbx = join_decision(state_low, control_low)
+        ubx = join_decision(state_high, control_high)
+        stage_low = np.append(np.zeros(6), params.beta_offset_min)
+        stage_high = np.append(np.zeros(6), params.beta_offset_max)
+        lbg = np.append(np.tile(stage_low, n), params.beta_offset_min)
+        ubg = np.append(np.tile(stage_high, n), params.beta_offset_max)
+        return lbx, ubx, lbg, ubg
 
     def plan(self, request, params=ModelParameters(), warm_start=None, verify=True):
         """Solve the OCP for ``request``; returns a :class:`MotorProgram` (never raises on a
         failed solve, only on invalid input). ``warm_start`` is a previous MotorProgram on the
-        same grid. A converged program is ``success`` if its independent re-simulation ends
-        within 0.5 deg of Pf and never deviates more than that from the plan; with
-        ``verify=False`` (sweeps, benchmarks) the re-simulation is skipped and success means
-        IPOPT converged."""
+        same grid (primal and dual solution, whichever solver produced it). A converged program
+        is ``success`` if its independent re-simulation ends within 0.5 deg of Pf and never
+        deviates more than that from the plan; with ``verify=False`` (sweeps, benchmarks) the
+        re-simulation is skipped and success means the solver converged."""
         request = request.validated(params)
         n = self.intervals
-        start_state = model.rest_state(request.p0, params)
-        final_state = model.rest_state(request.pf, params)
-
-        state_low = np.tile([[params.theta_min], [-np.inf], [-np.inf], [0.0], [0.0], [0.0]], n + 1)
-        state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
-        state_low[:, 0] = state_high[:, 0] = start_state
-        state_low[:, -1] = state_high[:, -1] = final_state
-        control_low = np.tile([[-np.inf], [0.0]], n)
-        control_high = np.tile([[np.inf], [request.p_h]], n)
-        lbx = np.concatenate([state_low.ravel(order="F"), control_low.ravel(order="F")])
-        ubx = np.concatenate([state_high.ravel(order="F"), control_high.ravel(order="F")])
-        lbg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_min)])
-        ubg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_max)])
-        parameter_values = np.concatenate([[request.duration], params.as_vector()])
+        lbx, ubx, lbg, ubg = self.bounds(request, params)
+        parameter_values = np.concatenate(
+            [[request.duration], params.as_vector(), [self.options.objective_scale]])
 
         warm = warm_start is not None and warm_start.decision is not None
         if warm and warm_start.intervals != n:
@@ -261,7 +332,8 @@ class MotorProgramPlanner:
         arguments = {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": parameter_values}
         if warm:
             arguments["x0"] = warm_start.decision
-            arguments["lam_x0"], arguments["lam_g0"] = warm_start.multipliers
+            if warm_start.multipliers is not None:
+                arguments["lam_x0"], arguments["lam_g0"] = warm_start.multipliers
         else:
             arguments["x0"] = initial_guess(request, params, n)
         solver = self._solver(warm)
@@ -270,16 +342,44 @@ class MotorProgramPlanner:
         wall = time.perf_counter() - start
         stats = solver.stats()
         decision = np.asarray(solution["x"]).ravel()
-        program = _assemble(request, params, n, decision, float(solution["f"]), SolverReport(
-            status=stats["return_status"],
-            converged=bool(stats["success"]),
-            iterations=int(stats["iter_count"]),
-            wall_s=wall,
-            warm_started=warm,
-        ), verify)
+        converged = bool(stats["success"])
+        status = str(stats["return_status"])
+        if self.options.solver == "fatrop":
+            status = "Solve_Succeeded" if converged else f"Fatrop_{status}"
+        cost = float(solution["f"]) / self.options.objective_scale
+        if converged:
+            decision, clipped = _clip_to_bounds(decision, lbx, ubx, self.options.tolerance)
+            if not clipped:
+                converged, status = False, "Bounds_Violated"
+            elif cost < -self.options.tolerance:
+                # J >= 0 holds for every feasible state; a negative J means the solver drove the
+                # RK4 stage values of a_f, a_e below 0 (seen with Fatrop on a 3 s movement).
+                converged, status = False, "Negative_Cost"
+        report = SolverReport(status=status, converged=converged,
+                              iterations=int(stats["iter_count"]), wall_s=wall, warm_started=warm,
+                              solver=self.options.solver)
+        program = _assemble(request, params, n, decision, cost, report, verify)
         program.multipliers = (np.asarray(solution["lam_x"]).ravel(),
                                np.asarray(solution["lam_g"]).ravel())
         return program
+
+
+def join_decision(states, controls):
+    """The stage-wise decision vector from 6 x (N+1) states and 2 x N controls."""
+    return np.concatenate([np.vstack([states[:, :-1], controls]).ravel(order="F"), states[:, -1]])
+
+
+def split_decision(decision, n):
+    """(6 x (N+1) states, 2 x N controls) from the stage-wise decision vector."""
+    stages = np.asarray(decision)[:8 * n].reshape((8, n), order="F")
+    return np.hstack([stages[:6], np.asarray(decision)[8 * n:].reshape(6, 1)]), stages[6:]
+
+
+def _clip_to_bounds(decision, lbx, ubx, tolerance):
+    """The decision clipped to [lbx, ubx], and whether no bound was violated by more than
+    ``tolerance`` (a solver-tolerance violation is clipped; a larger one is not a solution)."""
+    violation = np.maximum(lbx - decision, decision - ubx)
+    return np.clip(decision, lbx, ubx), bool(np.all(violation <= tolerance))
 
 
 def initial_guess(request, params, n):
@@ -291,12 +391,11 @@ def initial_guess(request, params, n):
     c = np.full(n + 1, params.c_rest)
     states = np.vstack([theta, theta_dot, theta, 0.5 * c, 0.5 * c, c])
     controls = np.vstack([np.diff(theta) / (request.duration / n), np.full(n, params.c_rest)])
-    return np.concatenate([states.ravel(order="F"), controls.ravel(order="F")])
+    return join_decision(states, controls)
 
 
 def _assemble(request, params, n, decision, cost, report, verify):
-    states = decision[:6 * (n + 1)].reshape((6, n + 1), order="F")
-    controls = decision[6 * (n + 1):].reshape((2, n), order="F")
+    states, controls = split_decision(decision, n)
     theta, theta_dot, beta, a_f, a_e, c = states
     excitation = np.append(controls[1], controls[1, -1])
     t = np.linspace(0.0, request.duration, n + 1)
@@ -309,7 +408,8 @@ def _assemble(request, params, n, decision, cost, report, verify):
     if verify and report.converged:
         program.verification = resimulate(program)
     else:
-        reason = "not run (IPOPT did not converge)" if verify else "not run (verify=False)"
+        reason = (f"not run ({SOLVER_NAMES[report.solver]} did not converge)" if verify
+                  else "not run (verify=False)")
         program.verification = Verification(math.nan, math.nan, reason)
     program.success, program.message = _judge(program)
     return program
@@ -329,15 +429,19 @@ def _judge(program):
             "Maximum_Iterations_Exceeded": "raise the iteration limit, or allow a longer "
                                            "duration or a larger P_h",
             "Maximum_WallTime_Exceeded": "raise the wall-time limit or use fewer intervals",
+            "Negative_Cost": "the result exploits the transcription (negative sigma inside a "
+                             "step): use the IPOPT solver or more intervals",
         }.get(report.status, "try a longer duration, a larger P_h or more intervals")
-        return False, f"No motor program for {movement}: IPOPT ended with {report.status}; {hint}."
+        return False, (f"No motor program for {movement}: {SOLVER_NAMES[report.solver]} ended with "
+                       f"{report.status}; {hint}.")
     verification = program.verification
     if max(verification.final_error_deg, verification.max_deviation_deg) > _REACH_TOLERANCE_DEG:
         return False, (f"The program for {movement} converged, but the independent re-simulation "
                        f"ends {verification.final_error_deg:.2f} deg from Pf and deviates up to "
                        f"{verification.max_deviation_deg:.2f} deg from the plan (allowed "
                        f"{_REACH_TOLERANCE_DEG} deg): use more intervals.")
-    return True, (f"Planned {movement}: J = {program.cost:.4g}, {report.iterations} IPOPT "
+    return True, (f"Planned {movement}: J = {program.cost:.4g}, {report.iterations} "
+                  f"{SOLVER_NAMES[report.solver]} "
                   f"iterations in {1000 * report.wall_s:.0f} ms.")
 
 

@@ -36,7 +36,7 @@ from elbow_motor_program.core.scaling import scaled_duration, warm_up
 from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInputError, check_range
 from elbow_motor_program.core.parameters import PARAMETER_SPECS
 from elbow_motor_program.core.planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
-                      MotorProgramPlanner, MovementRequest, SolverOptions)
+                      MotorProgramPlanner, MovementRequest, SOLVERS, SolverOptions)
 from elbow_motor_program.ros.conversions import matrix_to_multiarray
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.qos import PROGRAM_QOS
@@ -59,6 +59,8 @@ class MotorProgramNode(Node):
             "IPOPT iteration limit (max_iter)", 10, 100000))
         self.declare_parameter("max_wall_time", SolverOptions.max_wall_time, float_descriptor(
             "IPOPT wall-time limit per solve (max_wall_time)", "s", 0.1, 600.0))
+        self.declare_parameter("solver", SolverOptions.solver, ParameterDescriptor(
+            description="NLP solver: 'ipopt' or 'fatrop'", additional_constraints="ipopt|fatrop"))
         self.declare_parameter("warm_start", False, ParameterDescriptor(
             description="warm-start each solve from the last successful program on the same grid "
                         "(faster for neighbouring requests; off: every answer is reproducible)"))
@@ -88,6 +90,8 @@ class MotorProgramNode(Node):
         (the descriptors' ranges are checked by rclpy before)."""
         changes = {p.name: p.value for p in parameters if p.name in PARAMETER_SPECS}
         reason = check_model_parameter_change(self, changes) if changes else None
+        solver = next((p.value for p in parameters if p.name == "solver"), SOLVERS[0])
+        reason = reason or (None if solver in SOLVERS else f"solver = {solver!r} is not one of {SOLVERS}")
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _planner(self, intervals):
@@ -97,7 +101,8 @@ class MotorProgramNode(Node):
         options = SolverOptions(
             tolerance=self.get_parameter("tolerance").value,
             max_iterations=self.get_parameter("max_iterations").value,
-            max_wall_time=self.get_parameter("max_wall_time").value)
+            max_wall_time=self.get_parameter("max_wall_time").value,
+            solver=self.get_parameter("solver").value)
         planner = self._planners.get(intervals)
         if planner is None or planner.options != options:
             planner = self._planners[intervals] = MotorProgramPlanner(intervals, options)
