@@ -25,6 +25,8 @@ SAME_COST_REL = 1e-3
 #: the two verification integrators (both integrate to 1e-8 rad or better).
 REACH_DEG = 0.5
 VERIFICATION_AGREEMENT_DEG = 1e-4
+#: The smallest grid the planner accepts: the compiled-evaluation test compiles it in seconds.
+MIN_GRID = 10
 
 
 @pytest.fixture(scope="module")
@@ -110,3 +112,22 @@ def test_unknown_verification_method_is_named(planner):
     program = planner.plan(MOVEMENTS["fig2"], verify=False)
     with pytest.raises(ValueError, match="method = 'euler' is not one of"):
         resimulate(program, method="euler")
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
+def test_compiled_evaluation_is_cached_and_gives_the_same_program(tmp_path, solver):
+    """Opt-in compiled NLP functions (a small grid: compiling 100 intervals takes about a
+    minute): the first planner compiles into the cache, the second loads it."""
+    request = MovementRequest(D(80), D(116), 1.0, 0.25)
+    options = SolverOptions(solver=solver, compiled=True, cache_dir=str(tmp_path))
+    compiled = MotorProgramPlanner(MIN_GRID, options)
+    libraries = list(tmp_path.glob("*.so"))
+    assert len(libraries) == 1 and solver in libraries[0].name
+    stamp = libraries[0].stat().st_mtime_ns
+    again = MotorProgramPlanner(MIN_GRID, options).plan(request, verify=False)
+    assert [p.stat().st_mtime_ns for p in tmp_path.glob("*.so")] == [stamp], "loaded, not rebuilt"
+    reference = MotorProgramPlanner(MIN_GRID, SolverOptions(solver=solver)).plan(request, verify=False)
+    program = compiled.plan(request, verify=False)
+    assert program.solver.converged and again.solver.converged
+    assert program.cost == pytest.approx(reference.cost, rel=1e-9)
+    assert program.solver.iterations == reference.solver.iterations

@@ -24,7 +24,12 @@ relaxation switch, so IPOPT stays the default (see :class:`SolverOptions`).
 """
 
 from dataclasses import asdict, dataclass, field
+import hashlib
 import math
+import os
+from pathlib import Path
+import subprocess
+import tempfile
 import time
 
 import casadi
@@ -38,6 +43,8 @@ from elbow_motor_program.core.verification import Verification, resimulate, warm
 MIN_INTERVALS = 10
 MAX_INTERVALS = 2000
 MAX_DURATION = 10.0  # s; far slower than any movement the model is meant for
+#: -O1: the probes' choice (about as fast at run time as -O2/-O3, far quicker to compile).
+COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
 
 
 @dataclass(frozen=True)
@@ -111,6 +118,12 @@ class SolverOptions:
     mu_strategy: str = "adaptive"  # measured: 26 iterations instead of 63 ("monotone") on Fig. 2
     solver: str = "ipopt"
     objective_scale: float = 0.01
+    #: Opt-in: evaluate the NLP functions from C compiled once with gcc -O1 and cached in
+    #: ``cache_dir`` (default $ELBOW_MOTOR_PROGRAM_CACHE or ~/.cache/elbow_motor_program),
+    #: keyed by a hash of the NLP's structure and the solver; a first build on a fresh machine
+    #: compiles for about a minute at 100 intervals (see benchmarks/bench_planner.py --compiled).
+    compiled: bool = False
+    cache_dir: str = ""
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -292,8 +305,35 @@ class MotorProgramPlanner:
                            "fatrop": self.options.fatrop(warm), "print_time": False}
             else:
                 options = {"ipopt": self.options.ipopt(warm), "print_time": False}
-            self._solvers[key] = casadi.nlpsol(name, self.options.solver, self._nlp, options)
+            solver = casadi.nlpsol(name, self.options.solver, self._nlp, options)
+            if self.options.compiled:
+                options.pop("expand", None)
+                solver = casadi.nlpsol(name, self.options.solver,
+                                       str(self._compiled_nlp(solver)), options)
+            self._solvers[key] = solver
         return self._solvers[key]
+
+    def _compiled_nlp(self, solver):
+        """Path of the compiled NLP functions of ``solver``, compiled on a cache miss."""
+        structure = casadi.Function("nlp", [self._nlp["x"], self._nlp["p"]],
+                                    [self._nlp["f"], self._nlp["g"]]).serialize()
+        digest = hashlib.sha256("|".join(
+            [structure, self.options.solver, casadi.__version__, *COMPILE_FLAGS]).encode()).hexdigest()
+        folder = Path(self.options.cache_dir or os.environ.get("ELBOW_MOTOR_PROGRAM_CACHE")
+                      or Path.home() / ".cache" / "elbow_motor_program")
+        library = folder / f"nlp_{self.options.solver}_{self.intervals}_{digest[:20]}.so"
+        if not library.exists():
+            folder.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=folder) as scratch:
+                generator = casadi.CodeGenerator("nlp", {"with_header": False})
+                generator.add(solver.oracle())
+                for name in solver.get_function():
+                    generator.add(solver.get_function(name))
+                source = Path(generator.generate(scratch + os.sep))
+                subprocess.run(["gcc", *COMPILE_FLAGS, str(source), "-o", str(source.with_suffix(".so"))],
+                               check=True, capture_output=True)
+                os.replace(source.with_suffix(".so"), library)  # atomic: no half-written cache entry
+        return library
 
     def bounds(self, request, params):
         """(lbx, ubx, lbg, ubg) of the stage-wise NLP for a validated ``request``."""
