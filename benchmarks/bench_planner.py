@@ -28,8 +28,8 @@ FIG2 = MovementRequest(D(80), D(116), 1.0, 0.25)
 TARGET = 0.35
 
 
-def naive_reference(planner, request, params, repeats):
-    """Median wall time [s], iterations and J of the naive reference solve."""
+def naive_reference(planner, request, params):
+    """A function timing one naive reference solve: () -> (wall [s], iterations, J)."""
     n = planner.intervals
     states, controls = casadi.SX.sym("x", 6, n + 1), casadi.SX.sym("u", 2, n)
     duration = casadi.SX.sym("t_f")
@@ -46,56 +46,67 @@ def naive_reference(planner, request, params, repeats):
                                (states[2, :] - states[0, :]).T)}
     solver = casadi.nlpsol("naive", "ipopt", nlp, {"ipopt": {"print_level": 0, "sb": "yes"},
                                                   "print_time": False})
-    # Same bounds as the planner's, reordered to states-then-controls.
-    def reorder(vector):
-        s, c = split_decision(vector, n)
+
+    def reorder(decision):  # the planner's stage-wise vector to states-then-controls
+        s, c = split_decision(decision, n)
         return np.concatenate([s.ravel(order="F"), c.ravel(order="F")])
-    lbx, ubx, lbg, ubg = planner.bounds(request, params)
-    lbg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_min)])
-    ubg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_max)])
+    lbx, ubx, _, _ = planner.bounds(request, params)
     arguments = {"x0": reorder(initial_guess(request, params, n)), "lbx": reorder(lbx),
-                 "ubx": reorder(ubx), "lbg": lbg, "ubg": ubg,
+                 "ubx": reorder(ubx),
+                 "lbg": np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_min)]),
+                 "ubg": np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_max)]),
                  "p": np.concatenate([[request.duration], params.as_vector()])}
-    times = []
-    for _ in range(repeats):
+
+    def solve():
         start = time.perf_counter()
         solution = solver(**arguments)
-        times.append(time.perf_counter() - start)
-    assert solver.stats()["success"]
-    return statistics.median(times), solver.stats()["iter_count"], float(solution["f"])
+        wall = time.perf_counter() - start
+        assert solver.stats()["success"]
+        return wall, solver.stats()["iter_count"], float(solution["f"])
+    return solve
 
 
-def timed_plans(planner, requests, warm):
-    results, previous = [], None
-    for request in requests:
-        start = time.perf_counter()
-        program = planner.plan(request, warm_start=previous if warm else None)
-        results.append((time.perf_counter() - start, program))
-        previous = program
-    assert all(program.success for _, program in results), [p.message for _, p in results]
-    return results
+def timed_plan(planner, request, warm_start=None):
+    start = time.perf_counter()
+    program = planner.plan(request, warm_start=warm_start)
+    assert program.success, program.message
+    return time.perf_counter() - start, program
 
 
-def bench(intervals, repeats, params=ModelParameters()):
+def bench(repeats, configurations, intervals=100):
+    """Round robin, so that every configuration and the reference see the same load: per
+    repeat one reference solve, then per configuration one cold plan() of Fig. 2 and one warm
+    plan() of the next request of a chain of neighbours (amplitude +1 deg, duration +5 ms)."""
+    params = ModelParameters()
     rows = []
-    for solver in ("ipopt", "fatrop"):
+    for name, options in configurations:
         start = time.perf_counter()
-        planner = MotorProgramPlanner(intervals, SolverOptions(solver=solver))
-        build = time.perf_counter() - start
-        cold = timed_plans(planner, [FIG2] * repeats, warm=False)
-        chain = [MovementRequest(D(80), D(116 + s), 1.0, 0.25 + 0.005 * s) for s in range(repeats + 1)]
-        warm = timed_plans(planner, chain, warm=True)[1:]
-        rows.append({
-            "solver": solver, "intervals": intervals, "build_s": build,
+        planner = MotorProgramPlanner(intervals, options)
+        rows.append({"solver": name, "intervals": intervals, "planner": planner,
+                     "build_s": time.perf_counter() - start, "cold": [], "warm": [],
+                     "previous": planner.plan(FIG2, verify=False)})
+    reference = naive_reference(rows[0]["planner"], FIG2, params)
+    reference_runs = []
+    for step in range(1, repeats + 1):
+        reference_runs.append(reference())
+        neighbour = MovementRequest(D(80), D(116 + step), 1.0, 0.25 + 0.005 * step)
+        for row in rows:
+            row["cold"].append(timed_plan(row["planner"], FIG2))
+            row["warm"].append(timed_plan(row["planner"], neighbour, row["previous"]))
+            row["previous"] = row["warm"][-1][1]
+    for row in rows:
+        cold, warm = row.pop("cold"), row.pop("warm")
+        row.update({
             "cold_ms": 1000 * statistics.median(p.solver.wall_s for _, p in cold),
             "cold_plan_ms": 1000 * statistics.median(t for t, _ in cold),
             "cold_iter": cold[0][1].solver.iterations,
             "warm_ms": 1000 * statistics.median(p.solver.wall_s for _, p in warm),
             "warm_plan_ms": 1000 * statistics.median(t for t, _ in warm),
             "warm_iter": statistics.median(p.solver.iterations for _, p in warm),
-            "cost": cold[0][1].cost, "program": cold[-1][1], "planner": planner,
+            "cost": cold[0][1].cost, "program": cold[-1][1],
         })
-    return rows
+    wall = 1000 * statistics.median(w for w, _, _ in reference_runs)
+    return rows, (wall, reference_runs[0][1], reference_runs[0][2])
 
 
 def verification_ms(program, method, repeats):
@@ -110,12 +121,16 @@ def verification_ms(program, method, repeats):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--compiled", action="store_true",
+                        help="also the opt-in compiled evaluation (a first run compiles each "
+                             "solver's NLP for one to two minutes; the build column shows it)")
     args = parser.parse_args()
-    rows = bench(100, args.repeats)
-    reference_s, reference_iter, reference_cost = naive_reference(
-        rows[0]["planner"], FIG2, ModelParameters(), args.repeats)
-    reference_ms = 1000 * reference_s
+    configurations = [(solver, SolverOptions(solver=solver)) for solver in ("ipopt", "fatrop")]
+    if args.compiled:
+        configurations += [(f"{solver} compiled", SolverOptions(solver=solver, compiled=True))
+                           for solver in ("ipopt", "fatrop")]
+    rows, (reference_ms, reference_iter, reference_cost) = bench(args.repeats, configurations)
     print(f"naive reference (SX nlpsol, IPOPT defaults, states-then-controls, cold, Fig. 2, 100 "
           f"intervals): {reference_ms:.1f} ms, {reference_iter} iterations, J = {reference_cost:.3f}")
     print()

@@ -91,8 +91,8 @@ SOLVER_NAMES = {"ipopt": "IPOPT", "fatrop": "Fatrop"}
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """NLP solver settings (invalid values raise InvalidInputError). ``tolerance`` is the solver's ``tol``; ``max_iterations`` its
-    ``max_iter``; ``solver`` "ipopt" or "fatrop".
+    """NLP solver settings (invalid values raise InvalidInputError). ``tolerance`` is the
+    solver's ``tol``; ``max_iterations`` its ``max_iter``; ``solver`` "ipopt" or "fatrop".
 
     ``objective_scale`` multiplies the cost (1) inside the NLP (an NLP parameter, so changing it
     rebuilds nothing); the reported J is unscaled. Measured on Fig. 2: 0.01 cuts IPOPT from 26 to
