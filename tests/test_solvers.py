@@ -65,8 +65,11 @@ def test_slow_movement_has_no_negative_effort(planner, fatrop):
     program = planner.plan(slow, verify=False)
     assert program.solver.converged
     assert program.cost >= 0.0 and np.all(program.sigma >= 0.0)
-    other = fatrop.plan(slow, verify=False)
-    assert not other.solver.converged or (other.cost >= 0.0 and np.all(other.sigma >= 0.0))
+    alone = MotorProgramPlanner(100, SolverOptions(solver="fatrop", fallback=False)).plan(
+        slow, verify=False)
+    assert not alone.solver.converged or (alone.cost >= 0.0 and np.all(alone.sigma >= 0.0))
+    other = fatrop.plan(slow, verify=False)  # falls back to IPOPT if Fatrop's J is negative
+    assert other.solver.converged and other.cost >= 0.0 and np.all(other.sigma >= 0.0)
 
 
 def test_stage_wise_decision_round_trip(planner):
@@ -78,10 +81,15 @@ def test_stage_wise_decision_round_trip(planner):
     np.testing.assert_allclose(controls[0], program.beta_dot, rtol=1e-6, atol=1e-6)
 
 
-def test_fatrop_reports_a_too_fast_movement_as_failed(fatrop):
-    program = fatrop.plan(MovementRequest(D(80), D(116), 0.2, 0.12))
-    assert not program.success
-    assert "Fatrop ended with" in program.message
+def test_fatrop_failure_falls_back_to_ipopt(fatrop):
+    too_fast = MovementRequest(D(80), D(116), 0.2, 0.12)
+    alone = MotorProgramPlanner(100, SolverOptions(solver="fatrop", fallback=False)).plan(too_fast)
+    assert not alone.success and "Fatrop ended with" in alone.message
+    assert alone.verification.method == "not run (Fatrop did not converge)"
+    program = fatrop.plan(too_fast)
+    assert not program.success and program.solver.solver == "ipopt"
+    assert program.solver.status == "Infeasible_Problem_Detected"
+    assert program.solver.fallback_from == "fatrop" and alone.solver.fallback_from == ""
 
 
 def test_unknown_solver_is_named():

@@ -18,9 +18,13 @@ x_k+1 - F(x_k, u_k) then the path constraint (10) on x_k, and (10) on x_N last.
 :attr:`MotorProgram.decision` holds that vector (:func:`split_decision` unpacks it).
 
 Solvers (``SolverOptions.solver``): "ipopt" (default) or "fatrop" (CasADi's structure-exploiting
-interior-point OCP solver). Measured on the Fig. 2 movement (``benchmarks/bench_planner.py``):
-Fatrop takes fewer milliseconds per iteration, but it has no restoration phase and no bound
-relaxation switch, so IPOPT stays the default (see :class:`SolverOptions`).
+interior-point OCP solver). Measured (``benchmarks/bench_planner.py``, Fig. 2, cold and warm):
+Fatrop's solve takes about 0.5-0.65 x IPOPT's cold and about the same warm (same J). IPOPT stays
+the default because with Fatrop five reproduction claims flipped (tests/test_reproduction.py,
+tests/test_analysis.py): on the P_h = 0.3 movements Fatrop settles in a neighbouring local
+optimum (J +0.035 %, an excitation pulse moved), and it has no restoration phase, no wall-time
+limit and no bound-relaxation switch (J < 0 on a 3 s movement). A failed Fatrop solve is
+repeated with IPOPT (``SolverOptions.fallback``).
 """
 
 from dataclasses import asdict, dataclass, field
@@ -124,6 +128,9 @@ class SolverOptions:
     #: compiles for about a minute at 100 intervals (see benchmarks/bench_planner.py --compiled).
     compiled: bool = False
     cache_dir: str = ""
+    #: With solver "fatrop": a solve that does not converge (or ends with J < 0) is repeated
+    #: with IPOPT, whose status and result are then reported (wall_s counts both solves).
+    fallback: bool = True
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -176,6 +183,7 @@ class SolverReport:
     wall_s: float
     warm_started: bool
     solver: str = "ipopt"
+    fallback_from: str = ""  # "fatrop" if this is IPOPT's result after a failed Fatrop solve
     active_bounds: list = field(default_factory=list)
 
 
@@ -295,33 +303,34 @@ class MotorProgramPlanner:
             "g": casadi.vertcat(casadi.vec(casadi.vertcat(defects, offsets)), last[2] - last[0]),
         }
 
-    def _solver(self, warm):
-        key = (self.options.solver, warm)
+    def _solver(self, warm, solver=None):
+        solver_name = solver or self.options.solver
+        key = (solver_name, warm)
         if key not in self._solvers:
-            name = f"motor_program_{self.options.solver}{'_warm' if warm else ''}"
-            if self.options.solver == "fatrop":
+            name = f"motor_program_{solver_name}{'_warm' if warm else ''}"
+            if solver_name == "fatrop":
                 equality = ([True] * 6 + [False]) * self.intervals + [False]
                 options = {"structure_detection": "auto", "equality": equality, "expand": True,
                            "fatrop": self.options.fatrop(warm), "print_time": False}
             else:
                 options = {"ipopt": self.options.ipopt(warm), "print_time": False}
-            solver = casadi.nlpsol(name, self.options.solver, self._nlp, options)
+            solver = casadi.nlpsol(name, solver_name, self._nlp, options)
             if self.options.compiled:
                 options.pop("expand", None)
-                solver = casadi.nlpsol(name, self.options.solver,
-                                       str(self._compiled_nlp(solver)), options)
+                solver = casadi.nlpsol(name, solver_name,
+                                       str(self._compiled_nlp(solver, solver_name)), options)
             self._solvers[key] = solver
         return self._solvers[key]
 
-    def _compiled_nlp(self, solver):
+    def _compiled_nlp(self, solver, solver_name):
         """Path of the compiled NLP functions of ``solver``, compiled on a cache miss."""
         structure = casadi.Function("nlp", [self._nlp["x"], self._nlp["p"]],
                                     [self._nlp["f"], self._nlp["g"]]).serialize()
         digest = hashlib.sha256("|".join(
-            [structure, self.options.solver, casadi.__version__, *COMPILE_FLAGS]).encode()).hexdigest()
+            [structure, solver_name, casadi.__version__, *COMPILE_FLAGS]).encode()).hexdigest()
         folder = Path(self.options.cache_dir or os.environ.get("ELBOW_MOTOR_PROGRAM_CACHE")
                       or Path.home() / ".cache" / "elbow_motor_program")
-        library = folder / f"nlp_{self.options.solver}_{self.intervals}_{digest[:20]}.so"
+        library = folder / f"nlp_{solver_name}_{self.intervals}_{digest[:20]}.so"
         if not library.exists():
             folder.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=folder) as scratch:
@@ -376,7 +385,23 @@ class MotorProgramPlanner:
                 arguments["lam_x0"], arguments["lam_g0"] = warm_start.multipliers
         else:
             arguments["x0"] = initial_guess(request, params, n)
-        solver = self._solver(warm)
+        outcome = self._run(self.options.solver, warm, arguments)
+        if not outcome["converged"] and self.options.solver == "fatrop" and self.options.fallback:
+            spent = outcome["wall"]
+            outcome = self._run("ipopt", warm, arguments)
+            outcome["wall"] += spent
+            outcome["fallback_from"] = "fatrop"
+        report = SolverReport(status=outcome["status"], converged=outcome["converged"],
+                              iterations=outcome["iterations"], wall_s=outcome["wall"],
+                              warm_started=warm, solver=outcome["solver"],
+                              fallback_from=outcome.get("fallback_from", ""))
+        program = _assemble(request, params, n, outcome["decision"], outcome["cost"], report, verify)
+        program.multipliers = outcome["multipliers"]
+        return program
+
+    def _run(self, name, warm, arguments):
+        """One solve with solver ``name``; its result checked against the bounds and J >= 0."""
+        solver = self._solver(warm, name)
         start = time.perf_counter()
         solution = solver(**arguments)
         wall = time.perf_counter() - start
@@ -384,24 +409,22 @@ class MotorProgramPlanner:
         decision = np.asarray(solution["x"]).ravel()
         converged = bool(stats["success"])
         status = str(stats["return_status"])
-        if self.options.solver == "fatrop":
+        if name == "fatrop":
             status = "Solve_Succeeded" if converged else f"Fatrop_{status}"
         cost = float(solution["f"]) / self.options.objective_scale
         if converged:
-            decision, clipped = _clip_to_bounds(decision, lbx, ubx, self.options.tolerance)
+            decision, clipped = _clip_to_bounds(decision, arguments["lbx"], arguments["ubx"],
+                                                self.options.tolerance)
             if not clipped:
                 converged, status = False, "Bounds_Violated"
             elif cost < -self.options.tolerance:
                 # J >= 0 holds for every feasible state; a negative J means the solver drove the
                 # RK4 stage values of a_f, a_e below 0 (seen with Fatrop on a 3 s movement).
                 converged, status = False, "Negative_Cost"
-        report = SolverReport(status=status, converged=converged,
-                              iterations=int(stats["iter_count"]), wall_s=wall, warm_started=warm,
-                              solver=self.options.solver)
-        program = _assemble(request, params, n, decision, cost, report, verify)
-        program.multipliers = (np.asarray(solution["lam_x"]).ravel(),
-                               np.asarray(solution["lam_g"]).ravel())
-        return program
+        return {"solver": name, "decision": decision, "cost": cost, "status": status,
+                "converged": converged, "iterations": int(stats["iter_count"]), "wall": wall,
+                "multipliers": (np.asarray(solution["lam_x"]).ravel(),
+                                np.asarray(solution["lam_g"]).ravel())}
 
 
 def join_decision(states, controls):
