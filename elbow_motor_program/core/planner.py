@@ -104,7 +104,8 @@ class SolverOptions:
 
     ``max_wall_time`` bounds IPOPT's solve. It does not cover the build of a new grid (about
     0.3 s per solver, done once in :class:`MotorProgramPlanner`), nor the verification (about
-    1 ms); Fatrop has no wall-time limit, only ``max_iterations``.
+    1 ms); Fatrop has no wall-time limit, only ``max_iterations``, and an IPOPT fallback solve
+    gets its own ``max_wall_time``.
 
     IPOPT runs with ``bound_relax_factor = 0``: its default relaxes every bound by 1e-8, and on
     slow movements (sigma near its bound 0) the optimiser turned that relaxation into a negative
