@@ -29,7 +29,7 @@ from elbow_motor_program.core.errors import (ElbowMotorProgramError, InvalidInpu
 from elbow_motor_program.core.names import JOINT_NAME, PLANNER_NODE, UNITS
 from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
 from elbow_motor_program.core.planner import (MAX_DURATION, MAX_INTERVALS, MIN_INTERVALS,
-                                              MovementRequest, SolverOptions)
+                                              MovementRequest, SOLVERS, SolverOptions)
 from elbow_motor_program.core.planning import plan, planner_for
 from elbow_motor_program.recording.bag import reindex
 from elbow_motor_program.recording.export import export_csv, export_plot
@@ -70,6 +70,8 @@ def _add_plan(subparsers):
                       help="reciprocal-inhibition gain r_f = r_e in 1/rad (default 1.0); "
                            "overrides --param r_f/r_e and the --params-file")
     _add_parameter_options(plan)
+    plan.add_argument("--solver", choices=SOLVERS, default=SolverOptions.solver,
+                      help=f"NLP solver (default {SolverOptions.solver})")
     plan.add_argument("--out", type=Path, default=Path("motor_program_out"),
                       help="output folder, created if missing (default ./motor_program_out)")
     plan.add_argument("--no-plot", action="store_true", help="skip program.png")
@@ -240,7 +242,7 @@ def _run_plan(args):
     if ignored:
         print(f"note: --params-file {args.params_file}: ignored {', '.join(ignored)} (no CLI "
               f"option; the CLI plans cold with the default solver options)", file=sys.stderr)
-    planner = planner_for(intervals)
+    planner = planner_for(intervals, SolverOptions(solver=args.solver))
     try:
         program = plan(request, params, planner=planner)
     except ElbowMotorProgramError as error:
