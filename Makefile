@@ -31,6 +31,7 @@ demo: $(STAMP_BUILD)
 	$(RUN) python -m elbow_motor_program.apps.demo
 
 test: $(STAMP_BUILD)
+	$(RUN) ruff check elbow_motor_program tests benchmarks
 	$(RUN) python -m pytest -q tests
 
 bench: $(STAMP_BUILD)

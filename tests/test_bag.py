@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from mcap.writer import MCAP0_MAGIC
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import Reader
+from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.msg import normalize_msgtype
@@ -277,7 +277,7 @@ def test_sigkilled_writer_leaves_a_readable_bag(tmp_path):
     assert len(values) > 2000 and values == list(range(len(values)))
     listed = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert 2000 < listed["message_count"] <= len(values)  # rewritten after every chunk
-    with pytest.raises(Exception):  # other tools need the summary...
+    with pytest.raises(ReaderError):  # other tools need the summary...
         with Reader(bag) as other:
             list(other.messages())
     report = reindex(bag)  # ...which reindex appends

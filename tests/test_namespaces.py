@@ -52,7 +52,7 @@ def test_two_namespaced_chains_move_their_arms_independently(ros_context):
         plants = {node.get_namespace(): node for node in nodes if isinstance(node, SpinalPlantNode)}
         for namespace, pf in arms.items():
             plant_program = names.resolved("program", namespace)
-            assert spin_until(executor, lambda: client_node.count_subscribers(plant_program) >= 1)
+            assert spin_until(executor, lambda name=plant_program: client_node.count_subscribers(name) >= 1)
             client = client_node.create_client(PlanMovement, names.resolved("plan_service", namespace))
             response = call(executor, client, PlanMovement.Request(
                 p0=D(80), pf=D(pf), p_h=1.0, duration=0.3, execute=True), timeout=30)

@@ -27,7 +27,8 @@ def test_default_movement_converges_and_verifies(fig2):
     assert fig2.verification.final_error_deg < 0.1
     assert fig2.verification.max_deviation_deg < 0.1
     np.testing.assert_allclose(fig2.decision[:6], model.rest_state(FIG2.p0, fig2.parameters), atol=1e-6)
-    final = np.array([fig2.theta[-1], fig2.theta_dot[-1], fig2.beta[-1], fig2.a_f[-1], fig2.a_e[-1], fig2.c[-1]])
+    final = np.array([fig2.theta[-1], fig2.theta_dot[-1], fig2.beta[-1], fig2.a_f[-1], fig2.a_e[-1],
+                      fig2.c[-1]])
     np.testing.assert_allclose(final, model.rest_state(FIG2.pf, fig2.parameters), atol=1e-6)
 
 

@@ -225,7 +225,7 @@ def test_plant_integrates_the_clamped_model_exactly(fast):
     x = model.rest_state(fast.request.p0, PARAMS)
     for k in range(len(fast.t) - 1):
         u = [(fast.beta[k + 1] - fast.beta[k]) / (fast.t[k + 1] - fast.t[k]), fast.N[k]]
-        x = solve_ivp(lambda _, y: model.state_derivative(y, u, PARAMS, clamp_offset=True),
+        x = solve_ivp(lambda _, y, u=u: model.state_derivative(y, u, PARAMS, clamp_offset=True),
                       (fast.t[k], fast.t[k + 1]), x, method="DOP853", rtol=1e-10,
                       atol=1e-12).y[:, -1]
     trajectory = execute_program(fast.commands())

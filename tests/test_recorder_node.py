@@ -65,7 +65,7 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         torque.publish(Float64(data=0.5))
         for beta in (2.0, 2.05, 2.1):
             command.publish(Float64MultiArray(data=[beta, 0.2]))
-            assert spin_until(executor, lambda: plant.plant.state.beta_command == beta)
+            assert spin_until(executor, lambda beta=beta: plant.plant.state.beta_command == beta)
         assert spin_until(executor, lambda: recorder.bag.topic_message_count(COMMAND_TOPIC) == 3
                           and recorder.bag.topic_message_count(TORQUE_TOPIC) == 1
                           and recorder.bag.topic_message_count(PLAN_RESPONSE_TOPIC) == 1

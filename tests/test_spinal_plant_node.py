@@ -119,7 +119,7 @@ def test_bad_messages_are_counted_and_the_node_stays_alive(harness):
     for count, message in enumerate((uneven, with_nan, backwards, other_joint, over_excited),
                                     start=1):
         harness.program.publish(message)  # one at a time: the program QoS keeps only the last
-        assert harness.spin_until(lambda: harness.plant.rejected_messages == count)
+        assert harness.spin_until(lambda count=count: harness.plant.rejected_messages == count)
     harness.command.publish(Float64MultiArray(data=[1.0, 0.2, 0.3]))
     harness.command.publish(Float64MultiArray(data=[math.nan, 0.2]))
     harness.torque.publish(Float64(data=math.inf))

@@ -121,7 +121,7 @@ def simulate_commands(t, beta, excitation, params, initial_state):
         control = (slopes[k], excitation[k])
         x = x.copy()
         x[2] = beta[k]  # beta is commanded, not integrated: no drift across intervals
-        solution = solve_ivp(lambda _, y: model.state_derivative(y, control, params),
+        solution = solve_ivp(lambda _, y, control=control: model.state_derivative(y, control, params),
                              (t[k], t[k + 1]), x, method=METHOD, rtol=RTOL, atol=ATOL)
         if not solution.success:
             raise RuntimeError(f"solve_ivp failed on interval {k}: {solution.message}")

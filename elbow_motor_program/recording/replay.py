@@ -127,7 +127,8 @@ class _Recording:
                 elif decoded.programs_refused > refused:
                     self.program_starts.append(None)
                 executed, refused = decoded.programs_executed, decoded.programs_refused
-            elif topic in (PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC) and decoded.node == node_name(PLANT_NODE):
+            elif (topic in (PARAMETERS_TOPIC, PARAMETER_EVENTS_TOPIC)
+                  and decoded.node == node_name(PLANT_NODE)):
                 values = {p.name: parameter_value(p.value)
                           for p in [*decoded.new_parameters, *decoded.changed_parameters]}
                 if topic == PARAMETERS_TOPIC and self.snapshot is None:
