@@ -7,6 +7,13 @@ which is how the plant and every controller execute a program. The cost (1) is i
 same RK4 weights. Constraint (10) is imposed at every grid node, (9) and (11) as variable bounds,
 the boundary conditions (15) by fixing the first and last node states.
 
+Boundary co-activation. Eq. (15) fixes X(0) and X(t_f), but the paper states neither posture's
+co-activation. ``MovementRequest.coactivation_ends`` chooses (:data:`COACTIVATION_ENDS`):
+``"rest"`` (default) fixes both ends at rest with c = c_rest; ``"free_equal"`` leaves the
+co-activation free in [0, P_h] but equal at both ends, each end still a rest posture
+(theta_dot = 0, beta = theta, a_f = a_e = c / 2). The second has an NLP of its own (five more
+linear equalities, appended after those of the first), built on first use.
+
 The NLP is built once per number of intervals (:class:`MotorProgramPlanner`). Every model
 parameter and the duration t_f are NLP parameters; P0, Pf and P_h enter as bounds passed at
 solve time. A solve therefore never rebuilds symbolics, whatever the request or the parameters.
@@ -28,6 +35,9 @@ MIN_INTERVALS = 10
 MAX_INTERVALS = 2000
 MAX_DURATION = 10.0  # s; far slower than any movement the model is meant for
 
+#: The boundary co-activations a request may choose (see the module docstring).
+COACTIVATION_ENDS = ("rest", "free_equal")
+
 
 @dataclass(frozen=True)
 class MovementRequest:
@@ -39,12 +49,16 @@ class MovementRequest:
         p_h: pulse height, the upper bound of N(t) in (11) [-], 0 < p_h <= 1.
         duration: movement window t_f [s], > 0; None: chosen by velocity scaling
             (only through :func:`elbow_motor_program.core.planning.plan`).
+        coactivation_ends: the co-activation of the start and end postures, one of
+            :data:`COACTIVATION_ENDS`: "rest" (c = c_rest at both ends) or "free_equal"
+            (c(0) = c(t_f), chosen by the optimisation within [0, P_h]).
     """
 
     p0: float
     pf: float
     p_h: float = 1.0
     duration: float = 0.25
+    coactivation_ends: str = "rest"
 
     def validated(self, params, auto_duration=False):
         """The request with every field checked against ``params``; raises InvalidInputError.
@@ -58,11 +72,16 @@ class MovementRequest:
                     "elbow_motor_program.core.planning.plan, not by the planner itself")
             duration = check_range("duration", duration, 0.0, MAX_DURATION, unit="s",
                                    low_open=True)
+        if self.coactivation_ends not in COACTIVATION_ENDS:
+            raise InvalidInputError(
+                f"coactivation_ends = {self.coactivation_ends!r} is not one of "
+                f"{', '.join(repr(c) for c in COACTIVATION_ENDS)}")
         return MovementRequest(
             p0=_check_angle("p0", self.p0, low, high),
             pf=_check_angle("pf", self.pf, low, high),
             p_h=check_range("p_h", self.p_h, 0.0, 1.0, low_open=True),
             duration=duration,
+            coactivation_ends=self.coactivation_ends,
         )
 
 
@@ -209,13 +228,14 @@ class MotorProgramPlanner:
         self.intervals = int(check_range("intervals", intervals, MIN_INTERVALS, MAX_INTERVALS))
         self.options = options
         start = time.perf_counter()
-        self._nlp = self._build_nlp(self.intervals)
-        self._solvers = {False: casadi.nlpsol("motor_program", "ipopt", self._nlp,
-                                              {"ipopt": options.ipopt(False), "print_time": False})}
+        self._nlps = {"rest": self._build_nlp(self.intervals)}
+        self._solvers = {(False, "rest"): casadi.nlpsol(
+            "motor_program", "ipopt", self._nlps["rest"],
+            {"ipopt": options.ipopt(False), "print_time": False})}
         self.build_time = time.perf_counter() - start
 
     @staticmethod
-    def _build_nlp(n):
+    def _build_nlp(n, free_ends=False):
         states = casadi.SX.sym("x", 6, n + 1)
         controls = casadi.SX.sym("u", 2, n)
         duration = casadi.SX.sym("t_f")
@@ -228,19 +248,26 @@ class MotorProgramPlanner:
         next_states, efforts = step.map(n)(states[:, :-1], controls, duration / n, parameter_vector)
         defects = casadi.vec(states[:, 1:] - next_states)
         beta_offsets = (states[2, :] - states[0, :]).T
+        constraints = [defects, beta_offsets]
+        if free_ends:
+            first, last = states[:, 0], states[:, -1]
+            constraints.append(casadi.vertcat(first[5] - last[5], *(
+                end[i] - 0.5 * end[5] for end in (first, last) for i in (3, 4))))
         return {
             "x": casadi.vertcat(casadi.vec(states), casadi.vec(controls)),
             "p": casadi.vertcat(duration, parameter_vector),
             "f": casadi.sum2(efforts),
-            "g": casadi.vertcat(defects, beta_offsets),
+            "g": casadi.vertcat(*constraints),
         }
 
-    def _solver(self, warm):
-        if warm not in self._solvers:
-            self._solvers[warm] = casadi.nlpsol(
-                "motor_program_warm", "ipopt", self._nlp,
-                {"ipopt": self.options.ipopt(True), "print_time": False})
-        return self._solvers[warm]
+    def _solver(self, warm, ends="rest"):
+        if (warm, ends) not in self._solvers:
+            if ends not in self._nlps:
+                self._nlps[ends] = self._build_nlp(self.intervals, free_ends=ends == "free_equal")
+            self._solvers[warm, ends] = casadi.nlpsol(
+                "motor_program_warm" if warm else "motor_program", "ipopt", self._nlps[ends],
+                {"ipopt": self.options.ipopt(warm), "print_time": False})
+        return self._solvers[warm, ends]
 
     def plan(self, request, params=ModelParameters(), warm_start=None, verify=True):
         """Solve the OCP for ``request``; returns a :class:`MotorProgram` (never raises on a
@@ -258,12 +285,20 @@ class MotorProgramPlanner:
         state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
         state_low[:, 0] = state_high[:, 0] = start_state
         state_low[:, -1] = state_high[:, -1] = final_state
+        free_ends = request.coactivation_ends == "free_equal"
+        if free_ends:
+            # Rest postures at a co-activation the optimisation chooses (equal at both ends,
+            # tied to a_f and a_e by the extra equalities); a rest at c needs N = c <= P_h.
+            for node in (0, -1):
+                state_low[3:, node] = 0.0
+                state_high[3:, node] = [0.5 * request.p_h, 0.5 * request.p_h, request.p_h]
         control_low = np.tile([[-np.inf], [0.0]], n)
         control_high = np.tile([[np.inf], [request.p_h]], n)
         lbx = np.concatenate([state_low.ravel(order="F"), control_low.ravel(order="F")])
         ubx = np.concatenate([state_high.ravel(order="F"), control_high.ravel(order="F")])
-        lbg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_min)])
-        ubg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_max)])
+        extra = np.zeros(5 if free_ends else 0)
+        lbg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_min), extra])
+        ubg = np.concatenate([np.zeros(6 * n), np.full(n + 1, params.beta_offset_max), extra])
         parameter_values = np.concatenate([[request.duration], params.as_vector()])
 
         warm = warm_start is not None and warm_start.decision is not None
@@ -273,10 +308,13 @@ class MotorProgramPlanner:
         arguments = {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": parameter_values}
         if warm:
             arguments["x0"] = warm_start.decision
-            arguments["lam_x0"], arguments["lam_g0"] = warm_start.multipliers
+            lam_x, lam_g = warm_start.multipliers
+            # A warm start from the other boundary choice: its extra multipliers are 0 / dropped.
+            arguments["lam_x0"] = lam_x
+            arguments["lam_g0"] = np.resize(np.append(lam_g, np.zeros(len(lbg))), len(lbg))
         else:
             arguments["x0"] = initial_guess(request, params, n)
-        solver = self._solver(warm)
+        solver = self._solver(warm, request.coactivation_ends)
         start = time.perf_counter()
         solution = solver(**arguments)
         wall = time.perf_counter() - start

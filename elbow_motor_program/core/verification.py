@@ -52,8 +52,12 @@ def simulate_commands(t, beta, excitation, params, initial_state):
 
 
 def resimulate(program):
-    """Re-simulate ``program`` from its start posture and compare with its planned theta."""
+    """Re-simulate ``program`` from its start posture and compare with its planned theta.
+
+    The start posture is at rest at P0 with the program's initial co-activation c(0): c_rest,
+    or the value a request with ``coactivation_ends = "free_equal"`` left to the optimisation."""
     start = model.rest_state(program.request.p0, program.parameters)
+    start[3:] = 0.5 * program.c[0], 0.5 * program.c[0], program.c[0]
     states = simulate_commands(program.t, program.beta, program.N, program.parameters, start)
     theta = states[0]
     return Verification(

@@ -7,7 +7,7 @@ worker warm-starts along its chunk (any task can be chained the same way).
 """
 
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 import math
 import multiprocessing
 
@@ -16,7 +16,8 @@ import numpy as np
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.parameters import ModelParameters
 from elbow_motor_program.core.planner import MAX_DURATION, MotorProgram, MotorProgramPlanner, MovementRequest
-from elbow_motor_program.core.scaling import relative_rms, secant_limit, velocity, velocity_difference
+from elbow_motor_program.core.scaling import (normalised_velocity, relative_rms, secant_limit, velocity,
+                                              velocity_difference)
 
 #: Sweepable names besides the MovementRequest fields and the ModelParameters fields.
 SWEEP_ALIASES = ("amplitude", "ri_gain")
@@ -77,6 +78,54 @@ def phase_durations(program, threshold=0.05):
     return float(peak - movement_onset(program, threshold)), float(end - peak)
 
 
+#: N(t) below this counts as the quiet start (N at its lower bound 0 of (11)) [-].
+QUIET_LEVEL = 1e-3
+
+#: The initial rate of acceleration is read this long after the first pulse starts [s]: about
+#: one excitation time constant tau_N (29 ms), while the first agonist burst builds up.
+INITIAL_DELAY = 0.03
+
+
+def quiet_start(program):
+    """How long N(t) stays at 0 from t = 0 [s] (the program waits before its first pulse)."""
+    active = np.flatnonzero(program.N[:-1] > QUIET_LEVEL)
+    return float(program.t[active[0]]) if len(active) else float(program.t[-1])
+
+
+def initial_acceleration(program, delay=INITIAL_DELAY):
+    """The initial rate of acceleration: the joint acceleration along the movement direction
+    ``delay`` after the first excitation pulse starts [rad/s^2] (interpolated on the grid)."""
+    acceleration = np.gradient(velocity(program), program.t)
+    return float(np.interp(quiet_start(program) + delay, program.t, acceleration))
+
+
+def stiffness_against_beta_rate(program):
+    """Spearman's rank correlation, over the intervals between the first and the last pulse's
+    edges, of |beta_dot| and the joint stiffness sigma (interval means): negative where
+    stiffness is low while beta varies fast (Sect. 5)."""
+    sigma = 0.5 * (program.sigma[:-1] + program.sigma[1:])
+    rate = np.abs(program.beta_dot)
+    start = int(np.searchsorted(program.t, quiet_start(program)))
+    ranks = [np.argsort(np.argsort(v[start:])) for v in (rate, sigma)]
+    return float(np.corrcoef(*ranks)[0, 1])
+
+
+def rising_slope(program, reference):
+    """Slope of the rising edge of the normalised velocity V' (eqs. 16-17), from 10 % to 90 %
+    of its peak, divided by the reference's [-]: below 1 a flatter edge (rotated
+    counterclockwise about the reference's)."""
+    def crossing(t, v, level):
+        i = int(np.argmax(v > level))  # first sample above the level (i >= 1 for a rest start)
+        return t[i - 1] + (level - v[i - 1]) * (t[i] - t[i - 1]) / (v[i] - v[i - 1])
+
+    def slope(t, v):
+        peak = v.max()
+        return 0.8 * peak / (crossing(t, v, 0.9 * peak) - crossing(t, v, 0.1 * peak))
+
+    return slope(*normalised_velocity(program, reference)) / slope(
+        reference.t, velocity(reference))
+
+
 def peak_acceleration(program):
     """Largest joint acceleration along the movement direction [rad/s^2]."""
     return float(np.max(np.gradient(velocity(program), program.t)))
@@ -124,7 +173,7 @@ def varied(request, params, name, value):
     duration [SI]), ``amplitude`` (pf = p0 + value [rad]), ``ri_gain`` (r_f = r_e = value
     [1/rad]) or any ModelParameters field."""
     if name == "amplitude":
-        return MovementRequest(request.p0, request.p0 + value, request.p_h, request.duration), params
+        return replace(request, pf=request.p0 + value), params
     if name == "ri_gain":
         return request, params.replace(r_f=value, r_e=value)
     if name in {f.name for f in fields(MovementRequest)}:
@@ -270,8 +319,9 @@ class ShortestDuration:
 
 
 def shortest_duration(planner, p0, pf, p_h, params=ModelParameters(), start=0.5,
-                      tolerance=1e-3, max_solves=40):
-    """The shortest feasible t_f for P0 -> Pf [rad] at pulse height ``p_h``, to ``tolerance`` [s].
+                      tolerance=1e-3, max_solves=40, coactivation_ends="rest"):
+    """The shortest feasible t_f for P0 -> Pf [rad] at pulse height ``p_h``, to ``tolerance`` [s]
+    (boundary co-activation ``coactivation_ends``, see :class:`MovementRequest`).
 
     Until a duration is shown infeasible, each trial goes halfway from the shortest feasible
     duration to the limit predicted by the secant on 1/J; then safeguarded secant steps
@@ -280,8 +330,8 @@ def shortest_duration(planner, p0, pf, p_h, params=ModelParameters(), start=0.5,
     :class:`ShortestDuration`.
     """
     def solve(duration, warm):
-        return planner.plan(MovementRequest(p0, pf, p_h, duration), params, warm_start=warm,
-                            verify=False)
+        return planner.plan(MovementRequest(p0, pf, p_h, duration, coactivation_ends), params,
+                            warm_start=warm, verify=False)
 
     high, solves = start, 1
     best = solve(high, None)

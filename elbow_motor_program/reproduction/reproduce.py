@@ -4,23 +4,29 @@ Every movement of Sects. 4.1-4.4 is planned on worker processes (both cores, war
 :class:`~elbow_motor_program.reproduction.analysis.ParallelRunner`), the figures are drawn in the paper's
 panel layouts, and a markdown report states each claim of the paper, our numbers and a verdict.
 SI units inside; degrees only in labels and text.
+
+The computation is cut into modules: this one (what is computed: :class:`Settings`,
+:func:`compute`, :class:`Results`), :mod:`.boundary` (the boundary-condition study),
+:mod:`.claims` (the paper's claims and their verdicts), :mod:`.figures` and :mod:`.report`. The
+tests check the same :func:`compute` and :func:`~.claims.claims` that write the report.
 """
 
 from dataclasses import dataclass
 import math
 from pathlib import Path
 import time
-from typing import NamedTuple
 
-import numpy as np
-
-from elbow_motor_program.core import scaling
-from elbow_motor_program.core.scaling import (REFERENCE, reference_movement, scaled_duration,
-                                              scaled_pulse_height, scaling_error)
-from elbow_motor_program.reproduction import analysis
-from elbow_motor_program.reproduction.analysis import ParallelRunner, plan_varied, shortest_duration
 from elbow_motor_program.core.parameters import ModelParameters
 from elbow_motor_program.core.planner import MovementRequest
+from elbow_motor_program.core.scaling import (REFERENCE, reference_movement, scaled_duration,
+                                              scaled_pulse_height)
+from elbow_motor_program.reproduction import boundary
+from elbow_motor_program.reproduction.analysis import ParallelRunner, plan_varied, shortest_duration
+from elbow_motor_program.reproduction.claims import (CONFIRMED, NOT_CONFIRMED, PARTLY,  # noqa: F401
+                                                     claims)
+from elbow_motor_program.reproduction.figures import draw_figures
+from elbow_motor_program.reproduction.report import (TIME_TARGET_S, verification_summary,  # noqa: F401
+                                                     write_report)
 
 D = math.radians
 
@@ -35,9 +41,12 @@ class Settings:
         pulse_heights: Figs. 4-5, P_h for 36 deg in ``slow_duration`` [s].
         durations: Fig. 6, t_f [s] for 36 deg, P_h tuned for scaling.
         amplitudes: Fig. 7, Pf - P0 [rad] at P_h = ``fig7_pulse_height``, t_f tuned.
+        near_limit: Fig. 7 again with t_f = ``near_limit`` times each amplitude's feasibility
+            limit at P_h = ``fig7_pulse_height`` (where (10) and (11) saturate); 0: skip.
         check_intervals: a finer grid on which the Fig. 5 optimum is recomputed (0: skip).
-        rest_coactivations: other c_rest values [-] for which the Fig. 2 limit and the Fig. 5
-            optimum are recomputed (the paper does not state its rest postures).
+        variants: the :mod:`.boundary` study's variants.
+        robustness: multi-start checks (r = 5, the Figs. 5-6 tunings) and the feasibility limit
+            on ``limit_grids``.
         workers: worker processes.
     """
 
@@ -48,15 +57,18 @@ class Settings:
     durations: tuple = (0.22, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
     amplitudes: tuple = tuple(D(a) for a in (24.0, 36.0, 48.0, 60.0, 72.0))
     fig7_pulse_height: float = 0.3
+    near_limit: float = 1.02
     check_intervals: int = 200
-    rest_coactivations: tuple = (0.05, 0.08, 0.2)
+    variants: tuple = boundary.VARIANTS
+    robustness: bool = True
+    limit_grids: tuple = (100, 200, 400)
     workers: int = 2
 
 
 #: The same movements, fewer of them (for the tests).
 QUICK = Settings(ri_gains=(0.5, 1.0, 5.0), pulse_heights=(1.0, 0.6, 0.4, 0.3, 0.2),
                  durations=(0.22, 0.3, 0.5), amplitudes=(D(24.0), D(48.0), D(72.0)),
-                 check_intervals=0, rest_coactivations=())
+                 check_intervals=0, variants=boundary.QUICK_VARIANTS, robustness=False)
 
 #: Two amplitudes planned independently at the same P_h and t_f (the amplitude-scaling check).
 SCALING_PAIR = (D(24.0), D(48.0))
@@ -68,6 +80,7 @@ class Results:
     """Everything the figures and the report need.
 
     Attributes:
+        params: the base model parameters of every movement.
         reference: Fig. 2 (the reference movement, verified).
         shortest: the feasibility limit of the Fig. 2 movement at P_h = 1.
         ri_sweep: Fig. 3, one program per RI gain.
@@ -76,12 +89,16 @@ class Results:
         fast_sweep: P_h = 1 at the Fig. 6 durations (the untuned comparison).
         fig6: one ScaledMovement per duration (P_h tuned).
         fig7: one ScaledMovement per amplitude (t_f tuned).
+        fig7_limit: one :class:`NearLimit` per amplitude (empty if skipped).
         scaling_pair: the two programs of :data:`SCALING_PAIR`.
-        rest_sensitivity: one :class:`RestSensitivity` per ``settings.rest_coactivations``.
+        no_viscosity: the reference movement with B = 0 (viscosity_ratio = 0).
+        study: one :class:`~.boundary.VariantResult` per ``settings.variants``.
+        robustness: a :class:`Robustness`, or None.
         compute_s: wall time of the computation [s]; solves: number of solves.
     """
 
     settings: Settings
+    params: ModelParameters
     reference: object
     shortest: object
     ri_sweep: list
@@ -91,39 +108,91 @@ class Results:
     fast_sweep: list
     fig6: list
     fig7: list
+    fig7_limit: list
     scaling_pair: list
-    rest_sensitivity: list
+    no_viscosity: object
+    study: list
+    robustness: object
     compute_s: float
     solves: int
 
 
 @dataclass
-class RestSensitivity:
-    """The Fig. 2 limit and the Fig. 5 optimum for another resting co-activation.
+class NearLimit:
+    """A movement planned just above its feasibility limit.
 
     Attributes:
-        c_rest: the resting co-activation [-].
-        shortest: the shortest feasible duration of the Fig. 2 movement at P_h = 1.
-        fig5: P_h tuned at the Fig. 5 duration, or None where the reference (0.22 s) is
-            infeasible.
+        limit: the shortest feasible duration [s]; program: the verified program at
+            ``margin`` times it.
     """
 
-    c_rest: float
-    shortest: object
-    fig5: object
+    limit: float
+    program: object
 
 
-def rest_sensitivity(planner, c_rest, duration):
-    """A :class:`RestSensitivity` for ``c_rest``, the Fig. 5 optimum at ``duration`` [s]."""
-    params = ModelParameters(c_rest=c_rest)
-    shortest = shortest_duration(planner, REFERENCE.p0, REFERENCE.pf, 1.0, params)
-    fig5 = (scaled_pulse_height(planner, REFERENCE.p0, REFERENCE.pf, duration, params)
-            if shortest.duration <= REFERENCE.duration else None)
-    return RestSensitivity(c_rest, shortest, fig5)
+def near_limit(planner, p0, pf, p_h, margin, params=ModelParameters()):
+    """The :class:`NearLimit` of P0 -> Pf [rad] at ``p_h``, planned at ``margin`` times the limit."""
+    shortest = shortest_duration(planner, p0, pf, p_h, params)
+    program = planner.plan(MovementRequest(p0, pf, p_h, margin * shortest.duration), params,
+                           warm_start=shortest.program)
+    return NearLimit(shortest.duration, program)
 
 
-def compute(settings=Settings()):
-    """Plan every movement of Figs. 2-7 on ``settings.workers`` processes; returns Results."""
+def no_viscosity(planner, params=ModelParameters()):
+    """The reference movement with B = 0 (the cause of the velocity asymmetry, Sect. 4.1)."""
+    return planner.plan(REFERENCE, params.replace(viscosity_ratio=0.0),
+                        warm_start=reference_movement(planner, params))
+
+
+@dataclass
+class Robustness:
+    """Do the optima depend on where the solver started?
+
+    Attributes:
+        r5: {start: program} for the reference at r = 5: cold, warm from r = 1, and at the end
+            of the warm-started chain r = 1 -> 2 -> 3 -> 4 -> 5.
+        fig5: {start P_h of the scan: tuned P_h} at the Fig. 5 duration.
+        fig6: tuned P_h per duration of the Fig. 6 chain run from the longest duration down.
+        limits: {intervals: the Fig. 2 feasibility limit [s]}.
+    """
+
+    r5: dict
+    fig5: dict
+    fig6: list
+    limits: dict
+
+
+def r5_starts(planner, params=ModelParameters()):
+    """The reference at r = 5 from three starts (see :class:`Robustness`)."""
+    target = params.replace(r_f=5.0, r_e=5.0)
+    reference = reference_movement(planner, params)
+    chain = [reference]
+    for gain in (2.0, 3.0, 4.0, 5.0):
+        chain.append(planner.plan(REFERENCE, params.replace(r_f=gain, r_e=gain),
+                                  warm_start=chain[-1], verify=False))
+    return {"cold": planner.plan(REFERENCE, target, verify=False),
+            "warm from r = 1": planner.plan(REFERENCE, target, warm_start=reference, verify=False),
+            "chain r = 1 -> 5": chain[-1]}
+
+
+def fig5_starts(planner, duration, starts, params=ModelParameters()):
+    """{start: tuned P_h}: the Fig. 5 tuning with its scan started at each P_h of ``starts``."""
+    found = {}
+    for start in starts:
+        seed = planner.plan(MovementRequest(REFERENCE.p0, REFERENCE.pf, start, duration), params,
+                            verify=False)
+        found[start] = scaled_pulse_height(planner, REFERENCE.p0, REFERENCE.pf, duration, params,
+                                           warm_start=seed).program.request.p_h
+    return found
+
+
+#: Scan starts of the Fig. 5 multi-start (the paper's sweep spans 0.2-1).
+FIG5_STARTS = (0.2, 0.5, 0.8)
+
+
+def compute(settings=Settings(), params=ModelParameters()):
+    """Plan every movement of Figs. 2-7 with the base ``params`` on ``settings.workers``
+    processes, and run the boundary-condition study; returns Results."""
     start = time.perf_counter()
     p0, pf = REFERENCE.p0, REFERENCE.pf
     slow = MovementRequest(p0, pf, 1.0, settings.slow_duration)
@@ -133,743 +202,68 @@ def compute(settings=Settings()):
 
     with ParallelRunner(settings.workers, settings.intervals) as runner:
         # Longest first, so that the two workers finish together.
+        study = [runner.submit(boundary.study_variant, variant=v, params=params)
+                 for v in settings.variants]
         pending = {
             "fig5_check": settings.check_intervals and runner.submit(
                 scaled_pulse_height, intervals=settings.check_intervals, p0=p0, pf=pf,
-                duration=settings.slow_duration),
+                duration=settings.slow_duration, params=params),
+            "fig7_limit": settings.near_limit and runner.submit_chains(
+                near_limit, [{"pf": p0 + a} for a in settings.amplitudes], p0=p0,
+                p_h=settings.fig7_pulse_height, margin=settings.near_limit, params=params),
             # One chain each, so that neighbouring movements follow the same local optimum.
             "fig6": runner.submit_chains(scaled_pulse_height,
                                          [{"duration": t} for t in settings.durations], count=1,
-                                         p0=p0, pf=pf),
+                                         p0=p0, pf=pf, params=params),
             "fig7": runner.submit_chains(scaled_duration,
                                          [{"pf": p0 + a} for a in settings.amplitudes], count=1,
-                                         p0=p0, p_h=settings.fig7_pulse_height),
-            "shortest": runner.submit(shortest_duration, p0=p0, pf=pf, p_h=1.0),
+                                         p0=p0, p_h=settings.fig7_pulse_height, params=params),
+            "shortest": runner.submit(shortest_duration, p0=p0, pf=pf, p_h=1.0, params=params),
             "fig5": runner.submit(scaled_pulse_height, p0=p0, pf=pf,
-                                  duration=settings.slow_duration),
-            "reference": runner.submit(reference_movement),
+                                  duration=settings.slow_duration, params=params),
+            "reference": runner.submit(reference_movement, params=params),
+            "no_viscosity": runner.submit(no_viscosity, params=params),
             "ri_sweep": runner.submit_chains(plan_varied, values(settings.ri_gains),
-                                             request=REFERENCE, name="ri_gain"),
+                                             request=REFERENCE, name="ri_gain", params=params),
             "ph_sweep": runner.submit_chains(plan_varied, values(settings.pulse_heights),
-                                             request=slow, name="p_h"),
+                                             request=slow, name="p_h", params=params),
             "fast_sweep": runner.submit_chains(plan_varied, values(settings.durations),
-                                               request=REFERENCE, name="duration"),
+                                               request=REFERENCE, name="duration", params=params),
             "scaling_pair": runner.submit_chains(plan_varied, values(SCALING_PAIR),
-                                                 request=SCALING_PAIR_REQUEST, name="amplitude"),
+                                                 request=SCALING_PAIR_REQUEST, name="amplitude",
+                                                 params=params),
         }
-        rest = [runner.submit(rest_sensitivity, c_rest=c, duration=settings.slow_duration)
-                for c in settings.rest_coactivations]
-        done = {name: work.result() if work else None for name, work in pending.items()}
-        done["rest_sensitivity"] = [work.result() for work in rest]
+        robust = None
+        if settings.robustness:
+            robust = {
+                "limits": {n: runner.submit(shortest_duration, intervals=n, p0=p0, pf=pf, p_h=1.0,
+                                            params=params) for n in settings.limit_grids},
+                "r5": runner.submit(r5_starts, params=params),
+                "fig5": runner.submit(fig5_starts, duration=settings.slow_duration,
+                                      starts=FIG5_STARTS, params=params),
+                "fig6": runner.submit_chains(scaled_pulse_height, [
+                    {"duration": t} for t in reversed(settings.durations)], count=1,
+                    p0=p0, pf=pf, params=params),
+            }
+        done = {name: work.result() if work else [] if name == "fig7_limit" else None
+                for name, work in pending.items()}
+        done["study"] = [work.result() for work in study]
+        if robust:
+            done["robustness"] = Robustness(
+                r5=robust["r5"].result(), fig5=robust["fig5"].result(),
+                fig6=[s.program.request.p_h for s in reversed(robust["fig6"].result())],
+                limits={n: work.result().duration for n, work in robust["limits"].items()})
+        else:
+            done["robustness"] = None
         solves = runner.solves
-    return Results(settings=settings, compute_s=time.perf_counter() - start, solves=solves, **done)
+    return Results(settings=settings, params=params, compute_s=time.perf_counter() - start,
+                   solves=solves, **done)
 
 
-# --- figures -------------------------------------------------------------------------------------
-
-def _curves(axis, programs, labels, draw):
-    """Draw ``draw(program)`` -> [(x, y, style)] for each program in one colour per program."""
-    from elbow_motor_program.plotting import family_colours
-    for program, label, colour in zip(programs, labels, family_colours(len(programs))):
-        for index, (x, y, style) in enumerate(draw(program)):
-            options = {"color": colour, "label": label if index == 0 else None, "lw": 1.2}
-            if style == "step":
-                axis.step(x, y, where="post", **options)
-            else:
-                axis.plot(x, y, style, **options)
-
-
-THETA_BETA = ("θ (—), β (···) (rad)", lambda p: [(p.t, p.theta, "-"), (p.t, p.beta, ":")])
-THETA = ("joint position θ (rad)", lambda p: [(p.t, p.theta, "-")])
-VELOCITY = ("joint velocity (rad/s)", lambda p: [(p.t, p.theta_dot, "-")])
-RI_OFFSET = ("r (β − θ) (-)", lambda p: [(p.t, p.parameters.r_f * (p.beta - p.theta), "-")])
-STIFFNESS = ("joint stiffness σ (N·m/rad)", lambda p: [(p.t, p.sigma, "-")])
-INPUTS = ("u_f (—), −u_e (- -) (-)", lambda p: [(p.t, p.u_f, "-"), (p.t, -p.u_e, "--")])
-EXCITATION = ("excitation N (-)", lambda p: [(p.t, p.N, "step")])
-
-
-def _family_figure(title, programs, labels, panels, last=None, size=(13, 7)):
-    """A 2 x 3 figure: ``panels`` (ylabel, draw), None for a panel the caller draws, in order;
-    then ``last(axis)`` on the next panel if given."""
-    from elbow_motor_program.plotting import panel_grid
-    figure, axes = panel_grid(2, 3, title, size)
-    for axis, panel in zip(axes, panels):
-        if panel is not None:
-            _curves(axis, programs, labels, panel[1])
-            axis.set_ylabel(panel[0])
-    if last is not None:
-        last(axes[len(panels)])
-    axes[0].legend(fontsize=7)
-    return figure, axes
-
-
-def _normalised(axis, reference, programs, fits, labels):
-    """Normalised velocities (eqs. 16-17, each shifted by its fitted s) and the reference."""
-    from elbow_motor_program.plotting import family_colours
-    for program, fit, label, colour in zip(programs, fits, labels, family_colours(len(programs))):
-        t, v = scaling.normalised_velocity(program, reference)
-        axis.plot(t - fit.shift, v, color=colour, label=label, lw=1.2)
-    axis.plot(reference.t, scaling.velocity(reference), "k", lw=2.2, alpha=0.6, label="reference")
-    axis.set_xlabel("normalised time t′ − s (s)")
-    axis.set_ylabel("normalised velocity V′ (rad/s)")
-    axis.legend(fontsize=7)
-
-
-def _values_plot(axis, x, y, xlabel, ylabel, marker="o-"):
-    axis.plot(x, y, marker)
-    axis.set_xlabel(xlabel)
-    axis.set_ylabel(ylabel)
-
-
-def draw_figures(results, directory):
-    """Figs. 2-7 as PNG files in ``directory``; returns {figure number: path}."""
-    from elbow_motor_program.plotting import program_figure, save
-    directory.mkdir(parents=True, exist_ok=True)
-    r, settings = results, results.settings
-    reference = r.reference
-    paths = {n: directory / f"fig{n}.png" for n in range(2, 8)}
-
-    save(program_figure(reference, title=(
-        f"Fig. 2: 80° → 116° in {reference.request.duration:.2f} s, P_h = 1 "
-        f"(J = {reference.cost:.0f})")), paths[2])
-
-    gains = [p.parameters.r_f for p in r.ri_sweep]
-    figure, _ = _family_figure(
-        "Fig. 3: RI gain r = r_f = r_e, 80° → 116° in 0.22 s, P_h = 1",
-        r.ri_sweep, [f"r = {g:g} 1/rad" for g in gains],
-        [THETA_BETA, VELOCITY, RI_OFFSET, INPUTS, EXCITATION],
-        lambda axis: _values_plot(axis, gains, [p.cost for p in r.ri_sweep],
-                                  "RI gain r (1/rad)", "cost J"))
-    save(figure, paths[3])
-
-    heights = [p.request.p_h for p in r.ph_sweep]
-    figure, _ = _family_figure(
-        f"Fig. 4: pulse height P_h, 80° → 116° in {settings.slow_duration:g} s",
-        r.ph_sweep, [f"P_h = {h:g}" for h in heights],
-        [THETA_BETA, VELOCITY, STIFFNESS, INPUTS, EXCITATION],
-        lambda axis: _values_plot(axis, heights, [p.cost for p in r.ph_sweep],
-                                  "pulse height P_h (-)", "cost J"))
-    save(figure, paths[4])
-
-    from elbow_motor_program.plotting import panel_grid
-    figure, (left, right) = panel_grid(1, 2, (
-        "Fig. 5: Fig. 4's movements normalised by eqs. (16)-(17) against Fig. 2"), (12, 4.5))
-    shown = [p for p in r.ph_sweep if p.request.p_h in FIG5_SHOWN] or r.ph_sweep
-    _normalised(left, reference, shown, [scaling_error(p, reference) for p in shown],
-                [f"P_h = {p.request.p_h:g}" for p in shown])
-    _values_plot(right, heights, [scaling_error(p, reference).error for p in r.ph_sweep],
-                 "pulse height P_h (-)", "scaling error E (-)")
-    tuned = [(r.fig5, f"tuned, {settings.intervals} intervals")]
-    if r.fig5_check:
-        tuned.append((r.fig5_check, f"tuned, {settings.check_intervals} intervals"))
-    for (scaled, label), marker in zip(tuned, ("r*", "bs")):
-        right.plot(scaled.program.request.p_h, scaled.fit.error, marker, ms=9, label=label)
-    right.legend(fontsize=7)
-    save(figure, paths[5])
-
-    for number, family, labels, title in (
-            (6, r.fig6, [f"t_f = {s.program.request.duration:.2f} s, P_h = "
-                         f"{s.program.request.p_h:.2f}" for s in r.fig6],
-             "Fig. 6: 36°, P_h tuned so that the velocity scales with Fig. 2's"),
-            (7, r.fig7, [f"{math.degrees(scaling.amplitude(s.program)):.0f}°, t_f = "
-                         f"{s.program.request.duration:.3f} s" for s in r.fig7],
-             f"Fig. 7: P_h = {settings.fig7_pulse_height:g}, t_f tuned so that the velocity "
-             "scales with Fig. 2's")):
-        programs = [s.program for s in family]
-        figure, axes = _family_figure(title, programs, labels,
-                                      [THETA, VELOCITY, None, STIFFNESS, INPUTS, EXCITATION])
-        _normalised(axes[2], reference, programs, [s.fit for s in family], labels)
-        save(figure, paths[number])
-    return paths
-
-
-#: The pulse heights of Fig. 4 drawn in Fig. 5A (the paper shows four).
-FIG5_SHOWN = (1.0, 0.6, 0.3, 0.2)
-
-
-# --- the paper's claims --------------------------------------------------------------------------
-
-CONFIRMED, PARTLY, NOT_CONFIRMED = "confirmed", "partly confirmed", "not confirmed"
-
-
-@dataclass(frozen=True)
-class Claim:
-    """One statement of the paper and what our results say about it."""
-
-    figure: str
-    paper: str
-    ours: str
-    verdict: str
-    why: str = ""
-
-
-def _degrees(value):
-    return f"{math.degrees(value):.1f}°"
-
-
-def _list(values, form="{:.3g}"):
-    return ", ".join(form.format(v) for v in values)
-
-
-def _direction(values):
-    """+1 if ``values`` never decrease, -1 if they never increase, else 0."""
-    steps = np.diff(values)
-    return 1 if np.all(steps >= 0) else -1 if np.all(steps <= 0) else 0
-
-
-def _rank_correlation(x, y):
-    """Spearman's rank correlation of two sequences."""
-    ranks = [np.argsort(np.argsort(v)) for v in (x, y)]
-    return float(np.corrcoef(*ranks)[0, 1])
-
-
-def _trend(x, y, sign, name, why="", strong=0.8):
-    """(verdict, why) on "y grows with x" (sign +1) or "y falls as x grows" (sign -1): monotone
-    -> confirmed, else partly if Spearman's rank correlation is at least ``strong`` in the
-    expected direction, else not; ``why`` then also names the steps against the trend."""
-    order = np.argsort(x)
-    xs, ys = np.asarray(x, dtype=float)[order], np.asarray(y, dtype=float)[order]
-    if _direction(ys) == sign:
-        return CONFIRMED, why
-    rho = _rank_correlation(x, y)
-    against = [f"{xs[i]:g} -> {xs[i + 1]:g}: {ys[i]:.3g} -> {ys[i + 1]:.3g}"
-               for i in range(len(xs) - 1) if sign * (ys[i + 1] - ys[i]) < 0]
-    kind = "Not monotone" if sign * rho > 0 else "The opposite trend"
-    reason = (f"{kind}: against the trend for {name} = {'; '.join(against)} (rank "
-              f"correlation {rho:+.2f}).")
-    return (PARTLY if sign * rho >= strong else NOT_CONFIRMED), f"{why} {reason}".strip()
-
-
-def _rest_limits(r):
-    """The Fig. 2 feasibility limit for each resting co-activation computed, as a sentence."""
-    limits = sorted([(x.c_rest, x.shortest.duration) for x in r.rest_sensitivity]
-                    + [(r.reference.parameters.c_rest, r.shortest.duration)])
-    if len(limits) == 1:
-        return ""
-    too_slow = [c for c, limit in limits if limit > REFERENCE.duration]
-    return ("The feasibility limit of the Fig. 2 movement depends on the resting co-activation "
-            f"c_rest, which the paper does not state: {_list([limit for _, limit in limits], '{:.3f}')} "
-            f"s for c_rest = {_list([c for c, _ in limits], '{:g}')}"
-            + (f"; the paper's 0.22 s is infeasible for c_rest = {_list(too_slow, '{:g}')}."
-               if too_slow else "."))
-
-
-def _ri_invariance(r, tolerance_deg=1.0):
-    """A sentence: for which RI gains of Fig. 3 theta(t) stays within ``tolerance_deg`` of its
-    course at r = 1, and why the invariance weakens where it does not."""
-    sweep = r.ri_sweep
-    gains = [p.parameters.r_f for p in sweep]
-    base = sweep[gains.index(1.0)] if 1.0 in gains else r.reference
-    others = [(g, math.degrees(np.max(np.abs(p.theta - base.theta))))
-              for g, p in zip(gains, sweep) if p is not base]
-    inside = [g for g, change in others if change < tolerance_deg]
-    outside = [g for g, change in others if change >= tolerance_deg]
-    text = (f"theta(t) stays within {tolerance_deg:g}° of its course at r = 1 for r = "
-            f"{_list(inside, '{:g}') or 'none of the gains'}")
-    if outside:
-        text += f" and departs by more at r = {_list(outside, '{:g}')}"
-    return ("The invariance is approximate: " + text + "; it weakens as r grows, because "
-            "sigma theta_dot^2 in J does not scale with r.")
-
-
-def _rest_optima(r):
-    """The range of the Fig. 5 optimum over every c_rest tried, as a parenthesis ("" if none)."""
-    heights = [r.fig5.program.request.p_h] + [x.fig5.program.request.p_h
-                                              for x in r.rest_sensitivity if x.fig5]
-    if len(heights) == 1:
-        return ""
-    return (f" ({min(heights):.2f}-{max(heights):.2f} over the {len(heights)} values of c_rest "
-            "where the reference is feasible, Fig. 5 note 1)")
-
-
-def _pair_check(r):
-    small, large = r.scaling_pair
-    return (f"Checked: {math.degrees(scaling.amplitude(small)):.0f}° and "
-            f"{math.degrees(scaling.amplitude(large)):.0f}° planned independently at P_h = "
-            f"{small.request.p_h:g} in {small.request.duration:g} s have N(t) equal to "
-            f"{np.max(np.abs(small.N - large.N)):.0e} and a J ratio of "
-            f"{large.cost / small.cost:.4f}.")
-
-
-def _window_text(sentence):
-    return sentence.split(" during ")[-1]
-
-
-_SYMMETRY = ("With the symmetric muscles of Table 1 and our defaults (b_f = b_e, r_f = r_e), the "
-             "stiffness sigma depends on N(t) only and, for a given N(t), theta and beta are linear "
-             "in the amplitude and J quadratic: unless constraint (10) is active, the optimal "
-             "program for k times the distance is k times the program, with the same N(t), sigma(t) "
-             "and normalised velocity, and J multiplied by k^2.")
-
-
-def claims(results):
-    """Every claim of Sects. 4.1-4.4 (Figs. 2-7) checked against ``results``."""
-    return (_fig2_claims(results) + _fig3_claims(results) + _fig4_claims(results)
-            + _fig5_claims(results) + _fig6_claims(results) + _fig7_claims(results))
-
-
-#: Shortest durations [s] of the Fig. 2 movement that confirm "about 0.2 s", or partly do.
-FASTEST_CONFIRMED = (0.18, 0.25)
-FASTEST_PARTLY = (0.15, 0.30)
-
-
-def _range_text(bounds):
-    return f"{bounds[0]:g} s <= shortest <= {bounds[1]:g} s"
-
-
-def fastest_movement_verdict(shortest):
-    """The verdict on "the fastest 36 deg movement at P_h = 1 takes about 0.2 s" for the measured
-    shortest feasible duration ``shortest`` [s]: confirmed within :data:`FASTEST_CONFIRMED`,
-    partly confirmed within :data:`FASTEST_PARTLY`, else not confirmed."""
-    low, high = FASTEST_CONFIRMED
-    if low <= shortest <= high:
-        return CONFIRMED
-    low, high = FASTEST_PARTLY
-    return PARTLY if low <= shortest <= high else NOT_CONFIRMED
-
-
-def _fig2_claims(r):
-    ref, shortest = r.reference, r.shortest
-    acceleration, deceleration = analysis.phase_durations(ref)
-    offset = ref.beta - ref.theta
-    bounds = ref.solver.active_bounds
-    leads = [s for s in bounds if s.startswith("beta leads")]
-    lags = [s for s in bounds if s.startswith("beta lags")]
-    bursts = analysis.triphasic_bursts(ref)
-    on = [s for s in bounds if s.startswith("N(t) at its upper bound")]
-    peak_sigma = int(np.argmax(ref.sigma))
-    slow = [p for p in r.ph_sweep if p.request.p_h == 1.0]
-    items = [
-        Claim("Fig. 2", "The fastest 36° movement at P_h = 1 takes about 0.2 s (Fig. 2: about "
-              "220 ms).",
-              f"Shortest feasible duration {shortest.duration:.4f} s ({shortest.infeasible:.4f} s "
-              f"is infeasible), where J = {shortest.program.cost:.0f}; at 0.22 s J = {ref.cost:.0f}. "
-              f"Confirmed if {_range_text(FASTEST_CONFIRMED)}, partly if "
-              f"{_range_text(FASTEST_PARTLY)}.",
-              fastest_movement_verdict(shortest.duration), "J diverges at the limit (beta must jump between the bounds of (10)), so "
-              "we take 0.22 s, the paper's duration, as the reference of eqs. (16)-(17). "
-              + _rest_limits(r)),
-        Claim("Fig. 2", "Sigmoidal trajectory with a bell-shaped velocity profile.",
-              f"theta rises monotonically from {_degrees(ref.request.p0)} to "
-              f"{_degrees(ref.request.pf)}; one velocity peak, "
-              f"{scaling.peak_velocity(ref):.2f} rad/s at {1000 * ref.t[np.argmax(ref.theta_dot)]:.0f} ms.",
-              CONFIRMED if analysis.bell_shaped(ref) else NOT_CONFIRMED),
-        Claim("Fig. 2", "The velocity is asymmetric: a shorter acceleration phase, a longer "
-              "deceleration phase.",
-              f"Acceleration {1000 * acceleration:.0f} ms, deceleration {1000 * deceleration:.0f} ms "
-              "(5 % of peak velocity to the peak and back).",
-              CONFIRMED if acceleration < deceleration else NOT_CONFIRMED),
-        Claim("Fig. 2", "The accelerating torque is much larger than the braking torque; a "
-              "greater agonist input starts the movement, a smaller antagonist input stops it.",
-              f"Torque +{ref.torque.max():.1f} / {ref.torque.min():.1f} N·m; peak u_f "
-              f"{ref.u_f.max():.2f}, peak u_e {ref.u_e.max():.2f}.",
-              CONFIRMED if ref.torque.max() > 2 * -ref.torque.min() and ref.u_f.max() > ref.u_e.max()
-              else NOT_CONFIRMED),
-        Claim("Fig. 2", "The equilibrium trajectory leads, then lags the joint ('N' shape), and "
-              "overshoots the final position to set the terminal posture.",
-              f"beta - theta from +{_degrees(offset.max())} ({1000 * ref.t[np.argmax(offset)]:.0f} ms) "
-              f"to {_degrees(offset.min())} ({1000 * ref.t[np.argmin(offset)]:.0f} ms); beta "
-              f"overshoots Pf by {_degrees(analysis.beta_overshoot(ref))}.",
-              CONFIRMED if offset.max() > 0 > offset.min() and analysis.beta_overshoot(ref) > 0
-              else NOT_CONFIRMED),
-        Claim("Fig. 2", "The equilibrium trajectory reaches the boundary of constraint (10) during "
-              "both acceleration and deceleration.",
-              f"|beta - theta| = 1/(2r) = {_degrees(ref.parameters.beta_offset_max)}: leading "
-              f"during {_window_text(leads[0]) if leads else 'never'}, lagging during "
-              f"{_window_text(lags[0]) if lags else 'never'}.",
-              CONFIRMED if leads and lags else NOT_CONFIRMED),
-        Claim("Fig. 2", "Triphasic muscle inputs: agonist burst, antagonist burst, agonist burst.",
-              "Bursts at " + (_list([1000 * b for b in bursts], "{:.0f}") + " ms" if bursts else
-                              "no triphasic pattern"),
-              CONFIRMED if bursts else NOT_CONFIRMED),
-        Claim("Fig. 2", "The optimal excitation is a three-pulse signal that sets the rhythm of the "
-              "bursts.",
-              f"{analysis.pulses(ref)} pulses; N(t) = P_h during {_window_text(on[0]) if on else '-'}.",
-              CONFIRMED if analysis.pulses(ref) == 3 else NOT_CONFIRMED),
-        Claim("Fig. 2", "Joint stiffness increases during the movement with the rhythm of the "
-              "triphasic activity.",
-              f"sigma rises from {ref.sigma[0]:.0f} to {ref.sigma.max():.0f} N·m/rad (at "
-              f"{1000 * ref.t[peak_sigma]:.0f} ms, during the first agonist burst) and returns to "
-              f"{ref.sigma[-1]:.0f} N·m/rad.",
-              CONFIRMED if ref.sigma.max() > 2 * ref.sigma[0] and 0 < peak_sigma < len(ref.t) - 1
-              else NOT_CONFIRMED),
-    ]
-    if slow:
-        items.append(Claim(
-            "Fig. 2", "The overshoot of the equilibrium trajectory is less with slower movements.",
-            f"Overshoot {_degrees(analysis.beta_overshoot(ref))} in 0.22 s, "
-            f"{_degrees(analysis.beta_overshoot(slow[0]))} in {slow[0].request.duration:g} s "
-            "(P_h = 1).",
-            CONFIRMED if analysis.beta_overshoot(slow[0]) < analysis.beta_overshoot(ref)
-            else NOT_CONFIRMED))
-    return items
-
-
-_RI_WHY = ("With delta = r (beta - theta), J = integral of sigma (theta_dot + delta_dot / r)^2: "
-           "the term sigma theta_dot^2 does not depend on r and weighs more as r grows, so the "
-           "invariance is exact only as r -> 0 (J -> integral of sigma delta_dot^2 / r^2) and "
-           "the optimum drifts at large r.")
-
-
-def _fig3_claims(r):
-    sweep = r.ri_sweep
-    gains = [p.parameters.r_f for p in sweep]
-    base = sweep[gains.index(1.0)] if 1.0 in gains else r.reference
-    others = [(g, p) for g, p in zip(gains, sweep) if p is not base]
-    theta = [math.degrees(np.max(np.abs(p.theta - base.theta))) for _, p in others]
-    inputs = [max(np.max(np.abs(p.u_f - base.u_f)), np.max(np.abs(p.u_e - base.u_e)))
-              for _, p in others]
-    sigma = [np.max(np.abs(p.sigma - base.sigma)) / base.sigma.max() for _, p in others]
-    scaled = [np.max(np.abs(g * (p.beta - p.theta) - (base.beta - base.theta))) for g, p in others]
-    excursion = [np.max(np.abs(p.beta - p.theta)) for p in sweep]
-    costs = [p.cost for p in sweep]
-    labels = _list([g for g, _ in others], "{:g}")
-
-    def graded(values, good, fair):
-        return CONFIRMED if max(values) < good else PARTLY if max(values) < fair else NOT_CONFIRMED
-
-    return [
-        Claim("Fig. 3", "RI gains from 0.5 to 5.0 have little effect on the kinematics.",
-              f"Largest |theta - theta(r = 1)| for r = {labels}: {_list(theta, '{:.2f}')}°.",
-              graded(theta, 1.0, 2.0), _RI_WHY),
-        Claim("Fig. 3", "Joint stiffness, muscle inputs and excitation pulses are virtually "
-              "unaffected by the RI gain.",
-              f"Largest |u - u(r = 1)| for r = {labels}: {_list(inputs, '{:.2f}')} (peak u_f "
-              f"{base.u_f.max():.2f}); largest sigma change {_list([100 * v for v in sigma], '{:.0f}')} %.",
-              graded(inputs, 0.1, 0.25), _RI_WHY),
-        Claim("Fig. 3", "A smaller gain needs a larger excursion of the equilibrium trajectory.",
-              f"max |beta - theta| = {_list([math.degrees(e) for e in excursion], '{:.1f}')}° for "
-              f"r = {_list(gains, '{:g}')} 1/rad.",
-              *_trend(gains, excursion, -1, "r")),
-        Claim("Fig. 3", "r (beta - theta) is invariant.",
-              f"Largest |r (beta - theta) - (beta - theta)(r = 1)| for r = {labels}: "
-              f"{_list(scaled, '{:.3f}')} (constraint (10) bounds it by 0.5).",
-              graded(scaled, 0.05, 0.2), _RI_WHY),
-        Claim("Fig. 3", "The cost decreases as the RI gain increases.",
-              f"J = {_list(costs, '{:.4g}')} for r = {_list(gains, '{:g}')} 1/rad.",
-              *_trend(gains, costs, -1, "r")),
-    ]
-
-
-def _fig4_claims(r):
-    sweep, duration = r.ph_sweep, r.settings.slow_duration
-    heights = [p.request.p_h for p in sweep]
-    shaped = sum(analysis.bell_shaped(p) for p in sweep)
-    triphasic = sum(analysis.triphasic_bursts(p) is not None for p in sweep)
-    three = sum(analysis.pulses(p) == 3 for p in sweep)
-    named = f"for P_h = {_list(heights, '{:g}')}"
-    rows = [
-        ("A greater pulse height induces a quicker acceleration.",
-         "peak acceleration", [analysis.peak_acceleration(p) for p in sweep], "{:.0f}", " rad/s²", +1),
-        ("Joint stiffness is elevated with increased pulse height.",
-         "peak sigma", [p.sigma.max() for p in sweep], "{:.0f}", " N·m/rad", +1),
-        ("Muscle activations are elevated with increased pulse height.",
-         "peak agonist input", [analysis.agonist_inputs(p)[0].max() for p in sweep], "{:.2f}", "", +1),
-        ("A greater pulse height elicits a higher level of co-contraction.",
-         "peak co-contraction max min(u_f, u_e)", [analysis.co_contraction(p) for p in sweep],
-         "{:.3f}", "", +1),
-        ("The excitation pulses lengthen as the pulse height decreases.",
-         "time N > P_h/2", [1000 * analysis.pulse_time(p) for p in sweep], "{:.0f}", " ms", -1),
-        ("The cost decreases monotonically with increased pulse height.",
-         "J", [p.cost for p in sweep], "{:.1f}", "", -1),
-    ]
-    items = [Claim("Fig. 4", f"Qualitative features are kept for every pulse height ({duration:g} s, "
-                   "36°): triphasic inputs, bell-shaped velocity (three pulses).",
-                   f"Of {len(sweep)} movements: {triphasic} triphasic, {shaped} bell-shaped, "
-                   f"{three} with three pulses.",
-                   CONFIRMED if triphasic == shaped == three == len(sweep) else PARTLY)]
-    for statement, what, values, form, unit, sign in rows:
-        items.append(Claim("Fig. 4", statement, f"{what} {_list(values, form)}{unit} {named}.",
-                           *_trend(heights, values, sign, "P_h")))
-    return items
-
-
-def _fig5_claims(r):
-    ref, sweep = r.reference, r.ph_sweep
-    heights = [p.request.p_h for p in sweep]
-    fits = [scaling_error(p, ref) for p in sweep]
-    parts = [analysis.phase_errors(p, ref, f) for p, f in zip(sweep, fits)]
-    rising, falling = (np.array([part[i] for part in parts]) for i in (0, 1))
-    ratios = [np.divide(*analysis.phase_durations(p)) for p in sweep]
-    literal = [scaling_error(p, ref, align=False).error for p in sweep]
-    best = int(np.argmin([f.error for f in fits]))
-    tuned = r.fig5
-    interior = 0 < best < len(sweep) - 1
-    why = [(f"An interior optimum exists, as the paper says, near {tuned.program.request.p_h:.2f}"
-            if interior else f"The smallest E of the sweep is at its edge (P_h = {heights[best]:g})")
-           + "; E is flat around it, and local optima of the NLP whose J differ by < 0.2 % move E "
-           "by up to 0.002."]
-    drawn = [(h, f.error) for h, f in zip(heights, fits) if h in FIG5_SHOWN]
-    if len(drawn) == len(FIG5_SHOWN):
-        pick = min(drawn, key=lambda item: item[1])[0]
-        why.append(f"Of the four heights drawn in Fig. 5A ({_list(FIG5_SHOWN, '{:g}')}), {pick:g} has "
-                   f"the smallest E ({_list([e for _, e in drawn], '{:.4f}')}).")
-    others = [(x.c_rest, x.fig5.program.request.p_h) for x in r.rest_sensitivity if x.fig5]
-    if others:
-        why.append("The optimum hardly depends on the unstated resting co-activation: P_h = "
-                   f"{_list([h for _, h in others], '{:.2f}')} for c_rest = "
-                   f"{_list([c for c, _ in others], '{:g}')} (0.1: {tuned.program.request.p_h:.2f}).")
-    why.append(f"Our slow movements start after a latency "
-               f"({_list([1000 * analysis.movement_onset(p) for p in sweep], '{:.0f}')} ms) while "
-               "the co-activation decays from c_rest, so profiles are compared up to a time "
-               f"shift: the literal eqs. (16)-(17) give E = {min(literal):.2f}-{max(literal):.2f}, "
-               "dominated by the latency.")
-    check = (f"; on {r.settings.check_intervals} intervals P_h = "
-             f"{r.fig5_check.program.request.p_h:.2f} (E = {r.fig5_check.fit.error:.4f})"
-             if r.fig5_check else "")
-    return [
-        Claim("Fig. 5", "After scaling, the deceleration phases line up very well; the "
-              "differences are mainly in the acceleration phase.",
-              f"Error before / after the reference's peak: {_list(rising, '{:.3f}')} / "
-              f"{_list(falling, '{:.3f}')} for P_h = {_list(heights, '{:g}')}; spread "
-              f"{np.ptp(rising):.3f} in acceleration, {np.ptp(falling):.3f} in deceleration.",
-              CONFIRMED if np.ptp(rising) > 2 * np.ptp(falling) else PARTLY),
-        Claim("Fig. 5", "As the pulse height decreases, the rising edge rotates counterclockwise "
-              "about the reference's.",
-              f"Acceleration/deceleration time ratio {_list(ratios, '{:.2f}')} for P_h = "
-              f"{_list(heights, '{:g}')} (reference {np.divide(*analysis.phase_durations(ref)):.2f}).",
-              *_trend(heights, ratios, -1, "P_h")),
-        Claim("Fig. 5", "The pulse height that scales best is about 0.3.",
-              f"Scaling error E = {_list([f.error for f in fits], '{:.4f}')} for P_h = "
-              f"{_list(heights, '{:g}')}: best {heights[best]:g}; the bounded search gives P_h = "
-              f"{tuned.program.request.p_h:.2f} (E = {tuned.fit.error:.4f}){check}.",
-              CONFIRMED if abs(tuned.program.request.p_h - 0.3) <= 0.05 else
-              PARTLY if interior else NOT_CONFIRMED,
-              " ".join(why)),
-    ]
-
-
-def _fig6_claims(r):
-    family, untuned = r.fig6, r.fast_sweep
-    programs = [s.program for s in family]
-    durations = [p.request.duration for p in programs]
-    heights = [p.request.p_h for p in programs]
-    errors = [s.fit.error for s in family]
-    plain = [scaling_error(p, r.reference).error for p in untuned]
-    speeds = [scaling.peak_velocity(p) for p in programs]
-    agonist = [analysis.agonist_inputs(p)[0].max() for p in programs]
-    triphasic = sum(analysis.triphasic_bursts(p) is not None for p in programs)
-    named = f"for t_f = {_list(durations, '{:g}')} s"
-    return [
-        Claim("Fig. 6", "With the pulse height tuned, the scaled velocity profiles of 36° "
-              "movements from 0.22 to 0.5 s superimpose well with the reference.",
-              f"E = {_list(errors, '{:.4f}')} {named}, against {_list(plain, '{:.4f}')} with P_h = 1.",
-              CONFIRMED if max(errors) < 0.03 and all(e <= p + 1e-9 for e, p in zip(errors, plain))
-              else PARTLY),
-        Claim("Fig. 6", "The tuned pulse height decreases as the duration increases (the "
-              "magnitude of muscle activation decreases with it).",
-              f"P_h = {_list(heights, '{:.2f}')} {named}; peak agonist input "
-              f"{_list(agonist, '{:.2f}')}.",
-              *_trend(durations, heights, -1, "t_f")),
-        Claim("Fig. 6", "As the movement duration increases, the joint stiffness decreases.",
-              f"peak sigma {_list([p.sigma.max() for p in programs], '{:.0f}')} N·m/rad {named}.",
-              *_trend(durations, [p.sigma.max() for p in programs], -1, "t_f")),
-        Claim("Fig. 6", "The triphasic pattern of the muscle inputs is preserved.",
-              f"{triphasic} of {len(programs)} movements triphasic.",
-              CONFIRMED if triphasic == len(programs) else PARTLY),
-        Claim("Fig. 6", "The pulses lengthen for a smaller pulse height.",
-              f"time N > P_h/2 {_list([1000 * analysis.pulse_time(p) for p in programs], '{:.0f}')} "
-              f"ms {named}.",
-              *_trend(heights, [analysis.pulse_time(p) for p in programs], -1, "P_h")),
-        Claim("Fig. 6", "A higher speed is associated with a greater agonist activation.",
-              f"peak velocity {_list(speeds, '{:.2f}')} rad/s, peak agonist input "
-              f"{_list(agonist, '{:.2f}')}.",
-              *_trend(speeds, agonist, +1, "peak velocity")),
-    ]
-
-
-def _fig7_claims(r):
-    family = r.fig7
-    programs = [s.program for s in family]
-    degrees = [math.degrees(scaling.amplitude(p)) for p in programs]
-    durations = [p.request.duration for p in programs]
-    errors = [s.fit.error for s in family]
-    speeds = [scaling.peak_velocity(p) for p in programs]
-    agonist = [analysis.agonist_inputs(p)[0].max() for p in programs]
-    accelerations = [analysis.peak_acceleration(p) for p in programs]
-    stiffness = [p.sigma.max() for p in programs]
-    limited = [d for d, p in zip(degrees, programs)
-               if any(s.startswith("beta") for s in p.solver.active_bounds)]
-    free = [t for d, t in zip(degrees, durations) if d not in limited]
-    named = f"for {_list(degrees, '{:.0f}')}°"
-    duration_verdict = (CONFIRMED if _direction(durations) == 1 and np.ptp(free) > 0.02 else
-                        PARTLY if limited and max(durations) - max(free) > 0.02 else NOT_CONFIRMED)
-    pulse_times = [analysis.pulse_time(p) for p in programs]
-    return [
-        Claim("Fig. 7", f"At a fixed pulse height ({r.settings.fig7_pulse_height:g}), movements of "
-              "24° to 72° with tuned durations are well scaled: a larger distance needs no greater "
-              "pulse height.",
-              f"E = {_list(errors, '{:.4f}')} {named}.",
-              CONFIRMED if max(errors) < 0.03 else PARTLY),
-        Claim("Fig. 7", "All movements have the same rate of initial acceleration (fixed pulse "
-              "amplitude).",
-              f"peak acceleration {_list(accelerations, '{:.0f}')} rad/s² {named}.",
-              CONFIRMED if max(accelerations) < 1.2 * min(accelerations) else NOT_CONFIRMED,
-              "By the model's exact amplitude scaling (see *Where we differ, and why*), at equal "
-              "durations the acceleration grows in proportion to the distance; only the "
-              "normalised profiles coincide."),
-        Claim("Fig. 7", "For movements of a larger distance the movement duration is increased.",
-              f"t_f = {_list(durations, '{:.3f}')} s {named}; constraint (10) active for "
-              f"{_list(limited, '{:.0f}') or 'none'}°.",
-              duration_verdict,
-              "By the same scaling the tuned duration is the same for every distance until (10) "
-              "becomes active (its spread below that is the search's tolerance and local optima); "
-              "only then must the movement take longer."),
-        Claim("Fig. 7", "The duration of the excitation pulses increases with the distance.",
-              f"time N > P_h/2 {_list([1000 * t for t in pulse_times], '{:.0f}')} ms {named}.",
-              *_trend(degrees, pulse_times, +1, "the distance",
-                      "The same amplitude scaling gives the same N(t), hence the same pulses, "
-                      "wherever the durations agree; where (10) is active the pulses shorten.")),
-        Claim("Fig. 7", "The joint stiffness and the magnitude of muscle activation are slightly "
-              "different for a greater distance.",
-              f"peak sigma {_list(stiffness, '{:.1f}')} N·m/rad, peak agonist input "
-              f"{_list(agonist, '{:.2f}')} {named}.",
-              CONFIRMED if np.ptp(stiffness) < 0.2 * min(stiffness) else PARTLY,
-              "sigma is exactly the same wherever (10) is inactive and the durations agree, "
-              "by the amplitude scaling; the inputs grow with the distance."),
-        Claim("Fig. 7", "A higher speed is associated with a greater agonist activation.",
-              f"peak velocity {_list(speeds, '{:.2f}')} rad/s, peak agonist input "
-              f"{_list(agonist, '{:.2f}')} {named}.",
-              *_trend(speeds, agonist, +1, "peak velocity")),
-    ]
-
-
-# --- the report and the command -------------------------------------------------------------------
-
-_FIGURE_TEXT = {
-    2: "Fig. 2: the fast movement, 80° → 116° in 0.22 s at P_h = 1 (the reference of eqs. 16-17).",
-    3: "Fig. 3: the same movement with RI gains r = r_f = r_e from 0.5 to 5 1/rad. A: theta and "
-       "beta, B: velocities, C: r (beta − theta), D: muscle inputs, E: excitation, F: J against r.",
-    4: "Fig. 4: 36° in 0.4 s with P_h from 1.0 to 0.2. A: theta and beta, B: velocities, C: joint "
-       "stiffness, D: muscle inputs, E: excitation, F: J against P_h.",
-    5: "Fig. 5: A: Fig. 4's velocities of four pulse heights normalised by eqs. (16)-(17), each "
-       "moved by its fitted shift s, with the reference; B (ours): the scaling error E against "
-       "P_h, with the tuned optimum.",
-    6: "Fig. 6: 36° in 0.22 to 0.5 s, P_h tuned for scaling. A: trajectories, B: velocities, C: "
-       "normalised velocities, D: joint stiffness, E: muscle inputs, F: excitation.",
-    7: "Fig. 7: 24° to 72° at P_h = 0.3, t_f tuned for scaling; panels as in Fig. 6.",
-}
-
-
-class VerificationSummary(NamedTuple):
-    """The independent re-simulation of every program the report shows.
-
-    Attributes:
-        ok: whether every program succeeded (converged and verified).
-        worst_error_deg: the largest re-simulation error at t_f [deg].
-        programs: how many programs were checked.
-    """
-
-    ok: bool
-    worst_error_deg: float
-    programs: int
-
-
-def verification_summary(results):
-    """The :class:`VerificationSummary` of every final program of ``results`` (the reference,
-    the feasibility limit, the Fig. 5 optimum and every program of Figs. 3, 4, 6 and 7)."""
-    programs = ([results.reference, results.shortest.program, results.fig5.program]
-                + results.ri_sweep + results.ph_sweep + results.fast_sweep + results.scaling_pair
-                + [s.program for s in results.fig6 + results.fig7])
-    return VerificationSummary(all(p.success for p in programs),
-                               max(p.verification.final_error_deg for p in programs), len(programs))
-
-
-#: The wall-time target of ``make reproduce`` [s]: measured and reported, not asserted by tests.
-TIME_TARGET_S = 60.0
-
-
-def write_report(results, found, figures, path, figures_s):
-    """The markdown report: set-up, timing, and per figure the image and the claims table."""
-    s = results.settings
-    counts = {v: sum(c.verdict == v for c in found) for v in (CONFIRMED, PARTLY, NOT_CONFIRMED)}
-    ok, worst, verified = verification_summary(results)
-    total = results.compute_s + figures_s
-    lines = [
-        "# Reproduction of the paper's Figs. 2-7",
-        "",
-        "*Optimal control of antagonistic muscle stiffness during voluntary movements* "
-        "(minimal-effort elbow model). Generated by `make reproduce` "
-        "(`elbow-motor-program reproduce --out docs`); do not edit by hand.",
-        "",
-        f"**{len(found)} claims: {counts[CONFIRMED]} confirmed, {counts[PARTLY]} partly "
-        f"confirmed, {counts[NOT_CONFIRMED]} not confirmed.** Run: {results.solves} solves "
-        f"({s.intervals} intervals; {s.check_intervals or 'no'} for the grid check) on "
-        f"{s.workers} worker processes, computation {results.compute_s:.1f} s, figures "
-        f"{figures_s:.1f} s, total {total:.1f} s ({'within' if total < TIME_TARGET_S else 'OVER'} "
-        f"the {TIME_TARGET_S:g} s target).",
-        "",
-        "## Set-up",
-        "",
-        "- Model: eqs. (3)-(8) with Table 1. What the paper does not state takes our documented "
-        "defaults: RI gain r_f = r_e = 1 1/rad, b_f = b_e (they cancel), and rest postures at "
-        "both ends (theta_dot = 0, beta = theta, co-activation c = c_rest = 0.1, a_f = a_e = "
-        "c_rest/2). Movements start at 80°.",
-        f"- Solver: direct multiple shooting, one RK4 step per interval, {s.intervals} intervals, "
-        "IPOPT; sweeps and searches warm-start each solve from the previous one. Each of the "
-        f"{verified} programs shown was re-simulated with scipy solve_ivp (DOP853): "
-        f"{'all succeeded' if ok else 'NOT all succeeded'}, largest final error {worst:.1e}°.",
-        "- Reference of eqs. (16)-(17): the Fig. 2 movement, 36° in t_ref = 0.22 s at P_h = 1 "
-        "(the paper's duration; the feasibility limit is "
-        f"{results.shortest.duration:.4f} s, where J diverges).",
-        "- Scaling error E: the RMS difference between the normalised velocity V'(t' + s) and "
-        "the reference's over t_ref, divided by the reference peak velocity, minimised over the "
-        "time shift s. The shift is ours: our slower movements start after a latency (N = 0 "
-        "while c decays from c_rest, which lowers sigma before beta moves) that the literal eqs. "
-        "(16)-(17), measured from t = 0, would count as a shape difference.",
-        "- Tuning (Figs. 5-7): a warm-started scan from a physical guess (t_ref / sqrt(P_h) for "
-        "durations, (t_ref / t_f)^2 for pulse heights), kept away from the feasibility limit by "
-        "a secant on 1/J, then bounded Brent (scipy `minimize_scalar`) in the best bracket, to "
-        "10 ms or 0.01. Each family is one warm-started chain.",
-        "",
-    ]
-    for number in range(2, 8):
-        figure = f"Fig. {number}"
-        relative = Path(figures[number]).resolve().relative_to(path.parent.resolve())
-        lines += [f"## {figure}", "", f"![{figure}]({relative.as_posix()})", "",
-                  f"*{_FIGURE_TEXT[number]}*", "",
-                  "| Paper | Ours | Verdict |", "|---|---|---|"]
-        notes = []
-        for claim in (c for c in found if c.figure == figure):
-            mark = ""
-            if claim.why:
-                if claim.why not in notes:
-                    notes.append(claim.why)
-                mark = f" [{notes.index(claim.why) + 1}]"
-            cells = [text.replace("|", "\\|") for text in (claim.paper, claim.ours)]
-            lines.append(f"| {cells[0]} | {cells[1]} | {claim.verdict}{mark} |")
-        lines.append("")
-        lines += [f"[{i}] {note}" + "\n" for i, note in enumerate(notes, 1)]
-    lines += [
-        "## Where we differ, and why",
-        "",
-        "- **Exact amplitude scaling (Fig. 7).** " + _SYMMETRY + " " + _pair_check(results)
-        + " Hence at a fixed P_h all distances share one tuned duration until constraint (10) "
-        "becomes active, and their raw accelerations differ in proportion to the distance. In "
-        "this model the paper's growth of duration with distance can only come from (10), or "
-        "from asymmetries the paper does not state.",
-        "- **Rest postures (Figs. 2, 5).** The paper states neither the resting co-activation "
-        "nor the boundary postures; we use rest (c = c_rest = 0.1) at both ends. "
-        + _rest_limits(results) + " With c_rest = 0.1 our slower programs wait with N = 0 "
-        "before the first pulse, so we compare velocity profiles up to a time shift. The "
-        f"best-scaling P_h at {s.slow_duration:g} s comes out at "
-        f"{results.fig5.program.request.p_h:.2f} rather than the paper's 0.3"
-        + _rest_optima(results) + "; we have no model-based explanation for that difference.",
-        "- **RI gain (Fig. 3).** " + _ri_invariance(results),
-        "- **Local optima.** The NLP is non-convex; neighbouring warm starts can end in optima "
-        "whose J differ by < 0.2 % but whose velocity shapes differ enough to move E by up to "
-        "0.002 (pulse edges one grid interval apart). Near the flat optima of Figs. 5-7 this "
-        "decides the tuned values to about ±0.05 in P_h and ±10-50 ms in t_f; the grid check "
-        "above bounds the effect of discretisation.",
-        "",
-    ]
-    path.write_text("\n".join(lines))
-
-
-def reproduce(out, settings=Settings()):
-    """Compute, draw and report into ``out`` (reproduction.md, figures/); returns the Results,
-    the claims and the total wall time [s]."""
-    results = compute(settings)
+def reproduce(out, settings=Settings(), params=ModelParameters()):
+    """Compute (with the base ``params``), draw and report into ``out`` (reproduction.md,
+    figures/); returns the Results, the claims and the total wall time [s]."""
+    results = compute(settings, params)
     start = time.perf_counter()
     figures = draw_figures(results, Path(out) / "figures")
     figures_s = time.perf_counter() - start

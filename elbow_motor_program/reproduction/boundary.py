@@ -1,0 +1,241 @@
+"""The boundary-condition study: what the paper leaves open at the ends of a movement.
+
+Eq. (15) fixes X(0) and X(t_f) without stating the postures' co-activation, and eqs. (16)-(17)
+normalise against "the fastest movement with P_h = 1" without saying how close to the
+feasibility limit it is. Each :class:`Variant` is one choice (c_rest, the boundary co-activation
+of :class:`~elbow_motor_program.core.planner.MovementRequest`, the reference duration); for each
+:func:`study_variant` measures what decides how well the paper is reproduced (a
+:class:`VariantResult`), and :func:`score` counts the paper's statements it meets.
+"""
+
+from dataclasses import dataclass, replace
+import math
+
+import numpy as np
+
+from elbow_motor_program.core.parameters import ModelParameters
+from elbow_motor_program.core.planner import MovementRequest
+from elbow_motor_program.core.scaling import REFERENCE, scaling_error
+from elbow_motor_program.reproduction import analysis
+
+D = math.radians
+
+#: Fig. 2's axis ranges in the paper: (quantity, low, high, unit). A reproduction whose Fig. 2
+#: leaves one of them draws a curve off the paper's panel.
+FIG2_AXES = (
+    ("peak velocity", 0.0, 7.0, "rad/s"),        # Fig. 2B: 0-7 rad/s
+    ("peak torque", 0.0, 25.0, "N·m"),            # Fig. 2C: -5 to 25 N·m
+    ("lowest torque", -5.0, 0.0, "N·m"),
+    ("peak sigma", 0.0, 80.0, "N·m/rad"),         # Fig. 2D: 0-80 N·m/rad
+    ("peak u_f", 0.0, 0.8, "-"),                  # Fig. 2E: -0.4 to 0.8
+    ("peak u_e", 0.0, 0.4, "-"),
+)
+
+#: "the pulse height ... should be in the neighborhood of 0.3" (Sect. 4.3): a best P_h within
+#: this distance of 0.3 reproduces it.
+BEST_PH_PAPER, BEST_PH_TOLERANCE = 0.3, 0.05
+
+#: "Movements of very fast speed, about 0.2 (s) in duration" (Sect. 3.3); "a duration of about
+#: 220 ms" (Fig. 2): the feasibility limit of the reference movement should lie in this range [s].
+FASTEST_RANGE = (0.19, 0.225)
+
+#: "RI gains from 0.5 to 5.0 have little effect on the movement kinematics" (Sect. 4.2): theta at
+#: r = 5 within this many degrees of theta at r = 1.
+RI_DRIFT_DEG = 1.0
+
+#: Pulse heights of the study's Fig. 4 sweep (36 deg in 0.4 s), finer than Fig. 4's.
+STUDY_HEIGHTS = tuple(round(1.0 - 0.05 * i, 2) for i in range(17))  # 1.0 ... 0.2
+STUDY_DURATION = 0.4
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One choice of what the paper leaves open.
+
+    Attributes:
+        label: how the report names it.
+        c_rest: resting co-activation [-] (ModelParameters.c_rest).
+        ends: MovementRequest.coactivation_ends ("rest" or "free_equal").
+        reference: the reference duration t_ref [s], or "limit" (the feasibility limit itself).
+            Where 0.22 s is infeasible, 0.25 s is used instead.
+    """
+
+    label: str
+    c_rest: float = 0.1
+    ends: str = "rest"
+    reference: object = 0.22
+
+
+#: The variants of the study (issue 12, item 1).
+VARIANTS = (
+    Variant("c_rest = 0.05", c_rest=0.05),
+    Variant("c_rest = 0.06", c_rest=0.06),
+    Variant("c_rest = 0.07", c_rest=0.07),
+    Variant("c_rest = 0.08", c_rest=0.08),
+    Variant("c_rest = 0.09", c_rest=0.09),
+    Variant("c_rest = 0.1 (rest at both ends)", c_rest=0.1),
+    Variant("free but equal co-activation at both ends", ends="free_equal"),
+    Variant("c_rest = 0.1, t_ref at the feasibility limit", reference="limit"),
+    Variant("c_rest = 0.1, t_ref = 0.25 s", reference=0.25),
+)
+
+#: The variants the quick test set recomputes (the default and the free ends).
+QUICK_VARIANTS = (VARIANTS[5], VARIANTS[6])
+
+
+@dataclass
+class VariantResult:
+    """What :func:`study_variant` measured for one :class:`Variant` (SI units)."""
+
+    variant: Variant
+    limit: float              # shortest feasible duration of 36 deg at P_h = 1 [s]
+    t_ref: float              # the reference duration used [s]
+    end_coactivation: float   # c at both ends of the reference [-]
+    magnitudes: dict          # FIG2_AXES quantity -> value of the reference
+    constraint10_ms: float    # time |beta - theta| is at the bound of (10) in the reference [ms]
+    quiet_ms: dict            # P_h -> quiet start (N = 0 from t = 0) at 0.4 s [ms]
+    heights: list             # the sweep's P_h
+    shifted: list             # scaling error with the fitted shift, per P_h
+    literal: list             # scaling error of the literal eqs. (16)-(17), per P_h
+    ri_drift_deg: float       # max |theta(r = 5) - theta(r = 1)| of the reference [deg]
+                              # (r = 5: the least J of a cold start and warm starts from r = 1, 4)
+    ri_offset_drift: float    # max |5 (beta - theta)(r = 5) - (beta - theta)(r = 1)| [-]
+    overshoot_deg: float      # beta's overshoot of Pf in the reference [deg]
+    solves: int
+
+    @property
+    def best_shifted(self):
+        return best_height(self.heights, self.shifted)
+
+    @property
+    def best_literal(self):
+        return best_height(self.heights, self.literal)
+
+    def outside_axes(self):
+        """The FIG2_AXES quantities the reference leaves the paper's axis range with."""
+        return [name for name, low, high, _ in FIG2_AXES
+                if not low <= self.magnitudes[name] <= high]
+
+
+def best_height(heights, errors):
+    """The P_h of least error: the vertex of the parabola through the grid minimum and its two
+    neighbours (the grid point itself at the sweep's edge)."""
+    order = np.argsort(heights)
+    h, e = np.asarray(heights)[order], np.asarray(errors)[order]
+    i = int(np.argmin(e))
+    if i in (0, len(h) - 1):
+        return float(h[i])
+    a, b, _ = np.polyfit(h[i - 1:i + 2], e[i - 1:i + 2], 2)
+    return float(np.clip(-b / (2 * a), h[i - 1], h[i + 1])) if a > 0 else float(h[i])
+
+
+def constraint10_time(program):
+    """Total time beta - theta is at either bound of (10) [s] (intervals with both ends there)."""
+    p = program.parameters
+    offset = program.beta - program.theta
+    at = (offset >= p.beta_offset_max - 1e-4) | (offset <= p.beta_offset_min + 1e-4)
+    return float(np.sum(np.diff(program.t)[at[:-1] & at[1:]]))
+
+
+def fig2_magnitudes(program):
+    return {"peak velocity": float(np.max(program.theta_dot)),
+            "peak torque": float(program.torque.max()),
+            "lowest torque": float(program.torque.min()),
+            "peak sigma": float(program.sigma.max()),
+            "peak u_f": float(program.u_f.max()), "peak u_e": float(program.u_e.max())}
+
+
+def robust_plan(planner, request, params, neighbours):
+    """Multi-start: ``request`` solved cold and warm-started from each of ``neighbours``; returns
+    the converged program of least J and the number of solves."""
+    found = [planner.plan(request, params, verify=False)]
+    found += [planner.plan(request, params, warm_start=n, verify=False) for n in neighbours]
+    converged = [p for p in found if p.solver.converged] or found
+    return min(converged, key=lambda p: p.cost), len(found)
+
+
+def study_variant(planner, variant, params=ModelParameters(), heights=STUDY_HEIGHTS):
+    """Measure one :class:`Variant` (on the base ``params``) on ``planner`` (see
+    :class:`VariantResult`)."""
+    params = params.replace(c_rest=variant.c_rest)
+    p0, pf = REFERENCE.p0, REFERENCE.pf
+    solves = 0
+    limit = analysis.shortest_duration(planner, p0, pf, 1.0, params, coactivation_ends=variant.ends)
+    solves += limit.solves
+    if variant.reference == "limit":
+        reference = limit.program
+    else:
+        t_ref = variant.reference if limit.duration <= variant.reference else 0.25
+        reference = planner.plan(MovementRequest(p0, pf, 1.0, t_ref, variant.ends), params,
+                                 warm_start=limit.program)
+        solves += 1
+    slow = MovementRequest(p0, pf, 1.0, STUDY_DURATION, variant.ends)
+    sweep = analysis.sweep(planner, slow, "p_h", heights, params, verify=False)
+    solves += len(sweep)
+    fast_r5, tries = robust_plan(planner, reference.request, params.replace(r_f=5.0, r_e=5.0),
+                                 [reference] + analysis.sweep(
+                                     planner, reference.request, "ri_gain", (2.0, 3.0, 4.0),
+                                     params, verify=False, warm_start=reference)[-1:])
+    solves += 3 + tries
+    offset = reference.beta - reference.theta
+    return VariantResult(
+        variant=variant, limit=limit.duration, t_ref=reference.request.duration,
+        end_coactivation=float(reference.c[0]), magnitudes=fig2_magnitudes(reference),
+        constraint10_ms=1000 * constraint10_time(reference),
+        quiet_ms={p.request.p_h: 1000 * analysis.quiet_start(p) for p in sweep},
+        heights=list(heights),
+        shifted=[scaling_error(p, reference).error for p in sweep],
+        literal=[scaling_error(p, reference, align=False).error for p in sweep],
+        ri_drift_deg=math.degrees(float(np.max(np.abs(fast_r5.theta - reference.theta)))),
+        ri_offset_drift=float(np.max(np.abs(5.0 * (fast_r5.beta - fast_r5.theta) - offset))),
+        overshoot_deg=math.degrees(analysis.beta_overshoot(reference)),
+        solves=solves)
+
+
+def criteria(result):
+    """{statement: met} for the paper's statements the variants decide."""
+    low, high = FASTEST_RANGE
+    return {
+        f"fastest 36° in {low:g}-{high:g} s": low <= result.limit <= high,
+        f"best P_h (shifted) within {BEST_PH_TOLERANCE:g} of 0.3":
+            abs(result.best_shifted - BEST_PH_PAPER) <= BEST_PH_TOLERANCE,
+        f"best P_h (literal) within {BEST_PH_TOLERANCE:g} of 0.3":
+            abs(result.best_literal - BEST_PH_PAPER) <= BEST_PH_TOLERANCE,
+        "Fig. 2 within the paper's axes": not result.outside_axes(),
+        "(10) active": result.constraint10_ms > 0,
+        f"theta(r = 5) within {RI_DRIFT_DEG:g}°": result.ri_drift_deg <= RI_DRIFT_DEG,
+    }
+
+
+def score(result):
+    """How many of :func:`criteria` the variant meets."""
+    return sum(criteria(result).values())
+
+
+def run_study(runner, variants=VARIANTS):
+    """Every variant on ``runner`` (a ParallelRunner), one task each; returns VariantResults."""
+    pending = [runner.submit(study_variant, variant=v) for v in variants]
+    return [work.result() for work in pending]
+
+
+def table(results):
+    """The study as markdown table lines."""
+    lines = ["| Variant | fastest 36° (s) | t_ref (s) | c at the ends | quiet start at 0.4 s, "
+             "P_h = 1 / 0.3 (ms) | best P_h: shifted / literal | E at best: shifted / literal | "
+             "Fig. 2: peak v, torque, peak sigma, u_f, u_e | outside the paper's axes | (10) "
+             "active (ms) | theta drift at r = 5 (°) | r (beta − theta) drift at r = 5 | beta "
+             "overshoot (°) | criteria met |",
+             "|---" * 14 + "|"]
+    for r in results:
+        m = r.magnitudes
+        quiet = f"{r.quiet_ms.get(1.0, math.nan):.0f} / {r.quiet_ms.get(0.3, math.nan):.0f}"
+        lines.append(
+            f"| {r.variant.label} | {r.limit:.4f} | {r.t_ref:.4f} | {r.end_coactivation:.3f} | "
+            f"{quiet} | {r.best_shifted:.2f} / {r.best_literal:.2f} | "
+            f"{min(r.shifted):.4f} / {min(r.literal):.3f} | "
+            f"{m['peak velocity']:.2f}, {m['peak torque']:+.1f} / {m['lowest torque']:+.1f}, "
+            f"{m['peak sigma']:.0f}, {m['peak u_f']:.2f}, {m['peak u_e']:.2f} | "
+            f"{', '.join(r.outside_axes()) or 'none'} | {r.constraint10_ms:.0f} | "
+            f"{r.ri_drift_deg:.2f} | {r.ri_offset_drift:.3f} | {r.overshoot_deg:.1f} | "
+            f"{score(r)} of {len(criteria(r))} |")
+    return lines

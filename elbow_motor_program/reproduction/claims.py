@@ -1,0 +1,461 @@
+"""The paper's claims of Sects. 4.1-4.4 and 5, each checked against the computed results.
+
+Every verdict threshold is a named constant next to the paper sentence it tests. A claim is
+identified by its figure and its paper sentence (:attr:`Claim.key`), which is how the report and
+the tests match verdicts.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from elbow_motor_program.core import scaling
+from elbow_motor_program.core.scaling import REFERENCE, scaling_error
+from elbow_motor_program.reproduction import analysis
+
+CONFIRMED, PARTLY, NOT_CONFIRMED = "confirmed", "partly confirmed", "not confirmed"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One statement of the paper and what our results say about it."""
+
+    figure: str
+    paper: str
+    ours: str
+    verdict: str
+    why: str = ""
+
+
+def _degrees(value):
+    return f"{math.degrees(value):.1f}°"
+
+
+def _list(values, form="{:.3g}"):
+    return ", ".join(form.format(v) for v in values)
+
+
+def _direction(values):
+    """+1 if ``values`` never decrease, -1 if they never increase, else 0."""
+    steps = np.diff(values)
+    return 1 if np.all(steps >= 0) else -1 if np.all(steps <= 0) else 0
+
+
+def _rank_correlation(x, y):
+    """Spearman's rank correlation of two sequences."""
+    ranks = [np.argsort(np.argsort(v)) for v in (x, y)]
+    return float(np.corrcoef(*ranks)[0, 1])
+
+
+def _trend(x, y, sign, name, why="", strong=0.8):
+    """(verdict, why) on "y grows with x" (sign +1) or "y falls as x grows" (sign -1): monotone
+    -> confirmed, else partly if Spearman's rank correlation is at least ``strong`` in the
+    expected direction, else not; ``why`` then also names the steps against the trend."""
+    order = np.argsort(x)
+    xs, ys = np.asarray(x, dtype=float)[order], np.asarray(y, dtype=float)[order]
+    if _direction(ys) == sign:
+        return CONFIRMED, why
+    rho = _rank_correlation(x, y)
+    against = [f"{xs[i]:g} -> {xs[i + 1]:g}: {ys[i]:.3g} -> {ys[i + 1]:.3g}"
+               for i in range(len(xs) - 1) if sign * (ys[i + 1] - ys[i]) < 0]
+    kind = "Not monotone" if sign * rho > 0 else "The opposite trend"
+    reason = (f"{kind}: against the trend for {name} = {'; '.join(against)} (rank "
+              f"correlation {rho:+.2f}).")
+    return (PARTLY if sign * rho >= strong else NOT_CONFIRMED), f"{why} {reason}".strip()
+
+
+def _rest_limits(r):
+    """The Fig. 2 feasibility limit for each resting co-activation computed, as a sentence."""
+    limits = sorted([(x.c_rest, x.shortest.duration) for x in r.rest_sensitivity]
+                    + [(r.reference.parameters.c_rest, r.shortest.duration)])
+    if len(limits) == 1:
+        return ""
+    too_slow = [c for c, limit in limits if limit > REFERENCE.duration]
+    return ("The feasibility limit of the Fig. 2 movement depends on the resting co-activation "
+            f"c_rest, which the paper does not state: {_list([limit for _, limit in limits], '{:.3f}')} "
+            f"s for c_rest = {_list([c for c, _ in limits], '{:g}')}"
+            + (f"; the paper's 0.22 s is infeasible for c_rest = {_list(too_slow, '{:g}')}."
+               if too_slow else "."))
+
+
+def _ri_invariance(r, tolerance_deg=1.0):
+    """A sentence: for which RI gains of Fig. 3 theta(t) stays within ``tolerance_deg`` of its
+    course at r = 1, and why the invariance weakens where it does not."""
+    sweep = r.ri_sweep
+    gains = [p.parameters.r_f for p in sweep]
+    base = sweep[gains.index(1.0)] if 1.0 in gains else r.reference
+    others = [(g, math.degrees(np.max(np.abs(p.theta - base.theta))))
+              for g, p in zip(gains, sweep) if p is not base]
+    inside = [g for g, change in others if change < tolerance_deg]
+    outside = [g for g, change in others if change >= tolerance_deg]
+    text = (f"theta(t) stays within {tolerance_deg:g}° of its course at r = 1 for r = "
+            f"{_list(inside, '{:g}') or 'none of the gains'}")
+    if outside:
+        text += f" and departs by more at r = {_list(outside, '{:g}')}"
+    return ("The invariance is approximate: " + text + "; it weakens as r grows, because "
+            "sigma theta_dot^2 in J does not scale with r.")
+
+
+def _rest_optima(r):
+    """The range of the Fig. 5 optimum over every c_rest tried, as a parenthesis ("" if none)."""
+    heights = [r.fig5.program.request.p_h] + [x.fig5.program.request.p_h
+                                              for x in r.rest_sensitivity if x.fig5]
+    if len(heights) == 1:
+        return ""
+    return (f" ({min(heights):.2f}-{max(heights):.2f} over the {len(heights)} values of c_rest "
+            "where the reference is feasible, Fig. 5 note 1)")
+
+
+def _pair_check(r):
+    small, large = r.scaling_pair
+    return (f"Checked: {math.degrees(scaling.amplitude(small)):.0f}° and "
+            f"{math.degrees(scaling.amplitude(large)):.0f}° planned independently at P_h = "
+            f"{small.request.p_h:g} in {small.request.duration:g} s have N(t) equal to "
+            f"{np.max(np.abs(small.N - large.N)):.0e} and a J ratio of "
+            f"{large.cost / small.cost:.4f}.")
+
+
+def _window_text(sentence):
+    return sentence.split(" during ")[-1]
+
+
+_SYMMETRY = ("With the symmetric muscles of Table 1 and our defaults (b_f = b_e, r_f = r_e), the "
+             "stiffness sigma depends on N(t) only and, for a given N(t), theta and beta are linear "
+             "in the amplitude and J quadratic: unless constraint (10) is active, the optimal "
+             "program for k times the distance is k times the program, with the same N(t), sigma(t) "
+             "and normalised velocity, and J multiplied by k^2.")
+
+
+def claims(results):
+    """Every claim of Sects. 4.1-4.4 (Figs. 2-7) checked against ``results``."""
+    return (_fig2_claims(results) + _fig3_claims(results) + _fig4_claims(results)
+            + _fig5_claims(results) + _fig6_claims(results) + _fig7_claims(results))
+
+
+#: Shortest durations [s] of the Fig. 2 movement that confirm "about 0.2 s", or partly do.
+FASTEST_CONFIRMED = (0.18, 0.25)
+FASTEST_PARTLY = (0.15, 0.30)
+
+
+def _range_text(bounds):
+    return f"{bounds[0]:g} s <= shortest <= {bounds[1]:g} s"
+
+
+def fastest_movement_verdict(shortest):
+    """The verdict on "the fastest 36 deg movement at P_h = 1 takes about 0.2 s" for the measured
+    shortest feasible duration ``shortest`` [s]: confirmed within :data:`FASTEST_CONFIRMED`,
+    partly confirmed within :data:`FASTEST_PARTLY`, else not confirmed."""
+    low, high = FASTEST_CONFIRMED
+    if low <= shortest <= high:
+        return CONFIRMED
+    low, high = FASTEST_PARTLY
+    return PARTLY if low <= shortest <= high else NOT_CONFIRMED
+
+
+def _fig2_claims(r):
+    ref, shortest = r.reference, r.shortest
+    acceleration, deceleration = analysis.phase_durations(ref)
+    offset = ref.beta - ref.theta
+    bounds = ref.solver.active_bounds
+    leads = [s for s in bounds if s.startswith("beta leads")]
+    lags = [s for s in bounds if s.startswith("beta lags")]
+    bursts = analysis.triphasic_bursts(ref)
+    on = [s for s in bounds if s.startswith("N(t) at its upper bound")]
+    peak_sigma = int(np.argmax(ref.sigma))
+    slow = [p for p in r.ph_sweep if p.request.p_h == 1.0]
+    items = [
+        Claim("Fig. 2", "The fastest 36° movement at P_h = 1 takes about 0.2 s (Fig. 2: about "
+              "220 ms).",
+              f"Shortest feasible duration {shortest.duration:.4f} s ({shortest.infeasible:.4f} s "
+              f"is infeasible), where J = {shortest.program.cost:.0f}; at 0.22 s J = {ref.cost:.0f}. "
+              f"Confirmed if {_range_text(FASTEST_CONFIRMED)}, partly if "
+              f"{_range_text(FASTEST_PARTLY)}.",
+              fastest_movement_verdict(shortest.duration), "J diverges at the limit (beta must jump between the bounds of (10)), so "
+              "we take 0.22 s, the paper's duration, as the reference of eqs. (16)-(17). "
+              + _rest_limits(r)),
+        Claim("Fig. 2", "Sigmoidal trajectory with a bell-shaped velocity profile.",
+              f"theta rises monotonically from {_degrees(ref.request.p0)} to "
+              f"{_degrees(ref.request.pf)}; one velocity peak, "
+              f"{scaling.peak_velocity(ref):.2f} rad/s at {1000 * ref.t[np.argmax(ref.theta_dot)]:.0f} ms.",
+              CONFIRMED if analysis.bell_shaped(ref) else NOT_CONFIRMED),
+        Claim("Fig. 2", "The velocity is asymmetric: a shorter acceleration phase, a longer "
+              "deceleration phase.",
+              f"Acceleration {1000 * acceleration:.0f} ms, deceleration {1000 * deceleration:.0f} ms "
+              "(5 % of peak velocity to the peak and back).",
+              CONFIRMED if acceleration < deceleration else NOT_CONFIRMED),
+        Claim("Fig. 2", "The accelerating torque is much larger than the braking torque; a "
+              "greater agonist input starts the movement, a smaller antagonist input stops it.",
+              f"Torque +{ref.torque.max():.1f} / {ref.torque.min():.1f} N·m; peak u_f "
+              f"{ref.u_f.max():.2f}, peak u_e {ref.u_e.max():.2f}.",
+              CONFIRMED if ref.torque.max() > 2 * -ref.torque.min() and ref.u_f.max() > ref.u_e.max()
+              else NOT_CONFIRMED),
+        Claim("Fig. 2", "The equilibrium trajectory leads, then lags the joint ('N' shape), and "
+              "overshoots the final position to set the terminal posture.",
+              f"beta - theta from +{_degrees(offset.max())} ({1000 * ref.t[np.argmax(offset)]:.0f} ms) "
+              f"to {_degrees(offset.min())} ({1000 * ref.t[np.argmin(offset)]:.0f} ms); beta "
+              f"overshoots Pf by {_degrees(analysis.beta_overshoot(ref))}.",
+              CONFIRMED if offset.max() > 0 > offset.min() and analysis.beta_overshoot(ref) > 0
+              else NOT_CONFIRMED),
+        Claim("Fig. 2", "The equilibrium trajectory reaches the boundary of constraint (10) during "
+              "both acceleration and deceleration.",
+              f"|beta - theta| = 1/(2r) = {_degrees(ref.parameters.beta_offset_max)}: leading "
+              f"during {_window_text(leads[0]) if leads else 'never'}, lagging during "
+              f"{_window_text(lags[0]) if lags else 'never'}.",
+              CONFIRMED if leads and lags else NOT_CONFIRMED),
+        Claim("Fig. 2", "Triphasic muscle inputs: agonist burst, antagonist burst, agonist burst.",
+              "Bursts at " + (_list([1000 * b for b in bursts], "{:.0f}") + " ms" if bursts else
+                              "no triphasic pattern"),
+              CONFIRMED if bursts else NOT_CONFIRMED),
+        Claim("Fig. 2", "The optimal excitation is a three-pulse signal that sets the rhythm of the "
+              "bursts.",
+              f"{analysis.pulses(ref)} pulses; N(t) = P_h during {_window_text(on[0]) if on else '-'}.",
+              CONFIRMED if analysis.pulses(ref) == 3 else NOT_CONFIRMED),
+        Claim("Fig. 2", "Joint stiffness increases during the movement with the rhythm of the "
+              "triphasic activity.",
+              f"sigma rises from {ref.sigma[0]:.0f} to {ref.sigma.max():.0f} N·m/rad (at "
+              f"{1000 * ref.t[peak_sigma]:.0f} ms, during the first agonist burst) and returns to "
+              f"{ref.sigma[-1]:.0f} N·m/rad.",
+              CONFIRMED if ref.sigma.max() > 2 * ref.sigma[0] and 0 < peak_sigma < len(ref.t) - 1
+              else NOT_CONFIRMED),
+    ]
+    if slow:
+        items.append(Claim(
+            "Fig. 2", "The overshoot of the equilibrium trajectory is less with slower movements.",
+            f"Overshoot {_degrees(analysis.beta_overshoot(ref))} in 0.22 s, "
+            f"{_degrees(analysis.beta_overshoot(slow[0]))} in {slow[0].request.duration:g} s "
+            "(P_h = 1).",
+            CONFIRMED if analysis.beta_overshoot(slow[0]) < analysis.beta_overshoot(ref)
+            else NOT_CONFIRMED))
+    return items
+
+
+_RI_WHY = ("With delta = r (beta - theta), J = integral of sigma (theta_dot + delta_dot / r)^2: "
+           "the term sigma theta_dot^2 does not depend on r and weighs more as r grows, so the "
+           "invariance is exact only as r -> 0 (J -> integral of sigma delta_dot^2 / r^2) and "
+           "the optimum drifts at large r.")
+
+
+def _fig3_claims(r):
+    sweep = r.ri_sweep
+    gains = [p.parameters.r_f for p in sweep]
+    base = sweep[gains.index(1.0)] if 1.0 in gains else r.reference
+    others = [(g, p) for g, p in zip(gains, sweep) if p is not base]
+    theta = [math.degrees(np.max(np.abs(p.theta - base.theta))) for _, p in others]
+    inputs = [max(np.max(np.abs(p.u_f - base.u_f)), np.max(np.abs(p.u_e - base.u_e)))
+              for _, p in others]
+    sigma = [np.max(np.abs(p.sigma - base.sigma)) / base.sigma.max() for _, p in others]
+    scaled = [np.max(np.abs(g * (p.beta - p.theta) - (base.beta - base.theta))) for g, p in others]
+    excursion = [np.max(np.abs(p.beta - p.theta)) for p in sweep]
+    costs = [p.cost for p in sweep]
+    labels = _list([g for g, _ in others], "{:g}")
+
+    def graded(values, good, fair):
+        return CONFIRMED if max(values) < good else PARTLY if max(values) < fair else NOT_CONFIRMED
+
+    return [
+        Claim("Fig. 3", "RI gains from 0.5 to 5.0 have little effect on the kinematics.",
+              f"Largest |theta - theta(r = 1)| for r = {labels}: {_list(theta, '{:.2f}')}°.",
+              graded(theta, 1.0, 2.0), _RI_WHY),
+        Claim("Fig. 3", "Joint stiffness, muscle inputs and excitation pulses are virtually "
+              "unaffected by the RI gain.",
+              f"Largest |u - u(r = 1)| for r = {labels}: {_list(inputs, '{:.2f}')} (peak u_f "
+              f"{base.u_f.max():.2f}); largest sigma change {_list([100 * v for v in sigma], '{:.0f}')} %.",
+              graded(inputs, 0.1, 0.25), _RI_WHY),
+        Claim("Fig. 3", "A smaller gain needs a larger excursion of the equilibrium trajectory.",
+              f"max |beta - theta| = {_list([math.degrees(e) for e in excursion], '{:.1f}')}° for "
+              f"r = {_list(gains, '{:g}')} 1/rad.",
+              *_trend(gains, excursion, -1, "r")),
+        Claim("Fig. 3", "r (beta - theta) is invariant.",
+              f"Largest |r (beta - theta) - (beta - theta)(r = 1)| for r = {labels}: "
+              f"{_list(scaled, '{:.3f}')} (constraint (10) bounds it by 0.5).",
+              graded(scaled, 0.05, 0.2), _RI_WHY),
+        Claim("Fig. 3", "The cost decreases as the RI gain increases.",
+              f"J = {_list(costs, '{:.4g}')} for r = {_list(gains, '{:g}')} 1/rad.",
+              *_trend(gains, costs, -1, "r")),
+    ]
+
+
+def _fig4_claims(r):
+    sweep, duration = r.ph_sweep, r.settings.slow_duration
+    heights = [p.request.p_h for p in sweep]
+    shaped = sum(analysis.bell_shaped(p) for p in sweep)
+    triphasic = sum(analysis.triphasic_bursts(p) is not None for p in sweep)
+    three = sum(analysis.pulses(p) == 3 for p in sweep)
+    named = f"for P_h = {_list(heights, '{:g}')}"
+    rows = [
+        ("A greater pulse height induces a quicker acceleration.",
+         "peak acceleration", [analysis.peak_acceleration(p) for p in sweep], "{:.0f}", " rad/s²", +1),
+        ("Joint stiffness is elevated with increased pulse height.",
+         "peak sigma", [p.sigma.max() for p in sweep], "{:.0f}", " N·m/rad", +1),
+        ("Muscle activations are elevated with increased pulse height.",
+         "peak agonist input", [analysis.agonist_inputs(p)[0].max() for p in sweep], "{:.2f}", "", +1),
+        ("A greater pulse height elicits a higher level of co-contraction.",
+         "peak co-contraction max min(u_f, u_e)", [analysis.co_contraction(p) for p in sweep],
+         "{:.3f}", "", +1),
+        ("The excitation pulses lengthen as the pulse height decreases.",
+         "time N > P_h/2", [1000 * analysis.pulse_time(p) for p in sweep], "{:.0f}", " ms", -1),
+        ("The cost decreases monotonically with increased pulse height.",
+         "J", [p.cost for p in sweep], "{:.1f}", "", -1),
+    ]
+    items = [Claim("Fig. 4", f"Qualitative features are kept for every pulse height ({duration:g} s, "
+                   "36°): triphasic inputs, bell-shaped velocity (three pulses).",
+                   f"Of {len(sweep)} movements: {triphasic} triphasic, {shaped} bell-shaped, "
+                   f"{three} with three pulses.",
+                   CONFIRMED if triphasic == shaped == three == len(sweep) else PARTLY)]
+    for statement, what, values, form, unit, sign in rows:
+        items.append(Claim("Fig. 4", statement, f"{what} {_list(values, form)}{unit} {named}.",
+                           *_trend(heights, values, sign, "P_h")))
+    return items
+
+
+def _fig5_claims(r):
+    ref, sweep = r.reference, r.ph_sweep
+    heights = [p.request.p_h for p in sweep]
+    fits = [scaling_error(p, ref) for p in sweep]
+    parts = [analysis.phase_errors(p, ref, f) for p, f in zip(sweep, fits)]
+    rising, falling = (np.array([part[i] for part in parts]) for i in (0, 1))
+    ratios = [np.divide(*analysis.phase_durations(p)) for p in sweep]
+    literal = [scaling_error(p, ref, align=False).error for p in sweep]
+    best = int(np.argmin([f.error for f in fits]))
+    tuned = r.fig5
+    interior = 0 < best < len(sweep) - 1
+    why = [(f"An interior optimum exists, as the paper says, near {tuned.program.request.p_h:.2f}"
+            if interior else f"The smallest E of the sweep is at its edge (P_h = {heights[best]:g})")
+           + "; E is flat around it, and local optima of the NLP whose J differ by < 0.2 % move E "
+           "by up to 0.002."]
+    drawn = [(h, f.error) for h, f in zip(heights, fits) if h in FIG5_SHOWN]
+    if len(drawn) == len(FIG5_SHOWN):
+        pick = min(drawn, key=lambda item: item[1])[0]
+        why.append(f"Of the four heights drawn in Fig. 5A ({_list(FIG5_SHOWN, '{:g}')}), {pick:g} has "
+                   f"the smallest E ({_list([e for _, e in drawn], '{:.4f}')}).")
+    others = [(x.c_rest, x.fig5.program.request.p_h) for x in r.rest_sensitivity if x.fig5]
+    if others:
+        why.append("The optimum hardly depends on the unstated resting co-activation: P_h = "
+                   f"{_list([h for _, h in others], '{:.2f}')} for c_rest = "
+                   f"{_list([c for c, _ in others], '{:g}')} (0.1: {tuned.program.request.p_h:.2f}).")
+    why.append(f"Our slow movements start after a latency "
+               f"({_list([1000 * analysis.movement_onset(p) for p in sweep], '{:.0f}')} ms) while "
+               "the co-activation decays from c_rest, so profiles are compared up to a time "
+               f"shift: the literal eqs. (16)-(17) give E = {min(literal):.2f}-{max(literal):.2f}, "
+               "dominated by the latency.")
+    check = (f"; on {r.settings.check_intervals} intervals P_h = "
+             f"{r.fig5_check.program.request.p_h:.2f} (E = {r.fig5_check.fit.error:.4f})"
+             if r.fig5_check else "")
+    return [
+        Claim("Fig. 5", "After scaling, the deceleration phases line up very well; the "
+              "differences are mainly in the acceleration phase.",
+              f"Error before / after the reference's peak: {_list(rising, '{:.3f}')} / "
+              f"{_list(falling, '{:.3f}')} for P_h = {_list(heights, '{:g}')}; spread "
+              f"{np.ptp(rising):.3f} in acceleration, {np.ptp(falling):.3f} in deceleration.",
+              CONFIRMED if np.ptp(rising) > 2 * np.ptp(falling) else PARTLY),
+        Claim("Fig. 5", "As the pulse height decreases, the rising edge rotates counterclockwise "
+              "about the reference's.",
+              f"Acceleration/deceleration time ratio {_list(ratios, '{:.2f}')} for P_h = "
+              f"{_list(heights, '{:g}')} (reference {np.divide(*analysis.phase_durations(ref)):.2f}).",
+              *_trend(heights, ratios, -1, "P_h")),
+        Claim("Fig. 5", "The pulse height that scales best is about 0.3.",
+              f"Scaling error E = {_list([f.error for f in fits], '{:.4f}')} for P_h = "
+              f"{_list(heights, '{:g}')}: best {heights[best]:g}; the bounded search gives P_h = "
+              f"{tuned.program.request.p_h:.2f} (E = {tuned.fit.error:.4f}){check}.",
+              CONFIRMED if abs(tuned.program.request.p_h - 0.3) <= 0.05 else
+              PARTLY if interior else NOT_CONFIRMED,
+              " ".join(why)),
+    ]
+
+
+def _fig6_claims(r):
+    family, untuned = r.fig6, r.fast_sweep
+    programs = [s.program for s in family]
+    durations = [p.request.duration for p in programs]
+    heights = [p.request.p_h for p in programs]
+    errors = [s.fit.error for s in family]
+    plain = [scaling_error(p, r.reference).error for p in untuned]
+    speeds = [scaling.peak_velocity(p) for p in programs]
+    agonist = [analysis.agonist_inputs(p)[0].max() for p in programs]
+    triphasic = sum(analysis.triphasic_bursts(p) is not None for p in programs)
+    named = f"for t_f = {_list(durations, '{:g}')} s"
+    return [
+        Claim("Fig. 6", "With the pulse height tuned, the scaled velocity profiles of 36° "
+              "movements from 0.22 to 0.5 s superimpose well with the reference.",
+              f"E = {_list(errors, '{:.4f}')} {named}, against {_list(plain, '{:.4f}')} with P_h = 1.",
+              CONFIRMED if max(errors) < 0.03 and all(e <= p + 1e-9 for e, p in zip(errors, plain))
+              else PARTLY),
+        Claim("Fig. 6", "The tuned pulse height decreases as the duration increases (the "
+              "magnitude of muscle activation decreases with it).",
+              f"P_h = {_list(heights, '{:.2f}')} {named}; peak agonist input "
+              f"{_list(agonist, '{:.2f}')}.",
+              *_trend(durations, heights, -1, "t_f")),
+        Claim("Fig. 6", "As the movement duration increases, the joint stiffness decreases.",
+              f"peak sigma {_list([p.sigma.max() for p in programs], '{:.0f}')} N·m/rad {named}.",
+              *_trend(durations, [p.sigma.max() for p in programs], -1, "t_f")),
+        Claim("Fig. 6", "The triphasic pattern of the muscle inputs is preserved.",
+              f"{triphasic} of {len(programs)} movements triphasic.",
+              CONFIRMED if triphasic == len(programs) else PARTLY),
+        Claim("Fig. 6", "The pulses lengthen for a smaller pulse height.",
+              f"time N > P_h/2 {_list([1000 * analysis.pulse_time(p) for p in programs], '{:.0f}')} "
+              f"ms {named}.",
+              *_trend(heights, [analysis.pulse_time(p) for p in programs], -1, "P_h")),
+        Claim("Fig. 6", "A higher speed is associated with a greater agonist activation.",
+              f"peak velocity {_list(speeds, '{:.2f}')} rad/s, peak agonist input "
+              f"{_list(agonist, '{:.2f}')}.",
+              *_trend(speeds, agonist, +1, "peak velocity")),
+    ]
+
+
+def _fig7_claims(r):
+    family = r.fig7
+    programs = [s.program for s in family]
+    degrees = [math.degrees(scaling.amplitude(p)) for p in programs]
+    durations = [p.request.duration for p in programs]
+    errors = [s.fit.error for s in family]
+    speeds = [scaling.peak_velocity(p) for p in programs]
+    agonist = [analysis.agonist_inputs(p)[0].max() for p in programs]
+    accelerations = [analysis.peak_acceleration(p) for p in programs]
+    stiffness = [p.sigma.max() for p in programs]
+    limited = [d for d, p in zip(degrees, programs)
+               if any(s.startswith("beta") for s in p.solver.active_bounds)]
+    free = [t for d, t in zip(degrees, durations) if d not in limited]
+    named = f"for {_list(degrees, '{:.0f}')}°"
+    duration_verdict = (CONFIRMED if _direction(durations) == 1 and np.ptp(free) > 0.02 else
+                        PARTLY if limited and max(durations) - max(free) > 0.02 else NOT_CONFIRMED)
+    pulse_times = [analysis.pulse_time(p) for p in programs]
+    return [
+        Claim("Fig. 7", f"At a fixed pulse height ({r.settings.fig7_pulse_height:g}), movements of "
+              "24° to 72° with tuned durations are well scaled: a larger distance needs no greater "
+              "pulse height.",
+              f"E = {_list(errors, '{:.4f}')} {named}.",
+              CONFIRMED if max(errors) < 0.03 else PARTLY),
+        Claim("Fig. 7", "All movements have the same rate of initial acceleration (fixed pulse "
+              "amplitude).",
+              f"peak acceleration {_list(accelerations, '{:.0f}')} rad/s² {named}.",
+              CONFIRMED if max(accelerations) < 1.2 * min(accelerations) else NOT_CONFIRMED,
+              "By the model's exact amplitude scaling (see *Where we differ, and why*), at equal "
+              "durations the acceleration grows in proportion to the distance; only the "
+              "normalised profiles coincide."),
+        Claim("Fig. 7", "For movements of a larger distance the movement duration is increased.",
+              f"t_f = {_list(durations, '{:.3f}')} s {named}; constraint (10) active for "
+              f"{_list(limited, '{:.0f}') or 'none'}°.",
+              duration_verdict,
+              "By the same scaling the tuned duration is the same for every distance until (10) "
+              "becomes active (its spread below that is the search's tolerance and local optima); "
+              "only then must the movement take longer."),
+        Claim("Fig. 7", "The duration of the excitation pulses increases with the distance.",
+              f"time N > P_h/2 {_list([1000 * t for t in pulse_times], '{:.0f}')} ms {named}.",
+              *_trend(degrees, pulse_times, +1, "the distance",
+                      "The same amplitude scaling gives the same N(t), hence the same pulses, "
+                      "wherever the durations agree; where (10) is active the pulses shorten.")),
+        Claim("Fig. 7", "The joint stiffness and the magnitude of muscle activation are slightly "
+              "different for a greater distance.",
+              f"peak sigma {_list(stiffness, '{:.1f}')} N·m/rad, peak agonist input "
+              f"{_list(agonist, '{:.2f}')} {named}.",
+              CONFIRMED if np.ptp(stiffness) < 0.2 * min(stiffness) else PARTLY,
+              "sigma is exactly the same wherever (10) is inactive and the durations agree, "
+              "by the amplitude scaling; the inputs grow with the distance."),
+        Claim("Fig. 7", "A higher speed is associated with a greater agonist activation.",
+              f"peak velocity {_list(speeds, '{:.2f}')} rad/s, peak agonist input "
+              f"{_list(agonist, '{:.2f}')} {named}.",
+              *_trend(speeds, agonist, +1, "peak velocity")),
+    ]
+
+
