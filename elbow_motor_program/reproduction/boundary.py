@@ -79,8 +79,46 @@ VARIANTS = (
     Variant("c_rest = 0.1, t_ref = 0.25 s", reference=0.25),
 )
 
+#: The documented default: rest at both ends with c_rest = 0.1, the reference at 0.22 s.
+DEFAULT_VARIANT = VARIANTS[5]
+
 #: The variants the quick test set recomputes (the default and the free ends).
-QUICK_VARIANTS = (VARIANTS[5], VARIANTS[6])
+QUICK_VARIANTS = (DEFAULT_VARIANT, VARIANTS[6])
+
+#: Why the default stays (formatted with the study's numbers by the report).
+DEFAULT_REASON = (
+    "We keep it. The criteria the best row ({best}) gains over it are marginal: the default's "
+    "peak sigma of {sigma:.1f} N·m/rad leaves Fig. 2D's axis (80) by {sigma_excess:.1f} %, and "
+    "its theta drift at r = 5 of {drift:.2f}° exceeds the {drift_limit:g}° threshold by "
+    "{drift_excess:.2f}° and is not monotone in c_rest (the optimum's structure changes with the "
+    "time (10) is active). The discrepancies that matter are not resolved by any choice: the "
+    "best P_h under the shifted measure is at least {lowest_ph:.2f} in every rest row "
+    "({best_ph:.2f} for the best row, {default_ph:.2f} for the default), the literal measure "
+    "prefers P_h = {literal_ph:.2f}, the smallest of the sweep, in every rest row, and every "
+    "slow program keeps its quiet start. Free but equal co-activation fits worst: its reference "
+    "chooses c = {free_c:.2f} at the ends, which raises Fig. 2's peak stiffness to {free_sigma:.0f} "
+    "N·m/rad and makes 36° feasible in {free_limit:.3f} s. Changing c_rest would also move the "
+    "plant's rest-stability limit and every number documented for the default; the other "
+    "choices stay selectable (`ModelParameters.c_rest`, `MovementRequest.coactivation_ends`).")
+
+
+def default_reason(study):
+    """:data:`DEFAULT_REASON` with the study's numbers ("" without the default or free row)."""
+    default = next((x for x in study if x.variant == DEFAULT_VARIANT), None)
+    free = next((x for x in study if x.variant.ends == "free_equal"), None)
+    if default is None or free is None:
+        return ""
+    best = max(study, key=score)
+    rest = [x for x in study if x.variant.ends == "rest"]
+    sigma = default.magnitudes["peak sigma"]
+    return DEFAULT_REASON.format(
+        best=best.variant.label, sigma=sigma, sigma_excess=max(0.0, 100 * (sigma / 80.0 - 1)),
+        drift=default.ri_drift_deg, drift_limit=RI_DRIFT_DEG,
+        drift_excess=default.ri_drift_deg - RI_DRIFT_DEG,
+        lowest_ph=min(x.best_shifted for x in rest), best_ph=best.best_shifted,
+        default_ph=default.best_shifted, literal_ph=max(x.best_literal for x in rest),
+        free_c=free.end_coactivation, free_sigma=free.magnitudes["peak sigma"],
+        free_limit=free.limit)
 
 
 @dataclass

@@ -27,6 +27,57 @@ class Claim:
     verdict: str
     why: str = ""
 
+    @property
+    def key(self):
+        """(figure, paper sentence): how the report and the tests identify the claim."""
+        return self.figure, self.paper
+
+
+#: The pulse heights of Fig. 4 drawn in Fig. 5A (the paper shows four).
+FIG5_SHOWN = (1.0, 0.6, 0.3, 0.2)
+
+# --- verdict thresholds, each with the sentence it tests ------------------------------------------
+
+#: "It is clear that the deceleration phase of all velocities line up very well with each other.
+#: The difference occurs mainly in the acceleration phase" (Sect. 4.3): the spread of the
+#: acceleration-phase errors must exceed the deceleration-phase spread by this factor, and each
+#: drawn movement's acceleration error must exceed its deceleration error.
+PHASE_SPREAD_RATIO = 2.0
+
+#: "As the pulse height decreases, the rising edge of velocity rotates counterclockwise about
+#: that of the reference velocity" (Sect. 4.3): the normalised rising-edge slope must fall
+#: monotonically with P_h (partly: rank correlation at least TREND_STRONG) and straddle the
+#: reference's (slope ratio 1), so that the edges turn about it.
+TREND_STRONG = 0.8
+
+#: "For movements of a larger distance, the movement duration is generally increased" (Sect.
+#: 4.4): each step up in distance must lengthen the tuned duration by more than the search's
+#: tolerance in t_f [s].
+DURATION_STEP = 0.01
+
+#: "all movements ... have the same rate of initial acceleration" (Sect. 4.4): largest over
+#: smallest initial acceleration (:func:`analysis.initial_acceleration`) at most this.
+SAME_RATE = 1.2
+
+#: "The joint stiffness and magnitude of muscle activation are slightly different to make a
+#: movement of greater distance" (Sect. 4.4): the relative spread (max - min) / min of the peak
+#: stiffness and of the peak agonist input both at most this (and not zero: "different").
+SLIGHT = 0.25
+
+#: "there is a small overshoot of the EP with respect to the final position" (Sect. 5): Fig. 2A's
+#: axis ends at 2.2 rad = 126 deg, 10 deg beyond Pf = 116 deg, so the paper's overshoot of its
+#: 36 deg movement is at most 10/36 = 0.28 of the distance.
+SMALL_OVERSHOOT = 0.28
+
+#: "This asymmetry arises from the presence of joint viscosity" (Sect. 5): with B = 0 the
+#: asymmetry (deceleration - acceleration) / (deceleration + acceleration) must fall to at most
+#: this fraction of its value with B = 0.03 sigma.
+ASYMMETRY_LEFT = 0.5
+
+#: "when a large variation in the equilibrium trajectory occurs ... the joint stiffness is low"
+#: (Sect. 5): Spearman's correlation of |beta_dot| and sigma at most this (partly: below 0).
+STIFFNESS_CORRELATION = -0.3
+
 
 def _degrees(value):
     return f"{math.degrees(value):.1f}°"
@@ -48,7 +99,7 @@ def _rank_correlation(x, y):
     return float(np.corrcoef(*ranks)[0, 1])
 
 
-def _trend(x, y, sign, name, why="", strong=0.8):
+def _trend(x, y, sign, name, why="", strong=TREND_STRONG):
     """(verdict, why) on "y grows with x" (sign +1) or "y falls as x grows" (sign -1): monotone
     -> confirmed, else partly if Spearman's rank correlation is at least ``strong`` in the
     expected direction, else not; ``why`` then also names the steps against the trend."""
@@ -66,10 +117,10 @@ def _trend(x, y, sign, name, why="", strong=0.8):
 
 
 def _rest_limits(r):
-    """The Fig. 2 feasibility limit for each resting co-activation computed, as a sentence."""
-    limits = sorted([(x.c_rest, x.shortest.duration) for x in r.rest_sensitivity]
-                    + [(r.reference.parameters.c_rest, r.shortest.duration)])
-    if len(limits) == 1:
+    """The Fig. 2 feasibility limit for each c_rest of the boundary study, as a sentence."""
+    limits = sorted((x.variant.c_rest, x.limit) for x in r.study
+                    if x.variant.ends == "rest" and x.variant.reference == 0.22)
+    if len(limits) < 2:
         return ""
     too_slow = [c for c, limit in limits if limit > REFERENCE.duration]
     return ("The feasibility limit of the Fig. 2 movement depends on the resting co-activation "
@@ -97,16 +148,6 @@ def _ri_invariance(r, tolerance_deg=1.0):
             "sigma theta_dot^2 in J does not scale with r.")
 
 
-def _rest_optima(r):
-    """The range of the Fig. 5 optimum over every c_rest tried, as a parenthesis ("" if none)."""
-    heights = [r.fig5.program.request.p_h] + [x.fig5.program.request.p_h
-                                              for x in r.rest_sensitivity if x.fig5]
-    if len(heights) == 1:
-        return ""
-    return (f" ({min(heights):.2f}-{max(heights):.2f} over the {len(heights)} values of c_rest "
-            "where the reference is feasible, Fig. 5 note 1)")
-
-
 def _pair_check(r):
     small, large = r.scaling_pair
     return (f"Checked: {math.degrees(scaling.amplitude(small)):.0f}° and "
@@ -129,8 +170,9 @@ _SYMMETRY = ("With the symmetric muscles of Table 1 and our defaults (b_f = b_e,
 
 def claims(results):
     """Every claim of Sects. 4.1-4.4 (Figs. 2-7) checked against ``results``."""
-    return (_fig2_claims(results) + _fig3_claims(results) + _fig4_claims(results)
-            + _fig5_claims(results) + _fig6_claims(results) + _fig7_claims(results))
+    return (_fig2_claims(results) + _discussion_claims(results) + _fig3_claims(results)
+            + _fig4_claims(results) + _fig5_claims(results) + _fig6_claims(results)
+            + _fig7_claims(results))
 
 
 #: Shortest durations [s] of the Fig. 2 movement that confirm "about 0.2 s", or partly do.
@@ -316,6 +358,10 @@ def _fig5_claims(r):
     parts = [analysis.phase_errors(p, ref, f) for p, f in zip(sweep, fits)]
     rising, falling = (np.array([part[i] for part in parts]) for i in (0, 1))
     ratios = [np.divide(*analysis.phase_durations(p)) for p in sweep]
+    slopes = [analysis.rising_slope(p, ref) for p in sweep]
+    drawn_parts = [part for p, part in zip(sweep, parts) if p.request.p_h in FIG5_SHOWN] or parts
+    mainly = sum(a > d for a, d in drawn_parts)
+    spread_ok = np.ptp(rising) > PHASE_SPREAD_RATIO * np.ptp(falling)
     literal = [scaling_error(p, ref, align=False).error for p in sweep]
     best = int(np.argmin([f.error for f in fits]))
     tuned = r.fig5
@@ -329,11 +375,10 @@ def _fig5_claims(r):
         pick = min(drawn, key=lambda item: item[1])[0]
         why.append(f"Of the four heights drawn in Fig. 5A ({_list(FIG5_SHOWN, '{:g}')}), {pick:g} has "
                    f"the smallest E ({_list([e for _, e in drawn], '{:.4f}')}).")
-    others = [(x.c_rest, x.fig5.program.request.p_h) for x in r.rest_sensitivity if x.fig5]
-    if others:
-        why.append("The optimum hardly depends on the unstated resting co-activation: P_h = "
-                   f"{_list([h for _, h in others], '{:.2f}')} for c_rest = "
-                   f"{_list([c for c, _ in others], '{:g}')} (0.1: {tuned.program.request.p_h:.2f}).")
+    if r.robustness:
+        why.append("Started from P_h = " + ", ".join(
+            f"{start:g}" for start in r.robustness.fig5) + ", the tuning ends at P_h = "
+            + _list(r.robustness.fig5.values(), "{:.2f}") + ".")
     why.append(f"Our slow movements start after a latency "
                f"({_list([1000 * analysis.movement_onset(p) for p in sweep], '{:.0f}')} ms) while "
                "the co-activation decays from c_rest, so profiles are compared up to a time "
@@ -347,13 +392,21 @@ def _fig5_claims(r):
               "differences are mainly in the acceleration phase.",
               f"Error before / after the reference's peak: {_list(rising, '{:.3f}')} / "
               f"{_list(falling, '{:.3f}')} for P_h = {_list(heights, '{:g}')}; spread "
-              f"{np.ptp(rising):.3f} in acceleration, {np.ptp(falling):.3f} in deceleration.",
-              CONFIRMED if np.ptp(rising) > 2 * np.ptp(falling) else PARTLY),
+              f"{np.ptp(rising):.3f} in acceleration, {np.ptp(falling):.3f} in deceleration; "
+              f"acceleration error the larger for {mainly} of the {len(drawn_parts)} heights drawn "
+              "in Fig. 5A.",
+              (CONFIRMED if spread_ok and mainly == len(drawn_parts) else
+               PARTLY if spread_ok or mainly > len(drawn_parts) / 2 else NOT_CONFIRMED),
+              f"Confirmed if the acceleration spread exceeds {PHASE_SPREAD_RATIO:g} times the "
+              "deceleration spread and the acceleration error is the larger for every height "
+              "drawn; partly if one of the two holds (or the second for most heights)."),
         Claim("Fig. 5", "As the pulse height decreases, the rising edge rotates counterclockwise "
               "about the reference's.",
-              f"Acceleration/deceleration time ratio {_list(ratios, '{:.2f}')} for P_h = "
-              f"{_list(heights, '{:g}')} (reference {np.divide(*analysis.phase_durations(ref)):.2f}).",
-              *_trend(heights, ratios, -1, "P_h")),
+              f"Slope of the normalised rising edge (10-90 % of the peak) over the reference's "
+              f"{_list(slopes, '{:.2f}')} for P_h = {_list(heights, '{:g}')} (acceleration / "
+              f"deceleration time ratio {_list(ratios, '{:.2f}')}, reference "
+              f"{np.divide(*analysis.phase_durations(ref)):.2f}).",
+              *_rotation(heights, slopes)),
         Claim("Fig. 5", "The pulse height that scales best is about 0.3.",
               f"Scaling error E = {_list([f.error for f in fits], '{:.4f}')} for P_h = "
               f"{_list(heights, '{:g}')}: best {heights[best]:g}; the bounded search gives P_h = "
@@ -362,6 +415,17 @@ def _fig5_claims(r):
               PARTLY if interior else NOT_CONFIRMED,
               " ".join(why)),
     ]
+
+
+def _rotation(heights, slopes):
+    """(verdict, why) on the counterclockwise rotation of the rising edge (see TREND_STRONG)."""
+    verdict, why = _trend(heights, slopes, +1, "P_h")
+    straddles = min(slopes) < 1.0 < max(slopes)
+    if not straddles:
+        verdict = PARTLY if verdict == CONFIRMED else NOT_CONFIRMED
+        why = (why + " The edges do not turn about the reference's: every slope is on one side "
+               "of it.").strip()
+    return verdict, why
 
 
 def _fig6_claims(r):
@@ -379,7 +443,7 @@ def _fig6_claims(r):
         Claim("Fig. 6", "With the pulse height tuned, the scaled velocity profiles of 36° "
               "movements from 0.22 to 0.5 s superimpose well with the reference.",
               f"E = {_list(errors, '{:.4f}')} {named}, against {_list(plain, '{:.4f}')} with P_h = 1.",
-              CONFIRMED if max(errors) < 0.03 and all(e <= p + 1e-9 for e, p in zip(errors, plain))
+              CONFIRMED if max(errors) < WELL_SCALED and all(e <= p + 1e-9 for e, p in zip(errors, plain))
               else PARTLY),
         Claim("Fig. 6", "The tuned pulse height decreases as the duration increases (the "
               "magnitude of muscle activation decreases with it).",
@@ -404,58 +468,126 @@ def _fig6_claims(r):
 
 
 def _fig7_claims(r):
-    family = r.fig7
+    items = _fig7_family_claims(r, r.fig7, "Fig. 7", "t_f tuned for scaling")
+    if r.fig7_limit:
+        items += _fig7_family_claims(r, r.fig7_limit, "Fig. 7, near the limit",
+                                     f"t_f = {r.settings.near_limit:g} times the limit")
+    return items
+
+
+def _fig7_family_claims(r, family, figure, how):
     programs = [s.program for s in family]
     degrees = [math.degrees(scaling.amplitude(p)) for p in programs]
     durations = [p.request.duration for p in programs]
-    errors = [s.fit.error for s in family]
+    errors = [scaling_error(p, r.reference).error for p in programs]
     speeds = [scaling.peak_velocity(p) for p in programs]
     agonist = [analysis.agonist_inputs(p)[0].max() for p in programs]
-    accelerations = [analysis.peak_acceleration(p) for p in programs]
+    accelerations = [analysis.initial_acceleration(p) for p in programs]
     stiffness = [p.sigma.max() for p in programs]
     limited = [d for d, p in zip(degrees, programs)
                if any(s.startswith("beta") for s in p.solver.active_bounds)]
-    free = [t for d, t in zip(degrees, durations) if d not in limited]
-    named = f"for {_list(degrees, '{:.0f}')}°"
-    duration_verdict = (CONFIRMED if _direction(durations) == 1 and np.ptp(free) > 0.02 else
-                        PARTLY if limited and max(durations) - max(free) > 0.02 else NOT_CONFIRMED)
+    named = f"for {_list(degrees, '{:.0f}')}° ({how})"
+    steps = np.diff(durations)
+    duration_verdict = (CONFIRMED if np.all(steps > DURATION_STEP) else
+                        PARTLY if _rank_correlation(degrees, durations) >= TREND_STRONG
+                        else NOT_CONFIRMED)
     pulse_times = [analysis.pulse_time(p) for p in programs]
-    return [
-        Claim("Fig. 7", f"At a fixed pulse height ({r.settings.fig7_pulse_height:g}), movements of "
-              "24° to 72° with tuned durations are well scaled: a larger distance needs no greater "
-              "pulse height.",
-              f"E = {_list(errors, '{:.4f}')} {named}.",
-              CONFIRMED if max(errors) < 0.03 else PARTLY),
-        Claim("Fig. 7", "All movements have the same rate of initial acceleration (fixed pulse "
+    spread = [np.ptp(v) / min(v) for v in (stiffness, agonist)]
+    triphasic = sum(analysis.triphasic_bursts(p) is not None for p in programs)
+    items = [
+        Claim(figure, "All movements have the same rate of initial acceleration (fixed pulse "
               "amplitude).",
-              f"peak acceleration {_list(accelerations, '{:.0f}')} rad/s² {named}.",
-              CONFIRMED if max(accelerations) < 1.2 * min(accelerations) else NOT_CONFIRMED,
-              "By the model's exact amplitude scaling (see *Where we differ, and why*), at equal "
-              "durations the acceleration grows in proportion to the distance; only the "
+              f"acceleration {1000 * analysis.INITIAL_DELAY:.0f} ms after the first pulse starts "
+              f"{_list(accelerations, '{:.0f}')} rad/s² {named} (ratio "
+              f"{max(accelerations) / min(accelerations):.2f}; same if at most {SAME_RATE:g}).",
+              CONFIRMED if max(accelerations) <= SAME_RATE * min(accelerations) else NOT_CONFIRMED,
+              "" if max(accelerations) <= SAME_RATE * min(accelerations) else
+              "By the model's exact amplitude scaling (see *Where we differ, and why*), where "
+              "(10) is inactive the acceleration grows in proportion to the distance; only the "
               "normalised profiles coincide."),
-        Claim("Fig. 7", "For movements of a larger distance the movement duration is increased.",
+        Claim(figure, "For movements of a larger distance the movement duration is increased.",
               f"t_f = {_list(durations, '{:.3f}')} s {named}; constraint (10) active for "
               f"{_list(limited, '{:.0f}') or 'none'}°.",
               duration_verdict,
-              "By the same scaling the tuned duration is the same for every distance until (10) "
-              "becomes active (its spread below that is the search's tolerance and local optima); "
-              "only then must the movement take longer."),
-        Claim("Fig. 7", "The duration of the excitation pulses increases with the distance.",
+              f"Confirmed if every step in distance lengthens t_f by more than {DURATION_STEP:g} s "
+              f"(the tuning's tolerance), partly if the rank correlation is at least "
+              f"{TREND_STRONG:g}. By the amplitude scaling the tuned duration is the same for "
+              "every distance until (10) becomes active; only then must the movement take "
+              "longer."),
+        Claim(figure, "The duration of the excitation pulses increases with the distance.",
               f"time N > P_h/2 {_list([1000 * t for t in pulse_times], '{:.0f}')} ms {named}.",
               *_trend(degrees, pulse_times, +1, "the distance",
                       "The same amplitude scaling gives the same N(t), hence the same pulses, "
-                      "wherever the durations agree; where (10) is active the pulses shorten.")),
-        Claim("Fig. 7", "The joint stiffness and the magnitude of muscle activation are slightly "
+                      "wherever the durations agree.")),
+        Claim(figure, "The triphasic pattern holds for every amplitude.",
+              f"{triphasic} of {len(programs)} movements triphasic {named}.",
+              CONFIRMED if triphasic == len(programs) else PARTLY if triphasic else NOT_CONFIRMED),
+    ]
+    if figure != "Fig. 7":
+        return items
+    return [Claim(figure, f"At a fixed pulse height ({r.settings.fig7_pulse_height:g}), movements of "
+                  "24° to 72° with tuned durations are well scaled: a larger distance needs no "
+                  "greater pulse height.",
+                  f"E = {_list(errors, '{:.4f}')} {named}.",
+                  CONFIRMED if max(errors) < WELL_SCALED else PARTLY)] + items + [
+        Claim(figure, "The joint stiffness and the magnitude of muscle activation are slightly "
               "different for a greater distance.",
               f"peak sigma {_list(stiffness, '{:.1f}')} N·m/rad, peak agonist input "
-              f"{_list(agonist, '{:.2f}')} {named}.",
-              CONFIRMED if np.ptp(stiffness) < 0.2 * min(stiffness) else PARTLY,
-              "sigma is exactly the same wherever (10) is inactive and the durations agree, "
-              "by the amplitude scaling; the inputs grow with the distance."),
-        Claim("Fig. 7", "A higher speed is associated with a greater agonist activation.",
+              f"{_list(agonist, '{:.2f}')} {named}: relative spreads {spread[0]:.2f} and "
+              f"{spread[1]:.2f}.",
+              CONFIRMED if 0 < max(spread) <= SLIGHT else PARTLY if min(spread) <= SLIGHT
+              else NOT_CONFIRMED,
+              f"Slightly different: both relative spreads (max - min) / min at most {SLIGHT:g}. "
+              "sigma is exactly the same wherever (10) is inactive and the durations agree, by "
+              "the amplitude scaling; the inputs grow with the distance."),
+        Claim(figure, "A higher speed is associated with a greater agonist activation.",
               f"peak velocity {_list(speeds, '{:.2f}')} rad/s, peak agonist input "
               f"{_list(agonist, '{:.2f}')} {named}.",
               *_trend(speeds, agonist, +1, "peak velocity")),
     ]
 
 
+#: "The scaled velocity profiles superimpose well with the reference velocity" (Sects. 4.3,
+#: 4.4): a scaling error E below this [-] (the reference's own 100 vs 200 interval grids differ
+#: by about 0.005; the untuned Fig. 6 movements at P_h = 1 reach 0.05).
+WELL_SCALED = 0.03
+
+
+def _discussion_claims(r):
+    ref, still = r.reference, r.no_viscosity
+    items = []
+    ratio = [analysis.phase_durations(p) for p in (ref, still)]
+    asym = [(d - a) / (d + a) for a, d in ratio]
+    items.append(Claim(
+        "Fig. 2", "The asymmetry of the velocity profile arises from the joint viscosity "
+        "(Sect. 5).",
+        f"Acceleration / deceleration {1000 * ratio[0][0]:.0f} / {1000 * ratio[0][1]:.0f} ms with "
+        f"B = {ref.parameters.viscosity_ratio:g} sigma, {1000 * ratio[1][0]:.0f} / "
+        f"{1000 * ratio[1][1]:.0f} ms with B = 0: asymmetry {asym[0]:+.3f} -> {asym[1]:+.3f}.",
+        CONFIRMED if abs(asym[1]) <= ASYMMETRY_LEFT * abs(asym[0]) else
+        PARTLY if abs(asym[1]) < abs(asym[0]) else NOT_CONFIRMED,
+        f"Asymmetry (deceleration - acceleration) / sum; confirmed if B = 0 leaves at most "
+        f"{ASYMMETRY_LEFT:g} of it, partly if less."))
+    movements = [ref] + list(r.ph_sweep)
+    rho = [analysis.stiffness_against_beta_rate(p) for p in movements]
+    items.append(Claim(
+        "Fig. 2", "When the equilibrium trajectory varies most (start and end of the movement) "
+        "the joint stiffness is low; where it varies little (mid-movement) the stiffness is high "
+        "(Sect. 5).",
+        f"Rank correlation of |beta_dot| and sigma {rho[0]:+.2f} in Fig. 2, "
+        f"{_list(rho[1:], '{:+.2f}')} in Fig. 4 (P_h = "
+        f"{_list([p.request.p_h for p in r.ph_sweep], '{:g}')}).",
+        CONFIRMED if max(rho) <= STIFFNESS_CORRELATION else PARTLY if max(rho) < 0
+        else NOT_CONFIRMED,
+        f"Confirmed if every correlation is at most {STIFFNESS_CORRELATION:g}, partly if all are "
+        "negative."))
+    overshoot = analysis.beta_overshoot(ref) / scaling.amplitude(ref)
+    items.append(Claim(
+        "Fig. 2", "The final overshoot of the equilibrium trajectory is small (Sect. 5).",
+        f"beta overshoots Pf by {_degrees(analysis.beta_overshoot(ref))}, {overshoot:.2f} of the "
+        f"36° distance (Fig. 2A's axis allows at most {SMALL_OVERSHOOT:g}).",
+        CONFIRMED if overshoot <= SMALL_OVERSHOOT else
+        PARTLY if overshoot <= 2 * SMALL_OVERSHOOT else NOT_CONFIRMED,
+        "Partly if at most twice the paper's bound. The overshoot depends on the unstated "
+        "boundary conditions (see the boundary-condition study)."))
+    return items

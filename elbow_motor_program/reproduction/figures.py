@@ -5,6 +5,7 @@ import math
 
 from elbow_motor_program.core import scaling
 from elbow_motor_program.core.scaling import scaling_error
+from elbow_motor_program.reproduction.claims import FIG5_SHOWN
 
 def _curves(axis, programs, labels, draw):
     """Draw ``draw(program)`` -> [(x, y, style)] for each program in one colour per program."""
@@ -67,6 +68,8 @@ def draw_figures(results, directory):
     r, settings = results, results.settings
     reference = r.reference
     paths = {n: directory / f"fig{n}.png" for n in range(2, 8)}
+    if r.fig7_limit:
+        paths["7b"] = directory / "fig7_near_limit.png"
 
     save(program_figure(reference, title=(
         f"Fig. 2: 80° → 116° in {reference.request.duration:.2f} s, P_h = 1 "
@@ -91,13 +94,22 @@ def draw_figures(results, directory):
     save(figure, paths[4])
 
     from elbow_motor_program.plotting import panel_grid
-    figure, (left, right) = panel_grid(1, 2, (
-        "Fig. 5: Fig. 4's movements normalised by eqs. (16)-(17) against Fig. 2"), (12, 4.5))
+    figure, (literal, left, right) = panel_grid(1, 3, (
+        "Fig. 5: Fig. 4's movements normalised by eqs. (16)-(17) against Fig. 2"), (17, 4.5))
     shown = [p for p in r.ph_sweep if p.request.p_h in FIG5_SHOWN] or r.ph_sweep
-    _normalised(left, reference, shown, [scaling_error(p, reference) for p in shown],
-                [f"P_h = {p.request.p_h:g}" for p in shown])
+    labels = [f"P_h = {p.request.p_h:g}" for p in shown]
+    _normalised(literal, reference, shown, [scaling_error(p, reference, align=False)
+                                            for p in shown], labels)
+    literal.set_title("A (as the paper): literal eqs. (16)-(17), from t = 0", fontsize=9)
+    literal.set_xlabel("normalised time t′ (s)")
+    _normalised(left, reference, shown, [scaling_error(p, reference) for p in shown], labels)
+    left.set_title("A′ (ours): each moved by its fitted shift s", fontsize=9)
     _values_plot(right, heights, [scaling_error(p, reference).error for p in r.ph_sweep],
                  "pulse height P_h (-)", "scaling error E (-)")
+    right.plot(heights, [scaling_error(p, reference, align=False).error for p in r.ph_sweep],
+               "s--", color="grey", label="literal (s = 0)")
+    right.set_yscale("log")
+    right.set_title("B (ours): E against P_h, shifted (—) and literal (- -)", fontsize=9)
     tuned = [(r.fig5, f"tuned, {settings.intervals} intervals")]
     if r.fig5_check:
         tuned.append((r.fig5_check, f"tuned, {settings.check_intervals} intervals"))
@@ -113,16 +125,20 @@ def draw_figures(results, directory):
             (7, r.fig7, [f"{math.degrees(scaling.amplitude(s.program)):.0f}°, t_f = "
                          f"{s.program.request.duration:.3f} s" for s in r.fig7],
              f"Fig. 7: P_h = {settings.fig7_pulse_height:g}, t_f tuned so that the velocity "
-             "scales with Fig. 2's")):
+             "scales with Fig. 2's"),
+            ("7b", r.fig7_limit, [f"{math.degrees(scaling.amplitude(s.program)):.0f}°, t_f = "
+                                  f"{s.program.request.duration:.3f} s" for s in r.fig7_limit],
+             f"Fig. 7 near the feasibility limit: P_h = {settings.fig7_pulse_height:g}, t_f = "
+             f"{settings.near_limit:g} times each amplitude's limit")):
+        if not family:
+            continue
         programs = [s.program for s in family]
         figure, axes = _family_figure(title, programs, labels,
                                       [THETA, VELOCITY, None, STIFFNESS, INPUTS, EXCITATION])
-        _normalised(axes[2], reference, programs, [s.fit for s in family], labels)
+        _normalised(axes[2], reference, programs, [scaling_error(p, reference) for p in programs],
+                    labels)
         save(figure, paths[number])
     return paths
 
-
-#: The pulse heights of Fig. 4 drawn in Fig. 5A (the paper shows four).
-FIG5_SHOWN = (1.0, 0.6, 0.3, 0.2)
 
 

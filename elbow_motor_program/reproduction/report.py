@@ -1,10 +1,16 @@
 """The markdown report (docs/reproduction.md): set-up, the boundary-condition study, and per
 figure the image and the claims table; :func:`read_verdicts` reads a report back."""
 
+import math
 from pathlib import Path
+import re
 from typing import NamedTuple
 
-from elbow_motor_program.reproduction.claims import CONFIRMED, NOT_CONFIRMED, PARTLY
+import numpy as np
+
+from elbow_motor_program.reproduction import boundary
+from elbow_motor_program.reproduction.claims import (
+    _SYMMETRY, CONFIRMED, NOT_CONFIRMED, PARTLY, _list, _pair_check, _rest_limits, _ri_invariance)
 
 _FIGURE_TEXT = {
     2: "Fig. 2: the fast movement, 80° → 116° in 0.22 s at P_h = 1 (the reference of eqs. 16-17).",
@@ -12,12 +18,15 @@ _FIGURE_TEXT = {
        "beta, B: velocities, C: r (beta − theta), D: muscle inputs, E: excitation, F: J against r.",
     4: "Fig. 4: 36° in 0.4 s with P_h from 1.0 to 0.2. A: theta and beta, B: velocities, C: joint "
        "stiffness, D: muscle inputs, E: excitation, F: J against P_h.",
-    5: "Fig. 5: A: Fig. 4's velocities of four pulse heights normalised by eqs. (16)-(17), each "
-       "moved by its fitted shift s, with the reference; B (ours): the scaling error E against "
-       "P_h, with the tuned optimum.",
+    5: "Fig. 5: A (as the paper draws it): Fig. 4's velocities of four pulse heights normalised "
+       "by the literal eqs. (16)-(17), from t = 0, with the reference; A′ (ours): the same, each "
+       "moved by its fitted shift s; B (ours): the scaling error E against P_h, shifted and "
+       "literal (log scale), with the tuned optimum.",
     6: "Fig. 6: 36° in 0.22 to 0.5 s, P_h tuned for scaling. A: trajectories, B: velocities, C: "
        "normalised velocities, D: joint stiffness, E: muscle inputs, F: excitation.",
     7: "Fig. 7: 24° to 72° at P_h = 0.3, t_f tuned for scaling; panels as in Fig. 6.",
+    "7b": "Fig. 7 near the feasibility limit: the same amplitudes at P_h = 0.3 with t_f just "
+          "above each amplitude's shortest feasible duration, where (10) and (11) saturate.",
 }
 
 
@@ -72,9 +81,10 @@ def write_report(results, found, figures, path, figures_s):
         "## Set-up",
         "",
         "- Model: eqs. (3)-(8) with Table 1. What the paper does not state takes our documented "
-        "defaults: RI gain r_f = r_e = 1 1/rad, b_f = b_e (they cancel), and rest postures at "
-        "both ends (theta_dot = 0, beta = theta, co-activation c = c_rest = 0.1, a_f = a_e = "
-        "c_rest/2). Movements start at 80°.",
+        f"defaults: RI gain r_f = r_e = {results.params.r_f:g} 1/rad, b_f = b_e (they cancel), "
+        "and rest postures at both ends (theta_dot = 0, beta = theta, co-activation c = c_rest "
+        f"= {results.params.c_rest:g}, a_f = a_e = c_rest/2; see *Boundary conditions*). "
+        "Movements start at 80°.",
         f"- Solver: direct multiple shooting, one RK4 step per interval, {s.intervals} intervals, "
         "IPOPT; sweeps and searches warm-start each solve from the previous one. Each of the "
         f"{verified} programs shown was re-simulated with scipy solve_ivp (DOP853): "
@@ -93,20 +103,24 @@ def write_report(results, found, figures, path, figures_s):
         "10 ms or 0.01. Each family is one warm-started chain.",
         "",
     ]
+    lines += _study_section(results) + _robustness_section(results)
     for number in range(2, 8):
         figure = f"Fig. {number}"
-        relative = Path(figures[number]).resolve().relative_to(path.parent.resolve())
-        lines += [f"## {figure}", "", f"![{figure}]({relative.as_posix()})", "",
-                  f"*{_FIGURE_TEXT[number]}*", "",
-                  "| Paper | Ours | Verdict |", "|---|---|---|"]
+        lines += [f"## {figure}", ""]
+        for key in (number, f"{number}b"):
+            if key in figures:
+                relative = Path(figures[key]).resolve().relative_to(path.parent.resolve())
+                lines += [f"![{figure}]({relative.as_posix()})", "", f"*{_FIGURE_TEXT[key]}*", ""]
+        lines += ["| Paper | Ours | Verdict |", "|---|---|---|"]
         notes = []
-        for claim in (c for c in found if c.figure == figure):
+        for claim in (c for c in found if c.figure.split(",")[0] == figure):
             mark = ""
             if claim.why:
                 if claim.why not in notes:
                     notes.append(claim.why)
                 mark = f" [{notes.index(claim.why) + 1}]"
-            cells = [text.replace("|", "\\|") for text in (claim.paper, claim.ours)]
+            paper = claim.paper if claim.figure == figure else f"({claim.figure}) {claim.paper}"
+            cells = [text.replace("|", "\\|") for text in (paper, claim.ours)]
             lines.append(f"| {cells[0]} | {cells[1]} | {claim.verdict}{mark} |")
         lines.append("")
         lines += [f"[{i}] {note}" + "\n" for i, note in enumerate(notes, 1)]
@@ -119,20 +133,101 @@ def write_report(results, found, figures, path, figures_s):
         "this model the paper's growth of duration with distance can only come from (10), or "
         "from asymmetries the paper does not state.",
         "- **Rest postures (Figs. 2, 5).** The paper states neither the resting co-activation "
-        "nor the boundary postures; we use rest (c = c_rest = 0.1) at both ends. "
-        + _rest_limits(results) + " With c_rest = 0.1 our slower programs wait with N = 0 "
-        "before the first pulse, so we compare velocity profiles up to a time shift. The "
-        f"best-scaling P_h at {s.slow_duration:g} s comes out at "
-        f"{results.fig5.program.request.p_h:.2f} rather than the paper's 0.3"
-        + _rest_optima(results) + "; we have no model-based explanation for that difference.",
+        f"nor the boundary postures; we use rest (c = c_rest = {results.params.c_rest:g}) at both "
+        "ends (see *Boundary conditions*). " + _rest_limits(results) + " Our slower programs "
+        "wait with N = 0 before the first pulse whatever the boundary choice, so we compare "
+        "velocity profiles up to a time shift. The best-scaling P_h at "
+        f"{s.slow_duration:g} s comes out at {results.fig5.program.request.p_h:.2f} rather than "
+        "the paper's 0.3; none of the boundary choices studied brings it to 0.3 under the shifted "
+        "measure.",
         "- **RI gain (Fig. 3).** " + _ri_invariance(results),
         "- **Local optima.** The NLP is non-convex; neighbouring warm starts can end in optima "
         "whose J differ by < 0.2 % but whose velocity shapes differ enough to move E by up to "
         "0.002 (pulse edges one grid interval apart). Near the flat optima of Figs. 5-7 this "
-        "decides the tuned values to about ±0.05 in P_h and ±10-50 ms in t_f; the grid check "
-        "above bounds the effect of discretisation.",
+        "decides the tuned values to about ±0.05 in P_h and ±10-50 ms in t_f (see *Robustness*).",
         "",
     ]
     path.write_text("\n".join(lines))
 
 
+
+
+def _study_section(results):
+    study = results.study
+    if not study:
+        return []
+    default = next((x for x in study if x.variant == boundary.DEFAULT_VARIANT), None)
+    best = max(study, key=boundary.score)
+    criteria = "; ".join(boundary.criteria(study[0]))
+    lines = [
+        "## Boundary conditions",
+        "",
+        "Eq. (15) fixes both postures without stating their co-activation, and eqs. (16)-(17) "
+        "normalise by \"the fastest movement with P_h = 1\" without saying how close to its "
+        "feasibility limit. Each row is one choice (`MovementRequest.coactivation_ends`: "
+        "\"rest\" fixes c = c_rest at both ends, \"free_equal\" leaves c(0) = c(t_f) to the "
+        "optimisation; the reference at 0.22 s, where infeasible at 0.25 s). Measured: the "
+        "feasibility limit of 36° at P_h = 1, the quiet start (N = 0 from t = 0) of 36° in "
+        f"{boundary.STUDY_DURATION:g} s, the best P_h of that movement over P_h = "
+        f"{min(boundary.STUDY_HEIGHTS):g}-{max(boundary.STUDY_HEIGHTS):g} (step 0.05, parabolic "
+        "vertex) under the shifted and the literal measure, the reference's Fig. 2 magnitudes "
+        "against the paper's axis ranges (velocity 0-7 rad/s, torque -5 to 25 N·m, sigma 0-80 "
+        "N·m/rad, u_f <= 0.8, u_e <= 0.4), how long (10) is active in it, and the drift at "
+        "r = 5 (least J of a cold start and warm starts from r = 1 and r = 4). Criteria: "
+        f"{criteria}.",
+        "",
+    ] + boundary.table(study) + [""]
+    if default is not None:
+        lines += [
+            f"**Default: {default.variant.label}** ({boundary.score(default)} of "
+            f"{len(boundary.criteria(default))} criteria; the best row, {best.variant.label}, "
+            f"meets {boundary.score(best)}). " + boundary.default_reason(study),
+            ""]
+    return lines
+
+
+def _robustness_section(results):
+    robust = results.robustness
+    if robust is None:
+        return []
+    base = results.reference
+    r5 = ", ".join(f"{start}: J = {p.cost:.4g}, theta drift "
+                   f"{math.degrees(float(np.max(np.abs(p.theta - base.theta)))):.2f}°"
+                   for start, p in robust.r5.items())
+    forward = [x.program.request.p_h for x in results.fig6]
+    return [
+        "## Robustness",
+        "",
+        f"- r = 5 from three starts: {r5}.",
+        "- Fig. 5 tuning with its scan started at P_h = " + _list(robust.fig5, "{:g}")
+        + f": tuned P_h = {_list(robust.fig5.values(), '{:.2f}')} (the report's: "
+        f"{results.fig5.program.request.p_h:.2f}).",
+        f"- Fig. 6 chain from 0.22 s up: P_h = {_list(forward, '{:.2f}')}; from 0.5 s down: "
+        f"{_list(robust.fig6, '{:.2f}')} (largest difference "
+        f"{max(abs(a - b) for a, b in zip(forward, robust.fig6)):.2f}).",
+        "- Feasibility limit of the Fig. 2 movement on " + _list(robust.limits, "{:d}")
+        + f" intervals: {_list(robust.limits.values(), '{:.4f}')} s.",
+        "",
+    ]
+
+
+_ROW = re.compile(r"^\| (.*?) \| (.*?) \| (confirmed|partly confirmed|not confirmed)"
+                  r"(?: \[\d+\])? \|$")
+
+
+def read_verdicts(text):
+    """{(figure, paper sentence): verdict} of a report's claim tables (the inverse of
+    :func:`write_report`)."""
+    verdicts, figure = {}, None
+    for line in text.splitlines():
+        if line.startswith("## Fig. "):
+            figure = line[3:].strip()
+        elif line.startswith("## "):
+            figure = None
+        match = _ROW.match(line)
+        if figure and match:
+            paper = match.group(1).replace("\\|", "|")
+            sub = re.match(r"^\((Fig\. \d+, [^)]*)\) (.*)$", paper)
+            key = (sub.group(1), sub.group(2)) if sub else (figure, paper)
+            verdicts[key] = match.group(3)
+    return verdicts

@@ -68,7 +68,7 @@ class Settings:
 #: The same movements, fewer of them (for the tests).
 QUICK = Settings(ri_gains=(0.5, 1.0, 5.0), pulse_heights=(1.0, 0.6, 0.4, 0.3, 0.2),
                  durations=(0.22, 0.3, 0.5), amplitudes=(D(24.0), D(48.0), D(72.0)),
-                 check_intervals=0, variants=boundary.QUICK_VARIANTS, robustness=False)
+                 check_intervals=0, variants=(), robustness=False)
 
 #: Two amplitudes planned independently at the same P_h and t_f (the amplitude-scaling check).
 SCALING_PAIR = (D(24.0), D(48.0))
@@ -208,9 +208,6 @@ def compute(settings=Settings(), params=ModelParameters()):
             "fig5_check": settings.check_intervals and runner.submit(
                 scaled_pulse_height, intervals=settings.check_intervals, p0=p0, pf=pf,
                 duration=settings.slow_duration, params=params),
-            "fig7_limit": settings.near_limit and runner.submit_chains(
-                near_limit, [{"pf": p0 + a} for a in settings.amplitudes], p0=p0,
-                p_h=settings.fig7_pulse_height, margin=settings.near_limit, params=params),
             # One chain each, so that neighbouring movements follow the same local optimum.
             "fig6": runner.submit_chains(scaled_pulse_height,
                                          [{"duration": t} for t in settings.durations], count=1,
@@ -233,6 +230,9 @@ def compute(settings=Settings(), params=ModelParameters()):
                                                  request=SCALING_PAIR_REQUEST, name="amplitude",
                                                  params=params),
         }
+        limits = [runner.submit(near_limit, p0=p0, pf=p0 + a, p_h=settings.fig7_pulse_height,
+                                margin=settings.near_limit, params=params)
+                  for a in settings.amplitudes] if settings.near_limit else []
         robust = None
         if settings.robustness:
             robust = {
@@ -245,8 +245,8 @@ def compute(settings=Settings(), params=ModelParameters()):
                     {"duration": t} for t in reversed(settings.durations)], count=1,
                     p0=p0, pf=pf, params=params),
             }
-        done = {name: work.result() if work else [] if name == "fig7_limit" else None
-                for name, work in pending.items()}
+        done = {name: work.result() if work else None for name, work in pending.items()}
+        done["fig7_limit"] = [work.result() for work in limits]
         done["study"] = [work.result() for work in study]
         if robust:
             done["robustness"] = Robustness(
