@@ -41,6 +41,7 @@ bench: $(STAMP_BUILD)
 
 reproduce: $(STAMP_BUILD)
 	$(RUN) python -m elbow_motor_program.apps.cli reproduce --out docs
+	$(RUN) python -m pytest -q -m full tests/test_reproduction_full.py
 
 clean:
 	rm -rf build install log

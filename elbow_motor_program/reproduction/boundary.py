@@ -8,7 +8,7 @@ of :class:`~elbow_motor_program.core.planner.MovementRequest`, the reference dur
 :class:`VariantResult`), and :func:`score` counts the paper's statements it meets.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 import math
 
 import numpy as np

@@ -213,7 +213,8 @@ def _fig2_claims(r):
               f"is infeasible), where J = {shortest.program.cost:.0f}; at 0.22 s J = {ref.cost:.0f}. "
               f"Confirmed if {_range_text(FASTEST_CONFIRMED)}, partly if "
               f"{_range_text(FASTEST_PARTLY)}.",
-              fastest_movement_verdict(shortest.duration), "J diverges at the limit (beta must jump between the bounds of (10)), so "
+              fastest_movement_verdict(shortest.duration),
+              "J diverges at the limit (beta must jump between the bounds of (10)), so "
               "we take 0.22 s, the paper's duration, as the reference of eqs. (16)-(17). "
               + _rest_limits(r)),
         Claim("Fig. 2", "Sigmoidal trajectory with a bell-shaped velocity profile.",
