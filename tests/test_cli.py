@@ -17,7 +17,7 @@ def test_plan_writes_json_and_figure(tmp_path, capsys):
     assert KEYS <= set(data)
     assert len({len(data[name]) for name in ("t", "beta", "N", "theta", "sigma", "c")}) == 1
     assert data["inputs"] == {"p0": math.radians(80), "pf": math.radians(116), "p_h": 1.0,
-                              "duration": 0.25}
+                              "duration": 0.25, "coactivation_ends": "rest"}
     assert data["success"] and data["solver"]["status"] == "Solve_Succeeded"
     assert data["verification"]["final_error_deg"] < 0.1
     assert data["theta"][-1] == pytest.approx(math.radians(116), abs=1e-6)
