@@ -7,6 +7,13 @@ which is how the plant and every controller execute a program. The cost (1) is i
 same RK4 weights. Constraint (10) is imposed at every grid node, (9) and (11) as variable bounds,
 the boundary conditions (15) by fixing the first and last node states.
 
+Boundary co-activation. Eq. (15) fixes X(0) and X(t_f), but the paper states neither posture's
+co-activation. ``MovementRequest.coactivation_ends`` chooses (:data:`COACTIVATION_ENDS`):
+``"rest"`` (default) fixes both ends at rest with c = c_rest; ``"free_equal"`` leaves the
+co-activation free in [0, P_h] but equal at both ends, each end still a rest posture
+(theta_dot = 0, beta = theta, a_f = a_e = c / 2). The second has an NLP of its own (five more
+linear equalities, appended after those of the first), built on first use.
+
 The NLP is built once per number of intervals (:class:`MotorProgramPlanner`). Every model
 parameter, the duration t_f and the objective scale are NLP parameters; P0, Pf and P_h enter as
 bounds passed at solve time. A solve therefore never rebuilds symbolics, whatever the request or
@@ -50,6 +57,9 @@ MAX_DURATION = 10.0  # s; far slower than any movement the model is meant for
 #: -O1: the probes' choice (about as fast at run time as -O2/-O3, far quicker to compile).
 COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
 
+#: The boundary co-activations a request may choose (see the module docstring).
+COACTIVATION_ENDS = ("rest", "free_equal")
+
 
 @dataclass(frozen=True)
 class MovementRequest:
@@ -61,12 +71,16 @@ class MovementRequest:
         p_h: pulse height, the upper bound of N(t) in (11) [-], 0 < p_h <= 1.
         duration: movement window t_f [s], > 0; None: chosen by velocity scaling
             (only through :func:`elbow_motor_program.core.planning.plan`).
+        coactivation_ends: the co-activation of the start and end postures, one of
+            :data:`COACTIVATION_ENDS`: "rest" (c = c_rest at both ends) or "free_equal"
+            (c(0) = c(t_f), chosen by the optimisation within [0, P_h]).
     """
 
     p0: float
     pf: float
     p_h: float = 1.0
     duration: float = 0.25
+    coactivation_ends: str = "rest"
 
     def validated(self, params, auto_duration=False):
         """The request with every field checked against ``params``; raises InvalidInputError.
@@ -80,11 +94,16 @@ class MovementRequest:
                     "elbow_motor_program.core.planning.plan, not by the planner itself")
             duration = check_range("duration", duration, 0.0, MAX_DURATION, unit="s",
                                    low_open=True)
+        if self.coactivation_ends not in COACTIVATION_ENDS:
+            raise InvalidInputError(
+                f"coactivation_ends = {self.coactivation_ends!r} is not one of "
+                f"{', '.join(repr(c) for c in COACTIVATION_ENDS)}")
         return MovementRequest(
             p0=_check_angle("p0", self.p0, low, high),
             pf=_check_angle("pf", self.pf, low, high),
             p_h=check_range("p_h", self.p_h, 0.0, 1.0, low_open=True),
             duration=duration,
+            coactivation_ends=self.coactivation_ends,
         )
 
 
@@ -295,14 +314,14 @@ class MotorProgramPlanner:
         self.intervals = int(check_range("intervals", intervals, MIN_INTERVALS, MAX_INTERVALS))
         self.options = options
         start = time.perf_counter()
-        self._nlp = self._build_nlp(self.intervals)
+        self._nlps = {"rest": self._build_nlp(self.intervals)}
         self._solvers = {}
         self._solver(False)
         warm_up_verification(self.intervals)
         self.build_time = time.perf_counter() - start
 
     @staticmethod
-    def _build_nlp(n):
+    def _build_nlp(n, free_ends=False):
         stages = casadi.SX.sym("w", 8, n)  # column k: [x_k; u_k]
         last = casadi.SX.sym("x_N", 6)
         duration = casadi.SX.sym("t_f")
@@ -317,17 +336,25 @@ class MotorProgramPlanner:
         next_states, efforts = step.map(n)(states, stages[6:, :], duration / n, parameter_vector)
         defects = casadi.horzcat(states[:, 1:], last) - next_states
         offsets = states[2, :] - states[0, :]
+        constraints = [casadi.vec(casadi.vertcat(defects, offsets)), last[2] - last[0]]
+        if free_ends:  # five linear equalities after the stage-wise ones (couple stages 0, N)
+            first = states[:, 0]
+            constraints.append(casadi.vertcat(first[5] - last[5], *(
+                end[i] - 0.5 * end[5] for end in (first, last) for i in (3, 4))))
         return {
             "x": casadi.vertcat(casadi.vec(stages), last),
             "p": casadi.vertcat(duration, parameter_vector, scale),
             "f": scale * casadi.sum2(efforts),
-            "g": casadi.vertcat(casadi.vec(casadi.vertcat(defects, offsets)), last[2] - last[0]),
+            "g": casadi.vertcat(*constraints),
         }
 
-    def _solver(self, warm, solver=None):
+    def _solver(self, warm, solver=None, ends="rest"):
         solver_name = solver or self.options.solver
-        key = (solver_name, warm)
+        key = (solver_name, warm, ends)
         if key not in self._solvers:
+            if ends not in self._nlps:
+                self._nlps[ends] = self._build_nlp(self.intervals, free_ends=ends == "free_equal")
+            nlp = self._nlps[ends]
             name = f"motor_program_{solver_name}{'_warm' if warm else ''}"
             if solver_name == "fatrop":
                 equality = ([True] * 6 + [False]) * self.intervals + [False]
@@ -335,18 +362,17 @@ class MotorProgramPlanner:
                            "fatrop": self.options.fatrop(warm), "print_time": False}
             else:
                 options = {"ipopt": self.options.ipopt(warm), "print_time": False}
-            solver = casadi.nlpsol(name, solver_name, self._nlp, options)
+            solver = casadi.nlpsol(name, solver_name, nlp, options)
             if self.options.compiled:
                 options.pop("expand", None)
                 solver = casadi.nlpsol(name, solver_name,
-                                       str(self._compiled_nlp(solver, solver_name)), options)
+                                       str(self._compiled_nlp(solver, solver_name, nlp)), options)
             self._solvers[key] = solver
         return self._solvers[key]
 
-    def _compiled_nlp(self, solver, solver_name):
+    def _compiled_nlp(self, solver, solver_name, nlp):
         """Path of the compiled NLP functions of ``solver``, compiled on a cache miss."""
-        structure = casadi.Function("nlp", [self._nlp["x"], self._nlp["p"]],
-                                    [self._nlp["f"], self._nlp["g"]]).serialize()
+        structure = casadi.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
         digest = hashlib.sha256("|".join(
             [structure, solver_name, casadi.__version__, *COMPILE_FLAGS]).encode()).hexdigest()
         folder = Path(self.options.cache_dir or os.environ.get("ELBOW_MOTOR_PROGRAM_CACHE")
@@ -372,14 +398,22 @@ class MotorProgramPlanner:
         state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
         state_low[:, 0] = state_high[:, 0] = model.rest_state(request.p0, params)
         state_low[:, -1] = state_high[:, -1] = model.rest_state(request.pf, params)
+        free_ends = request.coactivation_ends == "free_equal"
+        if free_ends:
+            # Rest postures at a co-activation the optimisation chooses (equal at both ends,
+            # tied to a_f and a_e by the extra equalities); a rest at c needs N = c <= P_h.
+            for node in (0, -1):
+                state_low[3:, node] = 0.0
+                state_high[3:, node] = [0.5 * request.p_h, 0.5 * request.p_h, request.p_h]
         control_low = np.tile([[-np.inf], [0.0]], n)
         control_high = np.tile([[np.inf], [request.p_h]], n)
         lbx = join_decision(state_low, control_low)
         ubx = join_decision(state_high, control_high)
         stage_low = np.append(np.zeros(6), params.beta_offset_min)
         stage_high = np.append(np.zeros(6), params.beta_offset_max)
-        lbg = np.append(np.tile(stage_low, n), params.beta_offset_min)
-        ubg = np.append(np.tile(stage_high, n), params.beta_offset_max)
+        extra = np.zeros(5 if free_ends else 0)
+        lbg = np.concatenate([np.tile(stage_low, n), [params.beta_offset_min], extra])
+        ubg = np.concatenate([np.tile(stage_high, n), [params.beta_offset_max], extra])
         return lbx, ubx, lbg, ubg
 
     def plan(self, request, params=ModelParameters(), warm_start=None, verify=True):
@@ -403,13 +437,24 @@ class MotorProgramPlanner:
         if warm:
             arguments["x0"] = warm_start.decision
             if warm_start.multipliers is not None:
-                arguments["lam_x0"], arguments["lam_g0"] = warm_start.multipliers
+                lam_x, lam_g = warm_start.multipliers
+                # From the other boundary choice: its extra multipliers are 0 / dropped.
+                arguments["lam_x0"] = lam_x
+                arguments["lam_g0"] = np.resize(np.append(lam_g, np.zeros(len(lbg))), len(lbg))
         else:
             arguments["x0"] = initial_guess(request, params, n)
-        outcome = self._run(self.options.solver, warm, arguments)
-        if not outcome["converged"] and self.options.solver == "fatrop" and self.options.fallback:
+        ends = request.coactivation_ends
+        solver = self.options.solver
+        if ends != "rest" and solver == "fatrop":
+            if not self.options.fallback:
+                raise InvalidInputError(
+                    f"coactivation_ends = {ends!r} couples the first and the last stage, which "
+                    "Fatrop's stage structure cannot take: use solver = 'ipopt'")
+            solver = "ipopt"
+        outcome = self._run(solver, warm, arguments, ends)
+        if not outcome["converged"] and solver == "fatrop" and self.options.fallback:
             spent = outcome["wall"]
-            outcome = self._run("ipopt", warm, arguments)
+            outcome = self._run("ipopt", warm, arguments, ends)
             outcome["wall"] += spent
             outcome["fallback_from"] = "fatrop"
         report = SolverReport(status=outcome["status"], converged=outcome["converged"],
@@ -420,9 +465,9 @@ class MotorProgramPlanner:
         program.multipliers = outcome["multipliers"]
         return program
 
-    def _run(self, name, warm, arguments):
+    def _run(self, name, warm, arguments, ends="rest"):
         """One solve with solver ``name``; its result checked against the bounds and J >= 0."""
-        solver = self._solver(warm, name)
+        solver = self._solver(warm, name, ends)
         start = time.perf_counter()
         solution = solver(**arguments)
         wall = time.perf_counter() - start
