@@ -25,6 +25,7 @@ setup(
             'motor_program_server = elbow_motor_program.ros.motor_program_node:main',
             'spinal_plant = elbow_motor_program.ros.spinal_plant_node:main',
             'motor_program_recorder = elbow_motor_program.ros.recorder_node:main',
+            'fes_stimulation = elbow_motor_program.ros.fes_stimulation_node:main',
             'elbow-motor-program = elbow_motor_program.apps.cli:main',
         ],
     },

@@ -9,6 +9,8 @@ find_package(builtin_interfaces REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/MotorProgram.msg"
   "msg/PlantStatus.msg"
+  "msg/ImpedanceTrajectory.msg"
+  "msg/StimulationCommand.msg"
   "srv/PlanMovement.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

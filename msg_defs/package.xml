@@ -3,7 +3,7 @@
 <package format="3">
   <name>elbow_motor_program_interfaces</name>
   <version>0.1.0</version>
-  <description>Interfaces of the elbow motor program: PlanMovement (service), MotorProgram and PlantStatus (messages).</description>
+  <description>Interfaces of the elbow motor program: PlanMovement (service), MotorProgram, PlantStatus, ImpedanceTrajectory and StimulationCommand (messages).</description>
   <maintainer email="maintainers@users.noreply.github.com">elbow_motor_program maintainers</maintainer>
   <license>Apache-2.0</license>
 

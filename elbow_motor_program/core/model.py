@@ -60,11 +60,40 @@ def rates(theta, theta_dot, a_f, a_e, c, beta, n, p, external_torque=0.0, clamp_
     ``clamp_offset``: see :func:`muscle_inputs`.
     """
     u_f, u_e = muscle_inputs(theta, beta, c, p, clamp_offset)
+    d_theta, d_theta_dot, d_a_f, d_a_e = driven_rates(theta, theta_dot, a_f, a_e, u_f, u_e, p,
+                                                      external_torque)
+    return d_theta, d_theta_dot, d_a_f, d_a_e, (n - c) / p.tau_n
+
+
+def driven_rates(theta, theta_dot, a_f, a_e, u_f, u_e, p, external_torque=0.0):
+    """Time derivatives of (theta, theta_dot, a_f, a_e) for given muscle inputs u_f, u_e:
+    eqs. (3)-(5), (7), (8) without the spinal circuit (6), as when the muscles are stimulated."""
     stiffness_f, stiffness_e = muscle_stiffnesses(a_f, a_e, p)
     sigma = stiffness_f + stiffness_e
     torque = joint_torque(stiffness_f, stiffness_e, p)
     theta_ddot = (torque + external_torque - p.viscosity_ratio * sigma * theta_dot) / p.inertia
-    return (theta_dot, theta_ddot, (u_f - a_f) / p.tau_f, (u_e - a_e) / p.tau_e, (n - c) / p.tau_n)
+    return theta_dot, theta_ddot, (u_f - a_f) / p.tau_f, (u_e - a_e) / p.tau_e
+
+
+def stimulated_state_derivative(x, drives, p, external_torque=0.0):
+    """dx/dt of the planner state x with the muscle inputs given (``drives`` = [u_f, u_e], e.g.
+    from electrical stimulation) instead of eq. (6): beta and c are not used and stay constant.
+    ``external_torque``: a value or a function of x, as in :func:`state_derivative`."""
+    if callable(external_torque):
+        external_torque = external_torque(x)
+    theta, theta_dot, _, a_f, a_e, _ = (x[i] for i in range(6))
+    d_theta, d_theta_dot, d_a_f, d_a_e = driven_rates(
+        theta, theta_dot, a_f, a_e, drives[0], drives[1], p, external_torque)
+    return stack((d_theta, d_theta_dot, 0.0 * d_theta, d_a_f, d_a_e, 0.0 * d_theta))
+
+
+def stimulated_rk4_step(x, drives, h, p, external_torque=0.0):
+    """One classical RK4 step of :func:`stimulated_state_derivative` with the drives held."""
+    k1 = stimulated_state_derivative(x, drives, p, external_torque)
+    k2 = stimulated_state_derivative(x + 0.5 * h * k1, drives, p, external_torque)
+    k3 = stimulated_state_derivative(x + 0.5 * h * k2, drives, p, external_torque)
+    k4 = stimulated_state_derivative(x + h * k3, drives, p, external_torque)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def state_derivative(x, u, p, external_torque=0.0, clamp_offset=False):

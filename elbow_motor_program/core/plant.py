@@ -280,6 +280,28 @@ def _build_step_function():
                            ["x", "u", "h", "parameters", "external_torque", "stops"], ["x_next"])
 
 
+def _build_stimulated_step_function():
+    """The RK4 step with the muscle inputs given (stimulated muscles, no spinal circuit), end
+    stops at every stage; inputs (x, drives [u_f, u_e], h, parameters, external torque, stops)."""
+    x, drives = casadi.SX.sym("x", 6), casadi.SX.sym("drives", 2)
+    h, torque = casadi.SX.sym("h"), casadi.SX.sym("external_torque")
+    vector = casadi.SX.sym("parameters", len(ModelParameters.names()))
+    stops = casadi.SX.sym("stops", 2)
+    p = symbolic_parameters(vector)
+
+    def stage_torque(stage):
+        return torque + end_stop_torque(stage[0], stage[1], p, stops[0], stops[1])
+
+    x_next = model.stimulated_rk4_step(x, drives, h, p, stage_torque)
+    return casadi.Function("plant_stimulated_step", [x, drives, h, vector, torque, stops],
+                           [x_next])
+
+
+#: Where the muscle inputs u_f, u_e come from: the spinal circuit of eq. (6) (beta, N), or
+#: electrical stimulation (:meth:`PlantSimulator.set_drives`, through the recruitment curves).
+MUSCLE_SOURCES = ("spinal", "stimulated")
+
+
 class PlantSimulator:
     """The elbow plant with a fixed-step RK4 integrator and the safety measures of the module.
 
@@ -289,8 +311,14 @@ class PlantSimulator:
     3000
     """
 
-    def __init__(self, params=ModelParameters(), options=PlantOptions(), theta=math.radians(90.0)):
-        self._function = _build_step_function()
+    def __init__(self, params=ModelParameters(), options=PlantOptions(), theta=math.radians(90.0),
+                 muscles="spinal"):
+        if muscles not in MUSCLE_SOURCES:
+            raise InvalidInputError(f"muscles = {muscles!r} is unknown; one of "
+                                    f"{', '.join(MUSCLE_SOURCES)} is required")
+        self.muscles = muscles
+        self._function = (_build_step_function() if muscles == "spinal"
+                          else _build_stimulated_step_function())
         buffer, self._evaluate = self._function.buffer()
         self._x_in, self._u_in, self._h_in = np.zeros(6), np.zeros(2), np.zeros(1)
         self._p_in, self._tau_in = np.zeros(len(ModelParameters.names())), np.zeros(1)
@@ -342,6 +370,8 @@ class PlantSimulator:
         self._tau_in[0] = 0.0
         self._schedule = self._hold(theta)
         self._commanded_at = float(t)  # when the last streamed command was given
+        # stimulated muscles: the drives held, and until when (then no stimulation: zero)
+        self._drives, self._drives_until = np.array([0.5 * p.c_rest, 0.5 * p.c_rest]), math.inf
 
     @property
     def t(self):
@@ -354,6 +384,8 @@ class PlantSimulator:
 
     @property
     def mode(self):
+        if self.muscles == "stimulated":
+            return "stimulated"
         return self._schedule.mode_at(self.t)
 
     @property
@@ -364,6 +396,8 @@ class PlantSimulator:
         low, high = model.offset_bounds(p)  # (10), as the compiled step clamps it
         beta = theta + min(max(beta_command - theta, low), high)
         signals = model.derived_signals(theta, beta, a_f, a_e, c, p)
+        if self.muscles == "stimulated":
+            signals["u_f"], signals["u_e"] = self.drives
         return PlantState(
             t=self.t, theta=theta, theta_dot=theta_dot, beta=beta, beta_command=beta_command,
             N=self._n_applied, c=c, a_f=a_f, a_e=a_e,
@@ -381,6 +415,26 @@ class PlantSimulator:
         self.rejected_commands += 1
         raise InvalidInputError(message + "; the last valid command holds")
 
+    # -- stimulated muscles ------------------------------------------------------------------
+    @property
+    def drives(self):
+        """The muscle inputs [u_f, u_e] in force (stimulated muscles)."""
+        if self.t >= self._drives_until - _KNOT_TOLERANCE:
+            return np.zeros(2)
+        return self._drives.copy()
+
+    def set_drives(self, u_f, u_e, timeout=None):
+        """Stimulated muscles: the inputs u_f, u_e of eq. (5) from now on (in [0, 1]), for at
+        most ``timeout`` [s] (then 0: no more pulses, the muscles relax)."""
+        if self.muscles != "stimulated":
+            self._reject("muscle drives are only accepted with muscles = 'stimulated'")
+        drives = np.array([float(u_f), float(u_e)])
+        if not np.isfinite(drives).all() or drives.min() < 0.0 or drives.max() > 1.0:
+            self._reject(f"muscle drives (u_f = {drives[0]:.4g}, u_e = {drives[1]:.4g}) must lie "
+                         f"in [0, 1]")
+        self._drives = drives
+        self._drives_until = math.inf if timeout is None else self.t + float(timeout)
+
     def load_program(self, commands, start_time=None):
         """Execute a 3 x K program (rows t [s], beta [rad], N [-]) with its times counted from
         ``start_time`` [s] (default: now). Until then the current command holds; after its last
@@ -388,6 +442,9 @@ class PlantSimulator:
         (and counts it) for a malformed program (:func:`validate_commands`) and for one whose
         start posture beta[0] is more than ``options.program_start_tolerance`` from the joint
         angle now (a stale program, planned from another posture)."""
+        if self.muscles == "stimulated":
+            self._reject("the muscles are stimulated (muscles = 'stimulated'): programs of beta, "
+                         "N are not executed")
         try:
             t, beta, n = validate_commands(commands)
             check_envelope(t, beta, n[:-1], self._params, self._options.max_beta_rate)
@@ -413,6 +470,9 @@ class PlantSimulator:
         outside the envelope (:func:`check_envelope`) are rejected. The rate is taken from the
         command in force: over the time since the previous sample while a stream runs, over one
         integration step when a stream starts (a step of beta from a hold or a program)."""
+        if self.muscles == "stimulated":
+            self._reject("the muscles are stimulated (muscles = 'stimulated'): descending "
+                         "commands are not executed")
         beta, n = float(beta), float(n)
         if not (math.isfinite(beta) and math.isfinite(n)):
             self._reject(f"command (beta = {beta}, N = {n}) is not finite")
@@ -445,12 +505,28 @@ class PlantSimulator:
         """Integrate one fixed step (split at command samples inside it)."""
         start = self.t
         end = self._origin + (self._steps + 1) * self._options.step
+        if self.muscles == "stimulated":
+            self._step_stimulated(start, end)
+            return
         schedule = self._schedule
         knots = schedule.knots_inside(start, end)
         if schedule.deadline_in(start, end):
             self.watchdog_timeouts += 1
         for a, b in zip([start, *knots], [*knots, end]):
             self._integrate(a, b, *schedule.piece(a, b))
+        self._steps += 1
+
+    def _step_stimulated(self, start, end):
+        """One fixed step with the drives held (split at their timeout)."""
+        cut = self._drives_until
+        pieces = ([(start, cut), (cut, end)] if start + _KNOT_TOLERANCE < cut < end - _KNOT_TOLERANCE
+                  else [(start, end)])
+        for a, b in pieces:
+            self._x_in[:] = self._x
+            self._u_in[:] = self._drives if a < cut - _KNOT_TOLERANCE else 0.0
+            self._h_in[0] = b - a
+            self._evaluate()
+            self._x[:] = self._x_out
         self._steps += 1
 
     def _integrate(self, start, end, beta_start, beta_end, n):
