@@ -16,6 +16,7 @@ node of the same namespace uses, :func:`resolved` the absolute name in a namespa
 PLANNER_NODE = "motor_program"
 PLANT_NODE = "spinal_plant"
 RECORDER_NODE = "motor_program_recorder"
+STIMULATION_NODE = "fes_stimulation"
 JOINT_NAME = "elbow"  # the joint in joint_states
 
 #: key -> (owning node, name as that node declares it)
@@ -25,6 +26,11 @@ NAMES = {
     "plan_response": (PLANNER_NODE, "~/plan/response"),
     "program": (PLANNER_NODE, "~/program"),
     "planned": (PLANNER_NODE, "~/planned"),
+    "joint_trajectory": (PLANNER_NODE, "~/joint_trajectory"),
+    "impedance": (PLANNER_NODE, "~/impedance"),
+    "heartbeat": (PLANNER_NODE, "~/heartbeat"),
+    "stimulation_command": (STIMULATION_NODE, "~/command"),
+    "stimulation_stop": (STIMULATION_NODE, "~/stop"),
     "joint_states": (PLANT_NODE, "joint_states"),
     "plant_state": (PLANT_NODE, "~/state"),
     "plant_status": (PLANT_NODE, "~/status"),
@@ -72,6 +78,11 @@ PLAN_REQUEST_TOPIC = resolved("plan_request")
 PLAN_RESPONSE_TOPIC = resolved("plan_response")
 PROGRAM_TOPIC = resolved("program")
 PLANNED_TOPIC = resolved("planned")
+JOINT_TRAJECTORY_TOPIC = resolved("joint_trajectory")
+IMPEDANCE_TOPIC = resolved("impedance")
+HEARTBEAT_TOPIC = resolved("heartbeat")
+STIMULATION_TOPIC = resolved("stimulation_command")
+STIMULATION_STOP_SERVICE = resolved("stimulation_stop")
 JOINT_STATES_TOPIC = resolved("joint_states")
 STATE_TOPIC = resolved("plant_state")
 STATUS_TOPIC = resolved("plant_status")
@@ -88,4 +99,7 @@ STATE_LAYOUT = ("beta", "N", "c", "u_f", "u_e", "K_f", "K_e", "sigma", "torque")
 UNITS = {"t": "s", "theta": "rad", "theta_dot": "rad/s", "beta": "rad", "N": "-", "c": "-",
          "a_f": "-", "a_e": "-", "u_f": "-", "u_e": "-", "K_f": "N*m/rad", "K_e": "N*m/rad",
          "sigma": "N*m/rad", "torque": "N*m", "position": "rad", "velocity": "rad/s",
-         "effort": "N*m"}
+         "effort": "N*m", "positions": "rad", "velocities": "rad/s", "accelerations": "rad/s^2",
+         "equilibrium": "rad", "stiffness": "N*m/rad", "damping": "N*m*s/rad",
+         "feedforward_torque": "N*m", "pulse_width": "s", "current": "A", "frequency": "Hz",
+         "drive": "-", "time_from_start": "s"}

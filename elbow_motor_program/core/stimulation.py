@@ -449,7 +449,7 @@ class Stimulator:
         """Run ``schedule`` from ``start`` (its t = 0); refused (InvalidInputError, and a ramp if
         stimulating) when stale or if its first pulse steps too far from the last one."""
         try:
-            delay = now - start
+            delay = now - start  # judged at arrival (``now``); ``start`` may be later
             if delay > self.options.max_start_delay:
                 raise InvalidInputError(
                     f"program is stale: its t = 0 was {delay:.3f} s ago at arrival, beyond "

@@ -1,10 +1,12 @@
 """Core results -> ROS messages: row-major Float64MultiArray, MotorProgram, Time (reading the
 messages back is ROS-free: :mod:`elbow_motor_program.core.arrays`)."""
 
-from builtin_interfaces.msg import Time
+from builtin_interfaces.msg import Duration, Time
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from elbow_motor_program_interfaces.msg import ImpedanceTrajectory
 from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 
 def matrix_to_multiarray(matrix, labels=("signal", "sample")):
@@ -45,3 +47,36 @@ def time_message(nanoseconds):
     """A builtin_interfaces/Time of a node-clock time in ns."""
     seconds, nanoseconds = divmod(int(nanoseconds), 1_000_000_000)
     return Time(sec=seconds, nanosec=nanoseconds)
+
+
+def duration_message(seconds):
+    """A builtin_interfaces/Duration of ``seconds`` >= 0 (rounded to the ns)."""
+    sec, nanosec = divmod(int(round(float(seconds) * 1e9)), 1_000_000_000)
+    return Duration(sec=sec, nanosec=nanosec)
+
+
+def joint_trajectory_message(points, joint_name, stamp):
+    """A trajectory_msgs/JointTrajectory of core.trajectory.TrajectoryPoints, header.stamp =
+    ``stamp`` (a builtin_interfaces/Time: the program's start)."""
+    message = JointTrajectory(joint_names=[joint_name])
+    message.header.stamp = stamp
+    message.points = [
+        JointTrajectoryPoint(positions=[float(theta)], velocities=[float(theta_dot)],
+                             accelerations=[float(theta_ddot)], effort=[float(effort)],
+                             time_from_start=duration_message(time))
+        for time, theta, theta_dot, theta_ddot, effort in zip(
+            points.time, points.theta, points.theta_dot, points.theta_ddot, points.effort)]
+    return message
+
+
+def impedance_message(schedule, joint_name, stamp, model_hash=""):
+    """An ImpedanceTrajectory of a core.impedance.ImpedanceSchedule."""
+    message = ImpedanceTrajectory(
+        joint_name=joint_name, equilibrium=np.asarray(schedule.equilibrium, dtype=float),
+        stiffness=np.asarray(schedule.stiffness, dtype=float),
+        damping=np.asarray(schedule.damping, dtype=float),
+        feedforward_torque=np.asarray(schedule.feedforward_torque, dtype=float),
+        inertia=float(schedule.inertia), model_hash=model_hash)
+    message.header.stamp = stamp
+    message.time_from_start = [duration_message(t) for t in schedule.time]
+    return message

@@ -8,6 +8,13 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
   programs requested with ``execute``, stamped (header.stamp zero: execute on arrival), carrying
   the joint name and the hash of the model parameters they were planned with, for the plant;
 * ``~/planned`` (MotorProgram): every successful plan, for monitors;
+* ``~/joint_trajectory`` (trajectory_msgs/JointTrajectory, reliable, transient local) and
+  ``~/impedance`` (elbow_motor_program_interfaces/msg/ImpedanceTrajectory): every program
+  published on ``~/program``, for exoskeleton controllers (same stamp; points every
+  ``trajectory_point_spacing`` seconds or on the program's grid; see core.trajectory,
+  core.impedance);
+* ``~/heartbeat`` (std_msgs/Header, ``heartbeat_rate``): liveliness for downstream watchdogs
+  (the fes_stimulation node);
 * ``~/plan/request``, ``~/plan/response`` (PlanMovement_Request / _Response): every call, for
   recorders (see docs/architecture.md for why not service introspection).
 
@@ -27,6 +34,10 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 
+from std_msgs.msg import Header
+from trajectory_msgs.msg import JointTrajectory
+
+from elbow_motor_program_interfaces.msg import ImpedanceTrajectory
 from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 from elbow_motor_program_interfaces.srv import PlanMovement
 
@@ -35,9 +46,12 @@ from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInput
 from elbow_motor_program.core.parameters import PARAMETER_SPECS
 from elbow_motor_program.core.planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
                                               MovementRequest, SolverOptions)
+from elbow_motor_program.core.impedance import impedance_schedule
 from elbow_motor_program.core.planning import plan, planner_for
 from elbow_motor_program.core.scaling import warm_up
-from elbow_motor_program.ros.conversions import matrix_to_multiarray, program_message
+from elbow_motor_program.core.trajectory import states_of, trajectory_points
+from elbow_motor_program.ros.conversions import (impedance_message, joint_trajectory_message,
+                                                 matrix_to_multiarray, program_message)
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
                                                 float_descriptor, integer_descriptor,
@@ -65,6 +79,7 @@ class MotorProgramNode(Node):
         self.declare_parameter("joint_name", names.JOINT_NAME, ParameterDescriptor(
             description="joint the programs move (their joint_name; the plant's joint_states name)",
             read_only=True))
+        self._declare_controller_output_parameters()
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._last_program = None  # warm start: the last successful program (any grid)
@@ -78,6 +93,7 @@ class MotorProgramNode(Node):
             PlanMovement.Request, declared("plan_request"), 10)
         self._response_publisher = self.create_publisher(
             PlanMovement.Response, declared("plan_response"), 10)
+        self._create_controller_outputs()
         self._service = self.create_service(
             PlanMovement, declared("plan_service"), self._serve,
             callback_group=MutuallyExclusiveCallbackGroup())
@@ -90,6 +106,47 @@ class MotorProgramNode(Node):
                 f"will be refused until they change: {error}")
         self.get_logger().info(
             f"ready: {self._service.srv_name}, programs on {self._program_publisher.topic_name}")
+
+    # -- controller-facing outputs (exoskeletons: JointTrajectory, impedance; FES: heartbeat) ----
+    def _declare_controller_output_parameters(self):
+        self.declare_parameter("trajectory_point_spacing", 0.0, float_descriptor(
+            "spacing of the ~/joint_trajectory and ~/impedance points; 0 = the program's grid",
+            "s", 0.0, 1.0))
+        descriptor = float_descriptor(
+            "rate of ~/heartbeat, the liveliness the stimulation node's watchdog watches", "Hz",
+            1.0, 100.0)
+        descriptor.read_only = True
+        self.declare_parameter("heartbeat_rate", 10.0, descriptor)
+
+    def _create_controller_outputs(self):
+        declared = names.declared
+        self._trajectory_publisher = self.create_publisher(
+            JointTrajectory, declared("joint_trajectory"), PROGRAM_QOS)
+        self._impedance_publisher = self.create_publisher(
+            ImpedanceTrajectory, declared("impedance"), PROGRAM_QOS)
+        self._heartbeat_publisher = self.create_publisher(Header, declared("heartbeat"), 10)
+        self._heartbeat = Header(frame_id=self.get_fully_qualified_name())
+        self.create_timer(1.0 / self.get_parameter("heartbeat_rate").value, self._beat)
+
+    def _beat(self):
+        self._heartbeat.stamp = self.get_clock().now().to_msg()
+        self._heartbeat_publisher.publish(self._heartbeat)
+
+    def _publish_controller_outputs(self, program, message):
+        """The executed program as a JointTrajectory and an ImpedanceTrajectory (same stamp)."""
+        spacing = self.get_parameter("trajectory_point_spacing").value
+        try:
+            points = trajectory_points(program.commands(), states_of(program), program.parameters,
+                                       spacing or None)
+        except InvalidInputError as error:
+            self.get_logger().error(f"no joint trajectory for this program: {error}")
+            return
+        joint = message.joint_name
+        self._trajectory_publisher.publish(
+            joint_trajectory_message(points, joint, message.header.stamp))
+        self._impedance_publisher.publish(impedance_message(
+            impedance_schedule(points, program.parameters), joint, message.header.stamp,
+            message.model_hash))
 
     def _validate_parameters(self, parameters):
         """On-set callback: refuse model parameters that do not make a valid ModelParameters
@@ -135,6 +192,7 @@ class MotorProgramNode(Node):
             self._planned_publisher.publish(message)
             if request.execute:
                 self._program_publisher.publish(message)
+                self._publish_controller_outputs(program, message)
         self.get_logger().info(
             f"plan {inputs}: {'ok' if program.success else 'FAILED'} "
             f"({program.solver.status}, {program.solver.iterations} it), "
