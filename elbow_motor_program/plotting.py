@@ -73,3 +73,32 @@ def panel_grid(rows, columns, title, size=(13, 7)):
 def family_colours(count):
     """``count`` colours for a family of curves (one per parameter value)."""
     return matplotlib.colormaps["viridis"]([0.9 * i / max(count - 1, 1) for i in range(count)])
+
+
+def stimulation_figure(planned_t, planned_drives, schedule, title=None):
+    """Drive vs stimulation per channel: the planned u_i(t), the pulses' drives (held over each
+    period) and the pulse width or current they are sent with; returns the Figure."""
+    channels = schedule.calibration.channels
+    figure, axes = subplots(2, len(channels), figsize=(5.5 * len(channels), 6), squeeze=False,
+                            sharex=True)
+    period = schedule.time[1] - schedule.time[0] if len(schedule.time) > 1 else 0.025
+    edges = list(schedule.time) + [schedule.time[-1] + period]
+    for column, channel in enumerate(channels):
+        index = ("flexor", "extensor").index(channel.muscle)
+        top, bottom = axes[0][column], axes[1][column]
+        top.plot(planned_t, planned_drives[index], label=f"planned u ({channel.muscle})")
+        top.stairs(schedule.drives[index], edges, baseline=None, label="pulse drive (period mean)")
+        top.set_ylabel("muscle drive (-)")
+        top.set_title(f"{channel.name}: {channel.muscle}, {channel.shape}")
+        scale, unit = (1e6, "µs") if channel.modulation == "pulse_width" else (1e3, "mA")
+        bottom.stairs(schedule.values[column] * scale, edges, baseline=None, label=channel.modulation)
+        bottom.axhline(channel.limit * scale, color="red", ls=":", label="limit")
+        bottom.axhline(channel.threshold * scale, color="grey", ls="--", label="threshold")
+        bottom.set_ylabel(f"{channel.modulation.replace('_', ' ')} ({unit})")
+        bottom.set_xlabel("time from the program's start (s)")
+        for axis in (top, bottom):
+            axis.grid(alpha=0.3)
+            axis.legend(fontsize=8)
+    if title:
+        figure.suptitle(title)
+    return figure

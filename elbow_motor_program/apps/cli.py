@@ -197,6 +197,71 @@ def _add_reproduce(subparsers):
     command.set_defaults(run=_run_reproduce)
 
 
+def _add_stimulation(subparsers):
+    command = subparsers.add_parser(
+        "stimulation", help="convert a program to per-channel stimulation (FES), offline",
+        description="Convert a planned program (program.json of 'plan') into the pulses of a "
+                    "calibrated stimulator, as the fes_stimulation node does: one CSV per "
+                    "channel and a figure of drive vs stimulation.")
+    command.add_argument("--program", type=Path, required=True, metavar="FILE",
+                         help="program.json written by 'plan'")
+    command.add_argument("--calibration", type=Path, required=True, metavar="FILE",
+                         help="calibration YAML (see config/fes_calibration.yaml)")
+    command.add_argument("--frequency", type=float, default=40.0,
+                         help="stimulation frequency in Hz (default 40)")
+    command.add_argument("--out", type=Path, default=Path("stimulation_out"),
+                         help="output folder (default ./stimulation_out)")
+    command.add_argument("--no-plot", action="store_true", help="skip stimulation.png")
+    command.set_defaults(run=_run_stimulation)
+
+
+def _run_stimulation(args):
+    import csv
+    import numpy as np
+    from elbow_motor_program.core.errors import InvalidInputError, check_range
+    from elbow_motor_program.core.stimulation import (MUSCLES, load_calibration, program_drives,
+                                                      stimulation_schedule)
+    from elbow_motor_program.core.trajectory import program_from_dict
+    try:
+        data = json.loads(args.program.read_text())
+    except OSError as error:
+        raise InvalidInputError(f"cannot read {args.program}: {error.strerror}") from None
+    except json.JSONDecodeError as error:
+        raise InvalidInputError(f"{args.program} is not valid JSON: {error}") from None
+    frequency = check_range("--frequency", args.frequency, 1.0, 200.0, unit="Hz")
+    commands, states, params = program_from_dict(data)
+    calibration = load_calibration(args.calibration)
+    schedule = stimulation_schedule(commands, states, params, calibration, frequency)
+    args.out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for i, channel in enumerate(calibration.channels):
+        path = args.out / f"{channel.name}.csv"
+        with open(path, "w", newline="") as stream:
+            writer = csv.writer(stream)
+            writer.writerow(["time [s]", f"{channel.muscle} drive [-]", "pulse_width [s]",
+                             "current [A]"])
+            for k, time in enumerate(schedule.time):
+                width, current = channel.pulse(float(schedule.values[i, k]))
+                writer.writerow([f"{time:.6f}", f"{schedule.drives[MUSCLES.index(channel.muscle), k]:.6g}",
+                                 f"{width:.6g}", f"{current:.6g}"])
+        written.append(path)
+        peak = schedule.values[i].max()
+        print(f"{channel.name} ({channel.muscle}): {len(schedule.time)} pulses at {frequency:g} Hz, "
+              f"peak {channel.modulation} {peak:.4g} (limit {channel.limit:.4g}), largest step "
+              f"{np.abs(np.diff(np.concatenate([[0.0], schedule.values[i]]))).max():.4g} "
+              f"(max_step {channel.max_step:.4g})")
+    if not args.no_plot:
+        from elbow_motor_program.plotting import save, stimulation_figure
+        fine = np.linspace(commands[0, 0], commands[0, -1], 400)
+        figure = stimulation_figure(fine - commands[0, 0],
+                                    program_drives(commands, states, params, fine), schedule,
+                                    title=f"{args.program} with {args.calibration.name}")
+        save(figure, args.out / "stimulation.png")
+        written.append(args.out / "stimulation.png")
+    print("wrote " + ", ".join(str(path) for path in written))
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="elbow-motor-program",
@@ -206,6 +271,7 @@ def build_parser():
     _add_reproduce(subparsers)
     _add_replay(subparsers)
     _add_bag_commands(subparsers)
+    _add_stimulation(subparsers)
     return parser
 
 

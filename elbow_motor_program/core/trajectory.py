@@ -138,3 +138,31 @@ def trajectory_points(commands, states, params, spacing=None):
         effort=params.inertia * theta_ddot,
         muscle_torque=model.joint_torque(stiffness_f, stiffness_e, params),
         sigma=stiffness_f + stiffness_e)
+
+
+def program_from_dict(data):
+    """(commands 3 x K, states 6 x K, ModelParameters) of a program's ``to_dict()`` (the CLI's
+    program.json); raises InvalidInputError naming a missing or malformed field."""
+    from elbow_motor_program.core.parameters import ModelParameters
+    if not isinstance(data, dict):
+        raise InvalidInputError("program is not a JSON object (a program.json of 'plan' is "
+                                "required)")
+    missing = [key for key in ("t", "beta", "N", "theta", "theta_dot", "a_f", "a_e", "c",
+                               "parameters") if key not in data]
+    if missing:
+        raise InvalidInputError(f"program lacks the field(s) {', '.join(missing)} (a program.json "
+                                f"of 'plan' is required)")
+    try:
+        params = ModelParameters(**data["parameters"])
+    except TypeError as error:
+        raise InvalidInputError(f"program parameters are malformed: {error}") from None
+    try:
+        commands = np.array([data["t"], data["beta"], data["N"]], dtype=float)
+        states = np.array([data[key] for key in model.STATE_NAMES], dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInputError("program arrays are not numeric arrays of one length") from None
+    validate_commands(commands)
+    if states.shape != (6, commands.shape[1]) or not np.isfinite(states).all():
+        raise InvalidInputError(f"program states have shape {states.shape} or non-finite values; "
+                                f"6 x {commands.shape[1]} finite values are required")
+    return commands, states, params

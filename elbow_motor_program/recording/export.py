@@ -1,8 +1,9 @@
 """Export of recorded runs to CSV files and figures (no ROS); the CLI is in apps.cli.
 
 ``export BAG --csv DIR`` writes one CSV per topic (times in s from the bag's first message,
-SI units in the column names) and, for topics of 2-D arrays (programs) and plan responses,
-one CSV per message; ``export BAG --plot FILE`` draws the run (joint angle and equilibrium
+SI units in the column names) and, for topics of 2-D arrays (programs), plan responses,
+joint trajectories and impedance schedules, one CSV per message (stimulation commands: one row
+per pulse, columns per channel); ``export BAG --plot FILE`` draws the run (joint angle and equilibrium
 angle, velocity, excitation and co-activation, torques) with the program arrivals marked.
 """
 
@@ -87,6 +88,32 @@ def _rows(reader, topic, folder, start):
                         "joint": decoded.joint_name, _column("cost"): decoded.cost,
                         "model_hash": decoded.model_hash, "samples": len(decoded.t),
                         "file": path.name})
+        elif type_name == "trajectory_msgs/msg/JointTrajectory":
+            path = folder / f"{_slug(topic)}_{number:03d}.csv"
+            _write_csv(path, [_trajectory_row(decoded.joint_names, point)
+                              for point in decoded.points])
+            row.update({"stamp [s]": stamp_seconds(decoded.header.stamp),
+                        "joints": " ".join(decoded.joint_names),
+                        "points": len(decoded.points), "file": path.name})
+        elif type_name.endswith("msg/ImpedanceTrajectory"):
+            path = folder / f"{_slug(topic)}_{number:03d}.csv"
+            columns = {"time_from_start": [_seconds(d) for d in decoded.time_from_start],
+                       **{name: getattr(decoded, name) for name in IMPEDANCE_COLUMNS}}
+            _write_csv(path, [dict(zip(map(_column, columns), values))
+                              for values in zip(*columns.values())])
+            row.update({"stamp [s]": stamp_seconds(decoded.header.stamp),
+                        "joint": decoded.joint_name, "inertia [kg*m^2]": decoded.inertia,
+                        "model_hash": decoded.model_hash,
+                        "samples": len(decoded.time_from_start), "file": path.name})
+        elif type_name.endswith("msg/StimulationCommand"):
+            row.update({"stamp [s]": stamp_seconds(decoded.header.stamp),
+                        _column("frequency"): decoded.frequency, "state": int(decoded.state),
+                        "message": decoded.message})
+            for i, channel in enumerate(decoded.channels):
+                for name in ("pulse_width", "current", "drive"):
+                    values = getattr(decoded, name)
+                    if i < len(values):
+                        row[_column(f"{channel}.{name}")] = float(values[i])
         elif type_name == "std_msgs/msg/Float64MultiArray" and len(decoded.layout.dim) == 2:
             matrix = multiarray_to_matrix(decoded)
             names = PROGRAM_ROWS if matrix.shape[0] == len(PROGRAM_ROWS) else [
@@ -123,6 +150,25 @@ def _rows(reader, topic, folder, start):
             row.update({_column(key): value for key, value in _flat(decoded).items()})
         rows.append(row)
     return rows
+
+
+#: Arrays of an ImpedanceTrajectory, one CSV column each.
+IMPEDANCE_COLUMNS = ("equilibrium", "stiffness", "damping", "feedforward_torque")
+
+
+def _seconds(duration):
+    return duration.sec + 1e-9 * duration.nanosec
+
+
+def _trajectory_row(joints, point):
+    """One CSV row of a JointTrajectoryPoint: time and, per joint, the four arrays."""
+    row = {_column("time_from_start"): _seconds(point.time_from_start)}
+    for i, joint in enumerate(joints):
+        for name in ("positions", "velocities", "accelerations", "effort"):
+            values = getattr(point, name)
+            if i < len(values):
+                row[_column(f"{joint}.{name}")] = float(values[i])
+    return row
 
 
 def _write_csv(path, rows):

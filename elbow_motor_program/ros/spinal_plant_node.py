@@ -21,6 +21,11 @@ Subscriptions:
   the same envelope; if none arrives for ``command_timeout`` seconds the plant holds (beta =
   last beta, N = c_rest). The latest command source (program or stream) wins.
 * ``~/external_torque`` (std_msgs/Float64, N*m, flexion positive).
+* With ``muscles = stimulated`` (the FES round trip): ``fes_stimulation/command``
+  (StimulationCommand) instead of programs: each pulse, through the recruitment curves of
+  ``calibration_file``, sets u_f, u_e of eq. (5) (the spinal circuit is bypassed) for 1.5 pulse
+  periods; then the muscles relax (u = 0). Until the first pulse they keep the rest posture's
+  activation (c_rest / 2 each).
 
 Publications, every tick (``publish_rate``) that integrated at least one step (so the stamps
 increase strictly):
@@ -66,7 +71,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus
+from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus, StimulationCommand
 
 from elbow_motor_program.core import names
 from elbow_motor_program.core.arrays import program_commands
@@ -77,6 +82,7 @@ from elbow_motor_program.core.plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, 
                                             PlantOptions, PlantSimulator)
 from elbow_motor_program.ros.conversions import time_message
 from elbow_motor_program.core.stability import rest_stability
+from elbow_motor_program.core.stimulation import load_calibration
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
                                                 float_descriptor, model_parameters_of)
@@ -119,7 +125,10 @@ NODE_PARAMETERS = {
 }
 #: PlantStatus.mode of each simulator mode.
 STATUS_MODES = {"hold": PlantStatus.HOLDING, "waiting": PlantStatus.WAITING,
-                "program": PlantStatus.EXECUTING, "stream": PlantStatus.STREAMING}
+                "program": PlantStatus.EXECUTING, "stream": PlantStatus.STREAMING,
+                "stimulated": PlantStatus.STREAMING}
+#: Stimulated muscles: a pause longer than this many pulse periods relaxes them (u = 0).
+STIMULATION_HOLD_PERIODS = 1.5
 
 
 class SpinalPlantNode(Node):
@@ -136,6 +145,7 @@ class SpinalPlantNode(Node):
             description="the joint simulated: its joint_states name; programs for other joints "
                         "are refused", read_only=True)).value
         self._declare_rest_stability_parameter()
+        muscles = self._declare_muscle_source_parameters()
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -143,7 +153,7 @@ class SpinalPlantNode(Node):
         params = model_parameters_of(self)
         initial_position = check_range("initial_position", self._value("initial_position"),
                                        params.theta_min, params.theta_max, unit="rad")
-        self.plant = PlantSimulator(params, self._plant_options(), initial_position)
+        self.plant = PlantSimulator(params, self._plant_options(), initial_position, muscles)
         self.rejected_messages = 0
         self.late_cycles = 0
         self.skipped_time = 0.0
@@ -173,8 +183,11 @@ class SpinalPlantNode(Node):
         self._state_publisher = self.create_publisher(Float64MultiArray, declared("plant_state"), 10)
         self._status_publisher = self.create_publisher(PlantStatus, declared("plant_status"),
                                                        STATUS_QOS)
-        self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
-                                 PROGRAM_QOS)
+        if muscles == "spinal":
+            self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
+                                     PROGRAM_QOS)
+        else:
+            self._subscribe_stimulation()
         self.create_subscription(Float64MultiArray, declared("descending_command"),
                                  self._on_command, 10)
         self.create_subscription(Float64, declared("external_torque"), self._on_torque, 10)
@@ -289,6 +302,49 @@ class SpinalPlantNode(Node):
             status.level = DiagnosticStatus.ERROR
             status.message = (f"rest posture unstable, the plant cannot hold still "
                               f"({ALLOW_UNSTABLE_REST} is true); {status.message}")
+
+    # -- stimulated muscles (FES round trip) ----------------------------------------------------
+    def _declare_muscle_source_parameters(self):
+        """``muscles``: spinal (eq. (6) from beta, N) or stimulated (fes_stimulation/command
+        through the calibration's recruitment curves); returns it."""
+        muscles = self.declare_parameter("muscles", "spinal", ParameterDescriptor(
+            description="where the muscle inputs u_f, u_e come from: 'spinal' (the spinal circuit "
+                        "of eq. (6), from programs and descending commands) or 'stimulated' "
+                        "(fes_stimulation/command through the recruitment curves of "
+                        "calibration_file; programs are then not executed)",
+            read_only=True)).value
+        path = self.declare_parameter("calibration_file", "", ParameterDescriptor(
+            description="stimulated muscles: the stimulator's calibration (YAML; empty: the "
+                        "installed example), whose recruitment curves turn pulses into u_i",
+            read_only=True)).value
+        if muscles not in ("spinal", "stimulated"):
+            Node.destroy_node(self)
+            raise InvalidInputError(f"muscles = {muscles!r} is unknown; 'spinal' or 'stimulated' "
+                                    f"is required")
+        if muscles == "stimulated":
+            if not path:
+                from elbow_motor_program.ros.fes_stimulation_node import example_calibration
+                path = example_calibration()
+            self.calibration = load_calibration(path)
+        return muscles
+
+    def _subscribe_stimulation(self):
+        self.create_subscription(StimulationCommand, names.relative("stimulation_command"),
+                                 self._on_stimulation, 10)
+
+    def _on_stimulation(self, message):
+        """Pulses -> recruitment curves -> u_f, u_e, held for 1.5 periods."""
+        try:
+            drives = self.calibration.drives(list(message.channels), list(message.pulse_width),
+                                             list(message.current))
+            if not message.frequency > 0.0:
+                raise InvalidInputError(f"stimulation frequency = {message.frequency:g} Hz must "
+                                        f"be positive")
+            with self._lock:
+                self.follow_clock()
+                self.plant.set_drives(*drives, timeout=STIMULATION_HOLD_PERIODS / message.frequency)
+        except InvalidInputError as error:
+            self._reject("stimulation command", error)
 
     # -- inputs --------------------------------------------------------------------------------
     def _reject(self, what, error):
@@ -424,7 +480,8 @@ class SpinalPlantNode(Node):
             if state.mode != self._status_mode:
                 self._publish_status({"hold": "holding the posture", "program": "program started",
                                       "stream": "following streamed commands",
-                                      "waiting": "program loaded, waiting for its start"}
+                                      "waiting": "program loaded, waiting for its start",
+                                      "stimulated": "muscles driven by stimulation"}
                                      [state.mode])
 
     def _publish(self, state):
