@@ -20,7 +20,7 @@ channels:
     max_pulse_width: 400.0e-6
     max_current: 0.040
     max_step: 200.0e-6       # s per pulse
-    deadband: 0.005
+    deadband: 1.0e-4
   triceps:
     muscle: extensor
     modulation: pulse_width
@@ -31,4 +31,4 @@ channels:
     max_pulse_width: 400.0e-6
     max_current: 0.040
     max_step: 200.0e-6
-    deadband: 0.005
+    deadband: 1.0e-4

@@ -101,7 +101,8 @@ class ChannelCalibration:
     """One stimulator channel. ``modulation`` names the quantity q the recruitment curve is
     over; the other one is fixed at ``pulse_width`` [s] or ``current`` [A]. ``threshold`` and
     ``saturation`` are in q's unit, as is ``max_step`` (largest |q_k - q_k-1|). ``steepness``
-    shapes the sigmoid; drives <= ``deadband`` give no pulse."""
+    shapes the sigmoid; drives <= ``deadband`` give no pulse (1e-4: a planned drive stays above it for most of a
+    movement; a larger one, 0.005, cost up to 2.5 deg in the round trip)."""
 
     name: str
     muscle: str
@@ -115,7 +116,7 @@ class ChannelCalibration:
     pulse_width: float = 0.0
     current: float = 0.0
     steepness: float = 8.0
-    deadband: float = 0.005
+    deadband: float = 1e-4
 
     def __post_init__(self):
         where = f"channel {self.name!r}"

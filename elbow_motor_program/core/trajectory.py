@@ -92,7 +92,10 @@ def sample_states(commands, states, times, params):
             f"[{t[0]:.6g}, {t[-1]:.6g}] s")
     out = np.empty((6, times.size))
     for j, time in enumerate(times):
-        k = min(max(int(np.searchsorted(t, time, side="right")) - 1, 0), len(t) - 2)
+        k = min(max(int(np.searchsorted(t, time + 1e-9, side="right")) - 1, 0), len(t) - 2)
+        if abs(time - t[k + 1]) < 1e-9:  # a sample: the planned state itself
+            out[:, j] = states[:, k + 1]
+            continue
         x, remaining = states[:, k].astype(float), time - t[k]
         if remaining > 1e-12:
             steps = int(np.ceil(remaining / MAX_SUBSTEP - 1e-9))
