@@ -22,7 +22,9 @@ from elbow_motor_program.ros.recorder_node import DEFAULT_TOPICS, RecorderNode
 from elbow_motor_program.recording.replay import parameter_value
 from elbow_motor_program.core.arrays import multiarray_to_matrix, program_commands
 from elbow_motor_program.ros.qos import PARAMETERS_QOS
+from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program.recording.export import export_csv
 from elbow_motor_program.core.names import (resolve, JOINT_STATES_TOPIC, PARAMETERS_TOPIC, PLAN_SERVICE,
                                         TORQUE_TOPIC)
 from elbow_motor_program_interfaces.srv import PlanMovement
@@ -40,13 +42,16 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         Parameter("output_dir", value=str(tmp_path)), Parameter("max_chunk_duration", value=0.1)])
     server = MotorProgramNode(context=ros_context)
     plant = SpinalPlantNode(context=ros_context)
+    stimulation = FesStimulationNode(context=ros_context, parameter_overrides=[Parameter(
+        "calibration_file", value=str(Path(__file__).resolve().parents[1] / "config"
+                                      / "fes_calibration.yaml"))])
     probe = Node("probe", context=ros_context)
     command = probe.create_publisher(Float64MultiArray, "/spinal_plant/descending_command", 10)
     torque = probe.create_publisher(Float64, "/spinal_plant/external_torque", 10)
     client = probe.create_client(PlanMovement, PLAN_SERVICE)
     snapshots = []
     probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
-    with spinning(ros_context, recorder, server, plant, probe, threads=1) as executor:
+    with spinning(ros_context, recorder, server, plant, stimulation, probe, threads=1) as executor:
         assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in DEFAULT_TOPICS),
                           timeout=15)
         assert spin_until(executor, lambda: len(snapshots) == 2, timeout=10)
@@ -90,6 +95,20 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     assert contiguous([m.sequence for m in joint_states]), "a joint state was lost"
     assert contiguous([m.sequence for m in messages["/spinal_plant/state"]])
     assert max(s.position[0] for s in decoded["/joint_states"]) > math.radians(110)
+    # the controller-facing outputs
+    trajectory = decoded["/motor_program/joint_trajectory"][0]
+    assert list(trajectory.joint_names) == ["elbow"] and len(trajectory.points) == 101
+    impedance = decoded["/motor_program/impedance"][0]
+    assert len(impedance.stiffness) == 101 and impedance.joint_name == "elbow"
+    pulses = decoded["/fes_stimulation/command"]
+    assert len(pulses) >= 10 and list(pulses[0].channels) == ["biceps", "triceps"]
+    files = {p.name for p in export_csv(path, tmp_path / "csv")}
+    assert {"motor_program__joint_trajectory.csv", "motor_program__impedance.csv",
+            "fes_stimulation__command.csv"} <= files
+    assert (tmp_path / "csv" / "motor_program__joint_trajectory_000.csv").read_text().startswith(
+        "time_from_start [s],elbow.positions [rad]")
+    header = (tmp_path / "csv" / "fes_stimulation__command.csv").read_text().splitlines()[0]
+    assert "biceps.pulse_width [s]" in header and "triceps.current [A]" in header
 
 
 def lookup_failing_for(monkeypatch, name, failing_type):

@@ -446,11 +446,13 @@ class Stimulator:
             return None
         return self._origin + self._index * self.options.period
 
-    def load(self, schedule, start, now):
-        """Run ``schedule`` from ``start`` (its t = 0); refused (InvalidInputError, and a ramp if
-        stimulating) when stale or if its first pulse steps too far from the last one."""
+    def load(self, schedule, start, now, earliest=None):
+        """Run ``schedule`` from ``start`` (its t = 0), received at ``now``; a program whose
+        start has passed (or lies before ``earliest``, e.g. the end of its conversion) starts
+        late, never in its middle. Refused (InvalidInputError, and a ramp if stimulating) when
+        stale or if its first pulse steps too far from the last one."""
         try:
-            delay = now - start  # judged at arrival (``now``); ``start`` may be later
+            delay = now - start
             if delay > self.options.max_start_delay:
                 raise InvalidInputError(
                     f"program is stale: its t = 0 was {delay:.3f} s ago at arrival, beyond "
@@ -465,7 +467,8 @@ class Stimulator:
             self.refused += 1
             self.stop(now, f"program refused: {error}")
             raise
-        self._schedule, self._origin, self._index = schedule, float(start), 0
+        begin = max(float(start), now if earliest is None else max(now, earliest))
+        self._schedule, self._origin, self._index = schedule, begin, 0
         self.state, self.message, self._ramp = "running", "", None
         self._fed = now
 

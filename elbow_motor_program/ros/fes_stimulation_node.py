@@ -158,7 +158,7 @@ class FesStimulationNode(Node):
                                             self.options.frequency, self.stimulator.last)
             # staleness is judged at arrival; a program that is late (or converted after its
             # t = 0) starts late, never in its middle, as the plant does
-            self.stimulator.load(schedule, max(start, self._now()), now)
+            self.stimulator.load(schedule, start, now, earliest=self._now())
         except InvalidInputError as error:
             self.refusals.append(str(error))
             self.stimulator.stop(now, f"program refused: {error}")

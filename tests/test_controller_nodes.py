@@ -1,0 +1,250 @@
+"""Launch-free integration tests of the controller-facing outputs: JointTrajectory and
+ImpedanceTrajectory from motor_program, StimulationCommand from fes_stimulation (timing, stop,
+stale program, watchdog, refusals), and the plant driven by stimulation."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from elbow_motor_program import MovementRequest
+from elbow_motor_program.core.arrays import multiarray_to_matrix, stamp_seconds
+from elbow_motor_program.core.errors import InvalidInputError
+from elbow_motor_program.core.names import (HEARTBEAT_TOPIC, IMPEDANCE_TOPIC,
+                                            JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC,
+                                            PLAN_SERVICE, PROGRAM_TOPIC, STIMULATION_STOP_SERVICE,
+                                            STIMULATION_TOPIC)
+from elbow_motor_program.core.plant import execute_program
+from elbow_motor_program.core.stimulation import StimulationOptions, load_calibration
+from elbow_motor_program.ros.conversions import program_message, time_message
+from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
+from elbow_motor_program.ros.motor_program_node import MotorProgramNode
+from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program_interfaces.msg import (ImpedanceTrajectory, MotorProgram,
+                                                StimulationCommand)
+from elbow_motor_program_interfaces.srv import PlanMovement
+
+from ros_helpers import call, spin_until, spinning
+
+D = math.radians
+CALIBRATION = str(Path(__file__).resolve().parents[1] / "config" / "fes_calibration.yaml")
+PERIOD = 1.0 / StimulationOptions.frequency
+#: Round trip through real DDS and two real-time nodes. Each pulse takes effect at its arrival
+#: in the plant, not at its stamp: latency and executor delays add to the 0.4 deg of the exact
+#: round trip (tests/test_controller_outputs.py). Measured: 1.06-1.09 deg on a loaded machine,
+#: 2.3 and 5.7 deg at a load average of 10 on 2 cores. Without stimulation the joint would stay
+#: 36 deg short.
+LIVE_ROUND_TRIP_DEG = 8.0
+
+
+def _stamp_ns(stamp):
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def test_executed_program_comes_as_joint_trajectory_and_impedance(ros_context):
+    server = MotorProgramNode(context=ros_context, parameter_overrides=[
+        Parameter("trajectory_point_spacing", value=0.01)])
+    probe = rclpy.create_node("probe", context=ros_context)
+    trajectories, impedances, programs, beats = [], [], [], []
+    probe.create_subscription(JointTrajectory, JOINT_TRAJECTORY_TOPIC, trajectories.append,
+                              PROGRAM_QOS)
+    probe.create_subscription(ImpedanceTrajectory, IMPEDANCE_TOPIC, impedances.append,
+                              PROGRAM_QOS)
+    probe.create_subscription(MotorProgram, PROGRAM_TOPIC, programs.append, PROGRAM_QOS)
+    probe.create_subscription(Header, HEARTBEAT_TOPIC, beats.append, 10)
+    client = probe.create_client(PlanMovement, PLAN_SERVICE)
+    with spinning(ros_context, server, probe, threads=1) as executor:
+        response = call(executor, client, PlanMovement.Request(
+            p0=D(80), pf=D(116), p_h=1.0, duration=0.25, execute=True))
+        assert response.success
+        assert spin_until(executor, lambda: trajectories and impedances and programs and beats)
+    trajectory, impedance, program = trajectories[0], impedances[0], programs[0]
+    assert trajectory.header.stamp == program.header.stamp == impedance.header.stamp
+    assert list(trajectory.joint_names) == ["elbow"] and impedance.joint_name == "elbow"
+    times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in trajectory.points]
+    assert len(times) == 26 and times[-1] == pytest.approx(0.25) and np.allclose(np.diff(times), 0.01)
+    prediction = dict(zip(response.prediction_names, multiarray_to_matrix(
+        response.prediction, rows=len(response.prediction_names))))
+    t = multiarray_to_matrix(response.commands, rows=3)[0]
+    on_grid = [j for j, time in enumerate(times) if np.abs(t - time).min() < 1e-9]
+    for j in on_grid:
+        k = int(np.argmin(np.abs(t - times[j])))
+        assert trajectory.points[j].positions[0] == pytest.approx(prediction["theta"][k], abs=1e-9)
+        assert trajectory.points[j].velocities[0] == pytest.approx(prediction["theta_dot"][k],
+                                                                   abs=1e-9)
+    point = trajectory.points[5]
+    assert len(point.accelerations) == len(point.effort) == 1
+    assert point.effort[0] == pytest.approx(0.1 * point.accelerations[0])
+    assert np.allclose(impedance.damping, 0.03 * np.asarray(impedance.stiffness))
+    assert len(impedance.time_from_start) == 26 and impedance.inertia == 0.1
+    assert impedance.model_hash == program.model_hash
+
+
+class Stimulation:
+    """The fes_stimulation node and a probe publishing programs and heartbeats."""
+
+    def __init__(self, context, overrides=()):
+        self.node = FesStimulationNode(context=context, parameter_overrides=[
+            Parameter("calibration_file", value=CALIBRATION), *overrides])
+        self.probe = rclpy.create_node("probe", context=context)
+        self.commands, self.arrivals = [], []
+        self.probe.create_subscription(StimulationCommand, STIMULATION_TOPIC, self._on_command, 100)
+        self.program = self.probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
+        self.heartbeat = self.probe.create_publisher(Header, HEARTBEAT_TOPIC, 10)
+        self.stop = self.probe.create_client(Trigger, STIMULATION_STOP_SERVICE)
+
+    def _on_command(self, message):
+        self.commands.append(message)
+        self.arrivals.append(self.probe.get_clock().now().nanoseconds)
+
+    def ready(self, executor):
+        assert spin_until(executor, lambda: self.probe.count_subscribers(PROGRAM_TOPIC) >= 1
+                          and self.probe.count_publishers(STIMULATION_TOPIC) >= 1)
+
+    def until(self, executor, condition, timeout=10.0, beat=True):
+        """Spin (sending heartbeats every few spins if ``beat``) until ``condition()``."""
+        def check():
+            if beat:
+                self.heartbeat.publish(Header())
+            return condition()
+        return spin_until(executor, check, timeout, step=0.01)
+
+
+@pytest.fixture
+def stimulation(ros_context):
+    harness = Stimulation(ros_context)
+    with spinning(ros_context, harness.node, harness.probe, threads=1) as harness.executor:
+        yield harness
+
+
+@pytest.fixture(scope="module")
+def fig2(planner):
+    return planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
+
+
+def _zeroed(commands):
+    return commands and commands[-1].state == StimulationCommand.RAMPING_DOWN and not any(
+        commands[-1].pulse_width)
+
+
+def test_stimulation_follows_a_program_at_40_hz_aligned_on_its_start(stimulation, fig2):
+    s = stimulation
+    s.ready(s.executor)
+    start_ns = s.node.get_clock().now().nanoseconds + 200_000_000  # 0.2 s ahead
+    s.program.publish(program_message(fig2, "elbow", start_ns))
+    assert s.until(s.executor, lambda: _zeroed(s.commands), timeout=10)
+    stamps = np.array([_stamp_ns(c.header.stamp) for c in s.commands])
+    assert stamps[0] == start_ns  # the first pulse at the program's t = 0
+    assert np.all(np.abs(np.diff(stamps) - PERIOD * 1e9) <= 1)  # k / frequency exactly
+    states = [c.state for c in s.commands]
+    assert states[:10] == [StimulationCommand.RUNNING] * 10
+    assert states.count(StimulationCommand.HOLDING) == round(0.5 / PERIOD)  # hold_after_end
+    calibration = load_calibration(CALIBRATION)
+    for command in s.commands:
+        assert list(command.channels) == ["biceps", "triceps"] and command.frequency == 40.0
+        for i, channel in enumerate(calibration.channels):
+            assert 0.0 <= command.pulse_width[i] <= channel.max_pulse_width
+            assert 0.0 <= command.current[i] <= channel.max_current
+    widths = np.array([c.pulse_width for c in s.commands])
+    assert np.all(np.abs(np.diff(widths, axis=0)) <= 200e-6 * (1 + 1e-9))  # max_step
+    # sent on time: the arrivals follow the stamps (the node's own lateness, measured)
+    lateness = np.array(s.node.lateness)
+    assert np.median(lateness) < PERIOD / 2, lateness
+
+
+def test_stop_service_ramps_every_channel_to_zero(stimulation, fig2):
+    s = stimulation
+    s.ready(s.executor)
+    longer = program_message(fig2, "elbow")
+    s.program.publish(longer)
+    assert s.until(s.executor, lambda: len(s.commands) >= 3)
+    response = call(s.executor, s.stop, Trigger.Request())
+    assert response.success
+    assert s.until(s.executor, lambda: _zeroed(s.commands))
+    ramp = [c for c in s.commands if c.state == StimulationCommand.RAMPING_DOWN]
+    assert "stop requested" in ramp[0].message
+    duration = (_stamp_ns(ramp[-1].header.stamp) - _stamp_ns(ramp[0].header.stamp)) * 1e-9
+    assert duration <= StimulationOptions.ramp_down_time
+    assert not any(ramp[-1].current)
+
+
+def test_stale_program_is_refused_and_nothing_is_stimulated(stimulation, fig2):
+    s = stimulation
+    s.ready(s.executor)
+    stale = program_message(fig2, "elbow", s.node.get_clock().now().nanoseconds - 2_000_000_000)
+    s.program.publish(stale)
+    assert s.until(s.executor, lambda: s.node.refusals)
+    assert "stale" in s.node.refusals[0]
+    spin_until(s.executor, lambda: s.commands, timeout=0.3)  # nothing is expected to come
+    assert not s.commands
+
+
+def test_watchdog_ramps_down_when_upstream_falls_silent(stimulation, fig2):
+    s = stimulation
+    s.ready(s.executor)
+    s.program.publish(program_message(fig2, "elbow"))
+    assert s.until(s.executor, lambda: _zeroed(s.commands), beat=False)
+    ramp = [c for c in s.commands if c.state == StimulationCommand.RAMPING_DOWN]
+    assert "watchdog" in ramp[0].message
+    silence = (_stamp_ns(ramp[0].header.stamp) - _stamp_ns(s.commands[0].header.stamp)) * 1e-9
+    assert StimulationOptions.watchdog_timeout <= silence <= StimulationOptions.watchdog_timeout + 2 * PERIOD
+
+
+def test_program_beyond_the_limits_is_refused_whole(ros_context, fig2):
+    harness = Stimulation(ros_context, [Parameter("calibration.biceps.max_pulse_width",
+                                                  value=150e-6),
+                                        Parameter("calibration.biceps.max_step", value=140e-6)])
+    with spinning(ros_context, harness.node, harness.probe, threads=1) as executor:
+        harness.ready(executor)
+        harness.program.publish(program_message(fig2, "elbow"))
+        assert harness.until(executor, lambda: harness.node.refusals)
+        assert "biceps" in harness.node.refusals[0]
+        spin_until(executor, lambda: harness.commands, timeout=0.3)
+        assert not harness.commands
+
+
+@pytest.mark.parametrize("field, value", [("threshold", 400e-6), ("muscle", "deltoid"),
+                                          ("max_current", -1.0)])
+def test_bad_calibration_stops_the_node_at_start(ros_context, field, value):
+    with pytest.raises(InvalidInputError, match=field):
+        FesStimulationNode(context=ros_context, parameter_overrides=[
+            Parameter("calibration_file", value=CALIBRATION),
+            Parameter(f"calibration.biceps.{field}", value=value)])
+
+
+def test_plant_with_stimulated_muscles_follows_the_stimulation(ros_context, fig2):
+    """The round trip live: program -> fes_stimulation -> spinal_plant(muscles=stimulated)."""
+    harness = Stimulation(ros_context)
+    plant = SpinalPlantNode(context=ros_context, parameter_overrides=[
+        Parameter("muscles", value="stimulated"), Parameter("calibration_file", value=CALIBRATION),
+        Parameter("initial_position", value=D(80))])
+    joint_states = []
+    harness.probe.create_subscription(JointState, JOINT_STATES_TOPIC, joint_states.append, 500)
+    with spinning(ros_context, harness.node, plant, harness.probe, threads=1) as executor:
+        harness.ready(executor)
+        assert spin_until(executor, lambda: harness.probe.count_subscribers(STIMULATION_TOPIC) >= 2)
+        harness.program.publish(program_message(fig2, "elbow"))
+        assert harness.until(executor, lambda: len(harness.commands) >= 10 + round(0.3 / PERIOD))
+    start = stamp_seconds(harness.commands[0].header.stamp)
+    t = np.array([stamp_seconds(m.header.stamp) for m in joint_states]) - start
+    theta = np.array([m.position[0] for m in joint_states])
+    direct = execute_program(fig2.commands(), fig2.parameters, duration=0.55)
+    window = (t >= 0.0) & (t <= 0.55)
+    assert window.sum() > 50
+    reference = np.interp(t[window], np.arange(len(direct["theta"])) * 1e-3, direct["theta"])
+    error = math.degrees(np.abs(theta[window] - reference).max())
+    print(f"live round trip: {error:.3f} deg over {window.sum()} joint states")
+    assert error < LIVE_ROUND_TRIP_DEG
+    assert plant.rejected_messages == 0
+
+
+def test_time_message_round_trip():
+    assert _stamp_ns(time_message(1_500_000_123)) == 1_500_000_123
