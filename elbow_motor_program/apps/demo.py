@@ -1,9 +1,10 @@
 """``make demo``: the whole chain on the paper's Fig. 2 movement, the way ``ros2 run`` users run it.
 
-Starts the installed ``motor_program_server``, ``spinal_plant`` and ``motor_program_recorder``
-executables as three processes, asks the service for the Fig. 2 movement (80 -> 116 deg,
+Starts the installed ``motor_program_server``, ``spinal_plant``, ``motor_program_recorder`` and
+``fes_stimulation`` executables as four processes, asks the service for the Fig. 2 movement (80 -> 116 deg,
 P_h = 1, 0.25 s) with ``execute = true``, watches the plant execute it, and prints planned vs
-executed final angle, peak velocity, tracking RMS and late cycles. Writes
+executed final angle, peak velocity, tracking RMS and late cycles, and what exoskeleton and FES
+controllers receive (joint trajectory, impedance schedule, stimulation pulses). Writes
 ``demo_out/<time>/``: the recorded bag, a figure of planned vs executed trajectories, a
 summary JSON and the three processes' logs. DDS stays on loopback.
 
@@ -24,7 +25,7 @@ import time
 import numpy as np
 
 HOLD_AFTER = 0.5  # s of holding posture observed after the program ends
-EXECUTABLES = ("motor_program_server", "spinal_plant", "motor_program_recorder")
+EXECUTABLES = ("motor_program_server", "spinal_plant", "motor_program_recorder", "fes_stimulation")
 
 
 class ChainError(RuntimeError):
@@ -43,6 +44,7 @@ def start_chain(out, p0):
         "motor_program_server": [],
         "spinal_plant": ["-p", f"initial_position:={p0}"],
         "motor_program_recorder": ["-p", f"output_dir:={out / 'bags'}"],
+        "fes_stimulation": [],  # the installed example calibration
     }
     processes = {}
     for name in EXECUTABLES:
@@ -97,6 +99,7 @@ def run_client(processes, request_fields, timeout=60.0):
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     joint_states, arrivals, diagnostics, starts = [], [], {}, []
+    outputs = _subscribe_controller_outputs(node)
 
     def on_joint_state(message):
         stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
@@ -131,7 +134,7 @@ def run_client(processes, request_fields, timeout=60.0):
         spin_until(client.service_is_ready, "the service /motor_program/plan")
         spin_until(lambda: joint_states, "joint states from spinal_plant")
         spin_until(lambda: node.count_subscribers(JOINT_STATES_TOPIC) >= 2
-                   and node.count_subscribers(PROGRAM_TOPIC) >= 3, "the recorder's subscriptions")
+                   and node.count_subscribers(PROGRAM_TOPIC) >= 4, "the recorder's subscriptions")
         future = client.call_async(PlanMovement.Request(execute=True, **request_fields))
         spin_until(future.done, "the plan response")
         response = future.result()
@@ -143,11 +146,48 @@ def run_client(processes, request_fields, timeout=60.0):
         spin_until(lambda: joint_states[-1][0] > end, "the plant to execute the program")
         diagnostics.clear()
         spin_until(lambda: diagnostics, "the plant's diagnostics")
-        return response, starts[0], np.array(joint_states), dict(diagnostics)
+        spin_until(lambda: outputs["trajectory"] and outputs["impedance"]
+                   and len(outputs["stimulation"]) >= 10, "the controller-facing outputs")
+        return response, starts[0], np.array(joint_states), dict(diagnostics), outputs
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def _subscribe_controller_outputs(node):
+    """Collect /motor_program/joint_trajectory, /motor_program/impedance and
+    /fes_stimulation/command (what exoskeleton and FES controllers subscribe to)."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    from elbow_motor_program.core.names import (IMPEDANCE_TOPIC, JOINT_TRAJECTORY_TOPIC,
+                                                STIMULATION_TOPIC)
+    from elbow_motor_program.ros.qos import PROGRAM_QOS
+    from elbow_motor_program_interfaces.msg import ImpedanceTrajectory, StimulationCommand
+    outputs = {"trajectory": [], "impedance": [], "stimulation": []}
+    node.create_subscription(JointTrajectory, JOINT_TRAJECTORY_TOPIC, outputs["trajectory"].append,
+                             PROGRAM_QOS)
+    node.create_subscription(ImpedanceTrajectory, IMPEDANCE_TOPIC, outputs["impedance"].append,
+                             PROGRAM_QOS)
+    node.create_subscription(StimulationCommand, STIMULATION_TOPIC, outputs["stimulation"].append,
+                             100)
+    return outputs
+
+
+def print_controller_outputs(outputs):
+    """A few lines on what the controllers received."""
+    trajectory, impedance = outputs["trajectory"][0], outputs["impedance"][0]
+    peak = max(trajectory.points, key=lambda point: abs(point.accelerations[0]))
+    print(f"joint trajectory: {len(trajectory.points)} points for {list(trajectory.joint_names)}, "
+          f"peak acceleration {peak.accelerations[0]:.1f} rad/s^2, effort {peak.effort[0]:.2f} N*m")
+    print(f"impedance: stiffness {min(impedance.stiffness):.1f}-{max(impedance.stiffness):.1f} "
+          f"N*m/rad, damping up to {max(impedance.damping):.2f} N*m*s/rad, feedforward torque "
+          f"{min(impedance.feedforward_torque):.2f}..{max(impedance.feedforward_torque):.2f} N*m")
+    pulses = outputs["stimulation"]
+    for i, channel in enumerate(pulses[0].channels):
+        widths = [1e6 * p.pulse_width[i] for p in pulses]
+        print(f"stimulation {channel} ({pulses[0].muscles[i]}): {len(pulses)} pulses at "
+              f"{pulses[0].frequency:g} Hz, pulse width up to {max(widths):.0f} us")
 
 
 def summarise(response, start, joint_states):
@@ -202,7 +242,7 @@ def main(argv=None):
           "DDS on loopback)")
     processes = start_chain(out, request["p0"])
     try:
-        response, start, joint_states, diagnostics = run_client(processes, request)
+        response, start, joint_states, diagnostics, outputs = run_client(processes, request)
     except ChainError as error:
         print(f"demo: {error}", file=sys.stderr)
         return 1
@@ -221,6 +261,7 @@ def main(argv=None):
           f"{summary['executed_peak_velocity_rad_s']:.3f} rad/s")
     print(f"tracking RMS (on the plant's program clock): {summary['tracking_rms_deg']:.3f} deg")
     print(f"late cycles of the plant: {summary['late_cycles']}")
+    print_controller_outputs(outputs)
     print(f"recorded bag: {', '.join(summary['bags']) or 'none'}")
     print(f"figure: {out / 'planned_vs_executed.png'}; summary: {out / 'summary.json'}")
     return 0 if all(code == 0 for code in codes.values()) else 1
