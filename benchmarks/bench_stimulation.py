@@ -14,10 +14,10 @@ reference measured in the same run: the node spun by a MultiThreadedExecutor (se
 import argparse
 import math
 import os
-from pathlib import Path
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -56,12 +56,12 @@ while True:
 
 def measure(executor_kind, program, duration, domain):
     import rclpy
+    from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand
     from rclpy.executors import SingleThreadedExecutor
 
     from elbow_motor_program.core.names import PROGRAM_TOPIC, STIMULATION_TOPIC
     from elbow_motor_program.ros.conversions import program_message
     from elbow_motor_program.ros.qos import PROGRAM_QOS
-    from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     node = subprocess.Popen([sys.executable, "-c", NODE.format(calibration=CALIBRATION,

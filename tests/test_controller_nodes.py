@@ -8,7 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+from elbow_motor_program_interfaces.msg import ImpedanceTrajectory, MotorProgram, StimulationCommand
+from elbow_motor_program_interfaces.srv import PlanMovement
 from rclpy.parameter import Parameter
+from ros_helpers import call, spin_until, spinning
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -17,10 +20,16 @@ from trajectory_msgs.msg import JointTrajectory
 from elbow_motor_program import MovementRequest
 from elbow_motor_program.core.arrays import multiarray_to_matrix, stamp_seconds
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.names import (HEARTBEAT_TOPIC, IMPEDANCE_TOPIC,
-                                            JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC,
-                                            PLAN_SERVICE, PROGRAM_TOPIC, STIMULATION_STOP_SERVICE,
-                                            STIMULATION_TOPIC)
+from elbow_motor_program.core.names import (
+    HEARTBEAT_TOPIC,
+    IMPEDANCE_TOPIC,
+    JOINT_STATES_TOPIC,
+    JOINT_TRAJECTORY_TOPIC,
+    PLAN_SERVICE,
+    PROGRAM_TOPIC,
+    STIMULATION_STOP_SERVICE,
+    STIMULATION_TOPIC,
+)
 from elbow_motor_program.core.plant import execute_program
 from elbow_motor_program.core.stimulation import StimulationOptions, load_calibration
 from elbow_motor_program.ros.conversions import program_message, time_message
@@ -28,11 +37,6 @@ from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.qos import PROGRAM_QOS
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program_interfaces.msg import (ImpedanceTrajectory, MotorProgram,
-                                                StimulationCommand)
-from elbow_motor_program_interfaces.srv import PlanMovement
-
-from ros_helpers import call, spin_until, spinning
 
 D = math.radians
 CALIBRATION = str(Path(__file__).resolve().parents[1] / "config" / "fes_calibration.yaml")

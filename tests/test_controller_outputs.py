@@ -12,12 +12,21 @@ from elbow_motor_program.core import model
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.impedance import impedance_schedule
 from elbow_motor_program.core.plant import PlantOptions, PlantSimulator, execute_program
-from elbow_motor_program.core.stimulation import (ChannelCalibration, StimulationOptions,
-                                                  Stimulator, calibration_from_dict,
-                                                  calibration_to_dict, load_calibration,
-                                                  stimulation_schedule)
-from elbow_motor_program.core.trajectory import (program_from_dict, program_states, states_of,
-                                                 trajectory_points)
+from elbow_motor_program.core.stimulation import (
+    ChannelCalibration,
+    StimulationOptions,
+    Stimulator,
+    calibration_from_dict,
+    calibration_to_dict,
+    load_calibration,
+    stimulation_schedule,
+)
+from elbow_motor_program.core.trajectory import (
+    program_from_dict,
+    program_states,
+    states_of,
+    trajectory_points,
+)
 
 D = math.radians
 CALIBRATION = "config/fes_calibration.yaml"

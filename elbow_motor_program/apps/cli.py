@@ -242,8 +242,8 @@ def _run_stimulation(args):
                              "current [A]"])
             for k, time in enumerate(schedule.time):
                 width, current = channel.pulse(float(schedule.values[i, k]))
-                writer.writerow([f"{time:.6f}", f"{schedule.drives[MUSCLES.index(channel.muscle), k]:.6g}",
-                                 f"{width:.6g}", f"{current:.6g}"])
+                drive = schedule.drives[MUSCLES.index(channel.muscle), k]
+                writer.writerow([f"{time:.6f}", f"{drive:.6g}", f"{width:.6g}", f"{current:.6g}"])
         written.append(path)
         peak = schedule.values[i].max()
         print(f"{channel.name} ({channel.muscle}): {len(schedule.time)} pulses at {frequency:g} Hz, "

@@ -24,8 +24,8 @@ holds for ``hold_after_end``, then the same ramp. A late pulse is sent late, nev
 step bound holds for what is delivered.
 """
 
-from dataclasses import dataclass, field, fields
 import math
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -101,8 +101,8 @@ class ChannelCalibration:
     """One stimulator channel. ``modulation`` names the quantity q the recruitment curve is
     over; the other one is fixed at ``pulse_width`` [s] or ``current`` [A]. ``threshold`` and
     ``saturation`` are in q's unit, as is ``max_step`` (largest |q_k - q_k-1|). ``steepness``
-    shapes the sigmoid; drives <= ``deadband`` give no pulse (1e-4: a planned drive stays above it for most of a
-    movement; a larger one, 0.005, cost up to 2.5 deg in the round trip)."""
+    shapes the sigmoid; drives <= ``deadband`` give no pulse (1e-4: a planned drive stays above
+    it for most of a movement; 0.005 cost up to 2.5 deg in the round trip)."""
 
     name: str
     muscle: str

@@ -26,24 +26,28 @@ see the README's FES section for the measured period jitter).
 
 from pathlib import Path
 
-from rclpy.node import Node
+from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
-
-from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand
 
 from elbow_motor_program.core import names
 from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.stimulation import (CHANNEL_UNITS, OPTION_RANGES,
-                                                  StimulationOptions, Stimulator,
-                                                  calibration_to_dict, load_calibration,
-                                                  stimulation_schedule, with_overrides)
+from elbow_motor_program.core.stimulation import (
+    CHANNEL_UNITS,
+    OPTION_RANGES,
+    StimulationOptions,
+    Stimulator,
+    calibration_to_dict,
+    load_calibration,
+    stimulation_schedule,
+    with_overrides,
+)
 from elbow_motor_program.core.trajectory import program_states
 from elbow_motor_program.ros.main import run_node
-from elbow_motor_program.ros.parameters import (declare_model_parameters, float_descriptor,
-                                                model_parameters_of)
+from elbow_motor_program.ros.parameters import declare_model_parameters, float_descriptor, model_parameters_of
 from elbow_motor_program.ros.qos import PROGRAM_QOS
 
 #: Descriptions of the timing parameters (units and ranges from core.stimulation.OPTION_RANGES).
