@@ -303,3 +303,21 @@ def test_program_from_dict_reads_plan_output(fig2):
     assert params == fig2.parameters
     with pytest.raises(InvalidInputError, match="lacks"):
         program_from_dict({"t": [0, 1]})
+
+
+def test_cli_stimulation_writes_a_csv_per_channel_and_a_figure(fig2, tmp_path, capsys):
+    import json
+
+    from elbow_motor_program.apps.cli import main
+    (tmp_path / "program.json").write_text(json.dumps(fig2.to_dict()))
+    out = tmp_path / "stim"
+    assert main(["stimulation", "--program", str(tmp_path / "program.json"),
+                 "--calibration", CALIBRATION, "--out", str(out)]) == 0
+    rows = (out / "biceps.csv").read_text().splitlines()
+    assert rows[0] == "time [s],flexor drive [-],pulse_width [s],current [A]" and len(rows) == 11
+    assert (out / "triceps.csv").exists() and (out / "stimulation.png").stat().st_size > 10_000
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((open(CALIBRATION).read()).replace("threshold: 100.0e-6", "threshold: 400.0e-6"))
+    assert main(["stimulation", "--program", str(tmp_path / "program.json"),
+                 "--calibration", str(bad), "--out", str(out)]) == 2
+    assert "threshold" in capsys.readouterr().err
