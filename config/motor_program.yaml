@@ -27,3 +27,6 @@ motor_program:
     max_iterations: 1000  # IPOPT max_iter
     max_wall_time: 30.0   # IPOPT max_wall_time [s]
     warm_start: false     # warm-start from the last program on the same grid
+    # Controller-facing outputs
+    trajectory_point_spacing: 0.0  # ~/joint_trajectory and ~/impedance point spacing [s]; 0 = the program's grid
+    heartbeat_rate: 10.0           # ~/heartbeat rate [Hz] (read-only)

@@ -33,3 +33,6 @@ spinal_plant:
     # Timing
     publish_rate: 200.0           # ticks (integrate + publish) per second [Hz] (read-only)
     simulated_time_per_tick: 0.0  # 0: follow the clock (real time); > 0: fixed simulated time per tick [s] (read-only)
+    # Muscles (FES round trip)
+    muscles: spinal             # 'spinal': u_f, u_e of eq. (6) from programs; 'stimulated': from fes_stimulation/command (read-only)
+    calibration_file: ""        # stimulated muscles: the stimulator's calibration (empty: config/fes_calibration.yaml installed) (read-only)

@@ -252,3 +252,20 @@ def test_plant_with_stimulated_muscles_follows_the_stimulation(ros_context, fig2
 
 def test_time_message_round_trip():
     assert _stamp_ns(time_message(1_500_000_123)) == 1_500_000_123
+
+
+def test_yaml_lists_every_parameter_and_loads(ros_context):
+    import yaml
+    config = Path(CALIBRATION).parent / "fes_stimulation.yaml"
+    values = yaml.safe_load(config.read_text())["fes_stimulation"]["ros__parameters"]
+    node = FesStimulationNode(context=ros_context, cli_args=[
+        "--ros-args", "--params-file", str(config), "-p", f"calibration_file:={CALIBRATION}"])
+    try:
+        declared = {name for name in node.list_parameters([], 0).names
+                    if not name.startswith("calibration.")} - {"use_sim_time",
+                                                               "start_type_description_service"}
+        assert set(values) == declared
+        assert node.get_parameter("frequency").value == values["frequency"]
+        assert node.get_parameter("calibration.biceps.muscle").value == "flexor"
+    finally:
+        node.destroy_node()
