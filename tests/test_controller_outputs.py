@@ -195,10 +195,21 @@ def _check_limits_and_steps(calibration, pulses, previous=None):
     return last
 
 
-def test_stimulation_safety_properties_over_random_programs(planner, calibration):
+def _tight(calibration):
+    """Lower limits and step bounds: some random programs need more and are refused whole."""
+    data = calibration_to_dict(calibration)
+    for channel in data["channels"].values():
+        channel.update(max_pulse_width=260e-6, max_step=140e-6)
+    return calibration_from_dict(data)
+
+
+@pytest.mark.parametrize("tight", [False, True])
+def test_stimulation_safety_properties_over_random_programs(planner, calibration, tight):
     """Never above the limits, change per pulse bounded, and stop / stale program / watchdog
-    ramp every channel to zero within ramp_down_time, for many random programs."""
-    options = StimulationOptions()
+    ramp every channel to zero within ramp_down_time, for many random programs; programs that
+    need more than the calibration allows are refused whole."""
+    options = StimulationOptions(ramp_down_time=0.5) if tight else StimulationOptions()
+    calibration = _tight(calibration) if tight else calibration
     programs, rng = _random_programs(planner, 25, seed=10)
     accepted = refused = 0
     for program in programs:
@@ -235,7 +246,9 @@ def test_stimulation_safety_properties_over_random_programs(planner, calibration
         if event != "end":
             zero = next(p.time for p in rest if not any(p.values))
             assert zero - ramp_start <= options.ramp_down_time + 1e-9
-    assert accepted >= 10, (accepted, refused)
+    print(f"safety properties: {accepted} programs stimulated, {refused} refused whole")
+    assert accepted >= 5, (accepted, refused)
+    assert refused >= 1 if tight else refused == 0
 
 
 def test_a_program_beyond_a_limit_is_refused_whole(fig2, calibration):
