@@ -106,8 +106,8 @@ def main(bag, *, rate=1.0, topics=None, loop=False, delay=0.5, wait_for=(), args
     """Replay ``bag`` until its end (or Ctrl-C), after waiting for subscribers of ``wait_for``
     topics and then ``delay`` [s]. Returns the exit status (1 if the bag cannot be replayed)."""
 
-    def make_node():
-        node = BagPlayerNode(BagReader(bag), topics, rate)
+    def make_node(context):
+        node = BagPlayerNode(BagReader(bag), topics, rate, context=context)
         node.start(loop=loop, delay=delay, wait_for=wait_for)
         return node
 

@@ -8,6 +8,10 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
   programs requested with ``execute``, stamped (header.stamp zero: execute on arrival), carrying
   the joint name and the hash of the model parameters they were planned with, for the plant;
 * ``~/planned`` (MotorProgram): every successful plan, for monitors;
+* subscription ``spinal_plant/status`` (PlantStatus, the plant of the same namespace): with
+  ``execute``, the answer waits (``execute_ack_timeout``, 1 s) for the plant's report on the
+  program and says what the plant did: success = false with the plant's reason if it refused the
+  program, a note if no plant is there or none answered in time;
 * ``~/plan/request``, ``~/plan/response`` (PlanMovement_Request / _Response): every call, for
   recorders (see docs/architecture.md for why not service introspection).
 
@@ -19,6 +23,7 @@ are serialised, concurrent callers are answered in turn. Planners are cached per
 options) in the core's bounded LRU cache; the warm start is the last successful program.
 """
 
+import collections
 import math
 import threading
 import time
@@ -27,7 +32,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 
-from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
+from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage, PlantStatus
 from elbow_motor_program_interfaces.srv import PlanMovement
 
 from elbow_motor_program.core import names
@@ -42,7 +47,7 @@ from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
                                                 float_descriptor, integer_descriptor,
                                                 model_parameters_of)
-from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
 
 
 class MotorProgramNode(Node):
@@ -78,6 +83,7 @@ class MotorProgramNode(Node):
             PlanMovement.Request, declared("plan_request"), 10)
         self._response_publisher = self.create_publisher(
             PlanMovement.Response, declared("plan_response"), 10)
+        self._init_execution_reports()
         self._service = self.create_service(
             PlanMovement, declared("plan_service"), self._serve,
             callback_group=MutuallyExclusiveCallbackGroup())
@@ -134,7 +140,7 @@ class MotorProgramNode(Node):
             message = program_message(program, self.get_parameter("joint_name").value)
             self._planned_publisher.publish(message)
             if request.execute:
-                self._program_publisher.publish(message)
+                self._execute(message, response)
         self.get_logger().info(
             f"plan {inputs}: {'ok' if program.success else 'FAILED'} "
             f"({program.solver.status}, {program.solver.iterations} it), "
@@ -143,6 +149,67 @@ class MotorProgramNode(Node):
             f"{1000 * (time.perf_counter() - start):.0f} ms"
             f"{', published' if program.success and request.execute else ''}")
         return response
+
+    # -- what the plant did with an executed program ------------------------------------------
+    def _init_execution_reports(self):
+        """The plant's reports on ~/status, served in a callback group of their own, so they
+        arrive while a request waits for them in the solve group."""
+        self.declare_parameter("execute_ack_timeout", 1.0, float_descriptor(
+            "how long an execute=true answer waits for the plant's report on the program "
+            "(0: do not wait)", "s", 0.0, 10.0))
+        self._plant_reports = threading.Condition()
+        self._plant_status = None  # the plant's report that handled the most programs so far
+        self._recent_reports = collections.deque(maxlen=STATUS_QOS.depth)
+        self._status_subscription = self.create_subscription(
+            PlantStatus, names.relative("plant_status"), self._on_plant_status, STATUS_QOS,
+            callback_group=MutuallyExclusiveCallbackGroup())
+
+    def _on_plant_status(self, status):
+        with self._plant_reports:
+            if self._plant_status is None or _handled(status) > _handled(self._plant_status):
+                self._plant_status = status
+            self._recent_reports.append(status)
+            self._plant_reports.notify_all()
+
+    def _execute(self, message, response):
+        """Publish ``message`` for the plant and put in ``response`` what the plant did with it:
+        its first report counting one more program (executed or refused) than before."""
+        topic = self._program_publisher.topic_name
+        status_topic = self._status_subscription.topic_name
+        with self._plant_reports:
+            before = self._plant_status
+        self._program_publisher.publish(message)
+        timeout = self.get_parameter("execute_ack_timeout").value
+        if self._program_publisher.get_subscription_count() == 0:
+            note = f"published on {topic}, which nobody subscribes to: no plant executes it"
+        elif self._status_subscription.get_publisher_count() == 0:
+            note = f"published on {topic}; no plant reports on {status_topic}: execution unknown"
+        elif timeout == 0.0:
+            note = f"published on {topic} (not waiting for the plant: execute_ack_timeout = 0)"
+        else:
+            report = self._plant_report_after(before, timeout)
+            if report is None:
+                note = (f"published on {topic}; the plant did not report on it within "
+                        f"{timeout:g} s ({status_topic})")
+            elif report.programs_refused > (before.programs_refused if before else 0):
+                response.success = False
+                response.message = f"The plant refused the program: {report.message}"
+                self.get_logger().warning(response.message)
+                return
+            else:
+                note = f"the plant: {report.message}"
+        response.message = f"{response.message.rstrip('.')}; {note}"
+
+    def _plant_report_after(self, before, timeout):
+        """The plant's first report handling more programs than ``before`` (the sentence about
+        the program, not a later mode change); None on timeout."""
+        # No report yet: a plant that has just started, with nothing handled.
+        handled = _handled(before) if before is not None else 0
+
+        def newer():
+            return next((r for r in self._recent_reports if _handled(r) > handled), None)
+        with self._plant_reports:
+            return self._plant_reports.wait_for(newer, timeout)
 
     def _plan(self, request):
         intervals = request.intervals or self.get_parameter("intervals").value
@@ -166,6 +233,11 @@ class MotorProgramNode(Node):
         return program
 
 
+def _handled(status):
+    """How many programs a plant has executed or refused, by its report."""
+    return status.programs_executed + status.programs_refused
+
+
 def fill_response(response, program: MotorProgram):
     """Copy a MotorProgram into a PlanMovement response."""
     response.success = program.success
@@ -186,7 +258,8 @@ def fill_response(response, program: MotorProgram):
 
 def main(args=None):
     """Serve until Ctrl-C, SIGTERM or an external shutdown (solves on a second thread)."""
-    return run_node(MotorProgramNode, "motor_program", args, threads=2)
+    return run_node(MotorProgramNode, "motor_program", args, threads=2, description=__doc__,
+                    exit_process=True)
 
 
 if __name__ == "__main__":

@@ -161,7 +161,8 @@ class RecorderNode(Node):
 
 def main(args=None):
     """Record until Ctrl-C, SIGTERM or an external shutdown; 1 if the bag cannot be written."""
-    return run_node(RecorderNode, "motor_program_recorder", args)
+    return run_node(RecorderNode, "motor_program_recorder", args, description=__doc__,
+                    exit_process=True)
 
 
 if __name__ == "__main__":

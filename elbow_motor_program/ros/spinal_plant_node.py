@@ -478,7 +478,7 @@ class SpinalPlantNode(Node):
 
 def main(args=None):
     """Run the node until Ctrl-C, SIGTERM or an external shutdown; 1 on an invalid configuration."""
-    return run_node(SpinalPlantNode, "spinal_plant", args)
+    return run_node(SpinalPlantNode, "spinal_plant", args, description=__doc__, exit_process=True)
 
 
 if __name__ == "__main__":

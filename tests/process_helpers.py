@@ -1,0 +1,83 @@
+"""The installed executables started as separate processes, the way `ros2 run` starts them."""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import threading
+import time
+
+
+def installed_executable(name):
+    """Path of an installed executable of the package (install/<pkg>/lib/<pkg>/<name>)."""
+    from ament_index_python.packages import get_package_prefix
+    return Path(get_package_prefix("elbow_motor_program")) / "lib" / "elbow_motor_program" / name
+
+
+class ExecutableProcess:
+    """An installed executable with ``--ros-args`` ``ros_args``, its output collected by a thread
+    (and copied to ``log``), so a test can wait for a line without polling."""
+
+    def __init__(self, name, ros_args=(), log=None, env=None):
+        self.name = name
+        arguments = [str(installed_executable(name))] + (["--ros-args", *ros_args] if ros_args else [])
+        self.popen = subprocess.Popen(arguments, env=dict(env or os.environ), text=True,
+                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        self.lines = []
+        self.exit_time = None  # time.monotonic() when the process exited
+        self._log = open(log, "w") if log else None
+        self._changed = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.popen.stdout:
+            with self._changed:
+                self.lines.append(line)
+                if self._log:
+                    self._log.write(line)
+                    self._log.flush()
+                self._changed.notify_all()
+        self.popen.wait()
+        with self._changed:
+            self.exit_time = time.monotonic()
+            self._changed.notify_all()
+
+    def wait_for_line(self, text, timeout):
+        """True once a line containing ``text`` was printed; False after ``timeout`` [s] or exit."""
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while not any(text in line for line in self.lines):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._reader.is_alive():
+                    return any(text in line for line in self.lines)
+                self._changed.wait(remaining)
+            return True
+
+    def wait_exit(self, since, timeout):
+        """Seconds from ``since`` (time.monotonic) until the process exited (seen by the reader
+        thread, so processes waited for in turn are timed independently); None if it was still
+        running ``timeout`` [s] after ``since``."""
+        with self._changed:
+            self._changed.wait_for(lambda: self.exit_time is not None,
+                                   max(0.0, since + timeout - time.monotonic()))
+            return None if self.exit_time is None else self.exit_time - since
+
+    @property
+    def output(self):
+        self._reader.join(timeout=5)
+        return "".join(self.lines)
+
+    def describe(self):
+        """The command's name, exit status and last lines, for assertion messages."""
+        status = self.popen.poll()
+        tail = "".join(self.lines[-15:])
+        return f"{self.name} (exit status {status}):\n{tail}"
+
+    def kill(self):
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGKILL)
+        self.popen.wait()
+        self._reader.join(timeout=5)
+        if self._log:
+            self._log.close()

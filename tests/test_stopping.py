@@ -1,0 +1,119 @@
+"""Every installed executable stops on the first SIGINT or SIGTERM within STOP_LIMIT, every time,
+in the states users leave it in: idle, after an execute=true request with the plant and the
+recorder attached, in the middle of a velocity-scaled request (several solves), and with
+subscribers on its topics. The chains run side by side in namespaces of their own, so one test
+client talks to all of them and the runs overlap in time."""
+
+import os
+import signal
+import time
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from elbow_motor_program.core import names
+from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus
+from elbow_motor_program_interfaces.srv import PlanMovement
+
+from process_helpers import ExecutableProcess
+from ros_helpers import spin_until, spinning
+
+#: The issue's requirement: a node stops on the first SIGINT or SIGTERM within 2 s.
+STOP_LIMIT = 2.0  # s
+#: Start-up of a chain (Python, CasADi, the planner's warm-up) on a loaded 2-core machine.
+START_TIMEOUT = 60.0  # s
+EXECUTABLES = {"motor_program_server": "ready: ", "spinal_plant": "started at ",
+               "motor_program_recorder": "recording to "}
+#: (state the chain is left in, signal) for each chain; the chains of a batch run together.
+BATCHES = [
+    [("idle", signal.SIGINT), ("after a request", signal.SIGINT), ("mid-solve", signal.SIGTERM)],
+    [("with subscribers", signal.SIGTERM), ("after a request", signal.SIGTERM),
+     ("mid-solve", signal.SIGINT)],
+    [("after a request", signal.SIGINT), ("idle", signal.SIGTERM), ("with subscribers", signal.SIGINT)],
+    [("after a request", signal.SIGINT), ("mid-solve", signal.SIGINT),
+     ("after a request", signal.SIGTERM)],
+]
+D = 3.141592653589793 / 180.0
+
+
+def _start_chain(namespace, tmp_path, domain):
+    extra = {"motor_program_recorder": ["-p", f"output_dir:={tmp_path / namespace.strip('/')}",
+                                        "-p", "max_chunk_duration:=0.1"]}
+    return {exe: ExecutableProcess(exe, ["-r", f"__ns:={namespace}", *extra.get(exe, [])],
+                                   log=tmp_path / f"{namespace.strip('/')}_{exe}.log",
+                                   env=dict(os.environ, ROS_DOMAIN_ID=str(domain)))
+            for exe in EXECUTABLES}
+
+
+def _stop(chain, signum):
+    """Signal every process of a chain at once; {executable: seconds until it exited}."""
+    sent = {}
+    for exe, process in chain.items():
+        process.popen.send_signal(signum)
+        sent[exe] = time.monotonic()
+    return {exe: process.wait_exit(sent[exe], STOP_LIMIT + 3.0) for exe, process in chain.items()}
+
+
+def test_every_executable_stops_within_two_seconds(ros_context, tmp_path):
+    client_node = Node("stop_test_client", context=ros_context)
+    stops = []  # (state, signal, executable, seconds)
+    with spinning(ros_context, client_node, threads=1) as executor:
+        for batch_index, batch in enumerate(BATCHES):
+            chains = []
+            try:
+                for index, (state, signum) in enumerate(batch):
+                    namespace = f"/stop_{batch_index}_{index}"
+                    chains.append((namespace, state, signum, _start_chain(namespace, tmp_path,
+                                                                       ros_context.get_domain_id())))
+                for namespace, state, signum, chain in chains:
+                    for exe, line in EXECUTABLES.items():
+                        assert chain[exe].wait_for_line(line, START_TIMEOUT), chain[exe].describe()
+                pending = [_prepare(executor, client_node, namespace, state)
+                           for namespace, state, _, _ in chains]
+                for (namespace, state, signum, chain), ready in zip(chains, pending):
+                    assert spin_until(executor, ready, timeout=30), f"{namespace} ({state}) not ready"
+                    for exe, seconds in _stop(chain, signum).items():
+                        stops.append((state, signal.Signals(signum).name, exe, seconds,
+                                      chain[exe]))
+            finally:
+                for _, _, _, chain in chains:
+                    for process in chain.values():
+                        process.kill()
+    slow = [f"{exe} {state} {name}: {'no exit' if seconds is None else f'{seconds:.2f} s'}\n"
+            f"{process.describe()}"
+            for state, name, exe, seconds, process in stops
+            if seconds is None or seconds > STOP_LIMIT]
+    assert not slow, "\n".join(slow)
+    assert all(process.popen.returncode == 0 for *_, process in stops), [
+        process.describe() for *_, process in stops if process.popen.returncode != 0]
+    worst = max(seconds for _, _, _, seconds, _ in stops)
+    print(f"{len(stops)} stops, worst {worst:.3f} s")
+
+
+def _prepare(executor, node, namespace, state):
+    """Bring a chain into ``state``; returns a predicate that is true once it is there."""
+    if state == "idle":
+        return lambda: True
+    if state == "with subscribers":
+        received = []
+        for key, message_type in (("joint_states", JointState), ("program", MotorProgram),
+                                  ("plant_status", PlantStatus)):
+            node.create_subscription(message_type, names.resolved(key, namespace),
+                                     received.append, 10)
+        return lambda: len(received) >= 20
+    client = node.create_client(PlanMovement, names.resolved("plan_service", namespace))
+    assert client.wait_for_service(timeout_sec=30), f"{client.srv_name} not available"
+    if state == "after a request":
+        plant_program = names.resolved("program", namespace)
+        assert spin_until(executor, lambda: node.count_subscribers(plant_program) >= 2, timeout=30)
+        future = client.call_async(PlanMovement.Request(
+            p0=80 * D, pf=116 * D, p_h=1.0, duration=0.25, execute=True))
+        return future.done
+    # mid-solve: the signal comes once the server has taken the request (it publishes it first);
+    # a velocity-scaled request takes several solves.
+    taken = []
+    echo = node.create_subscription(PlanMovement.Request, names.resolved("plan_request", namespace),
+                                    taken.append, 10)
+    assert spin_until(executor, lambda: echo.get_publisher_count() >= 1, timeout=30)
+    client.call_async(PlanMovement.Request(p0=80 * D, pf=116 * D, p_h=1.0, duration=0.0))
+    return lambda: bool(taken)
