@@ -1,6 +1,7 @@
 # Two commands do everything on a fresh machine (Debian 12, Python 3.11, pip, gcc, cmake):
 #   make demo   -- the main job on the embedded default
 #   make test   -- the test suite
+#   make nodes  -- server, plant and recorder started by hand (Ctrl-C stops them)
 # Each creates what it needs when missing: the venv in .venv/ (pinned by
 # requirements/constraints.txt) and the colcon build in install/.
 
@@ -13,25 +14,31 @@ STAMP_BUILD := install/.built
 ROS_DOMAIN_ID ?= 42
 RUN := source tools/ros_env.sh && export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) MPLBACKEND=Agg &&
 
-.PHONY: demo test bench reproduce venv build clean
+.PHONY: demo test nodes bench reproduce venv build link clean
 
 $(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install --disable-pip-version-check -q -r requirements/venv.txt -c requirements/constraints.txt
 	touch $@
 
-$(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(wildcard msg_defs/* msg_defs/srv/* msg_defs/msg/* config/* elbow_motor_program/*.py elbow_motor_program/*/*.py)
+$(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(wildcard msg_defs/* msg_defs/srv/* msg_defs/msg/* config/* launch/* elbow_motor_program/*.py elbow_motor_program/*/*.py)
 	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/build_ros.sh
 	touch $@
 
 venv: $(STAMP_VENV)
 build: $(STAMP_BUILD)
+# The installed packages importable from anywhere in the venv (a .pth; see tools/link_venv.py).
+link: $(STAMP_BUILD)
+	$(VENV)/bin/python tools/link_venv.py
 
-demo: $(STAMP_BUILD)
+demo: link
 	$(RUN) python -m elbow_motor_program.apps.demo
 
-test: $(STAMP_BUILD)
+test: link
 	$(RUN) python -m pytest -q tests
+
+nodes: link
+	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/run_nodes.sh
 
 bench: $(STAMP_BUILD)
 	$(RUN) python benchmarks/bench_planner.py

@@ -12,6 +12,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -27,5 +28,7 @@ setup(
             'motor_program_recorder = elbow_motor_program.ros.recorder_node:main',
             'elbow-motor-program = elbow_motor_program.apps.cli:main',
         ],
+        # The fixtures for users' launch-free integration tests (elbow_motor_program/testing.py).
+        'pytest11': ['elbow_motor_program = elbow_motor_program.testing'],
     },
 )

@@ -1,26 +1,20 @@
-"""Shared fixtures. DDS stays on loopback; every ROS test gets its own Context and domain."""
+"""Shared fixtures. DDS stays on loopback; every ROS test gets its own Context and domain.
+
+``ros_context`` (and ``motor_program_server``, ``spinal_plant``, ``spin``) come from the plugin
+the package ships for its users' tests, elbow_motor_program/testing.py, loaded here from the
+source tree (pytest.ini blocks the installed copy's entry point, so the tests never run a stale
+install's code).
+"""
 
 import os
 
 import pytest
 
-from ros_helpers import next_domain
-
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", "42")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-@pytest.fixture
-def ros_context():
-    """An initialised rclpy Context on a domain of its own; shut down after the test."""
-    import rclpy
-    context = rclpy.context.Context()
-    rclpy.init(context=context, domain_id=next_domain())
-    try:
-        yield context
-    finally:
-        if context.ok():
-            rclpy.shutdown(context=context)
+pytest_plugins = ["elbow_motor_program.testing"]
 
 
 @pytest.fixture(scope="session")

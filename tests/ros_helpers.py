@@ -1,20 +1,13 @@
-"""Helpers for launch-free integration tests: executors on a test's own Context, bounded spins."""
+"""Helpers for launch-free integration tests spun in the test's own thread: executors on a test's
+own Context, bounded spins. (Background spinning, the Context fixture and the domains are in the
+shipped plugin, elbow_motor_program.testing.)"""
 
 import contextlib
-import itertools
-import os
 import time
 
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
-
-_domains = itertools.count()
-
-
-def next_domain():
-    """A ROS domain id of its own for each test: cycles through 1..101 from the run's
-    ROS_DOMAIN_ID (above 101 Fast DDS's ports reach the ephemeral range on Linux)."""
-    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + next(_domains)) % 101
+from elbow_motor_program.testing import next_domain  # noqa: F401 - re-exported for the tests
 
 
 @contextlib.contextmanager

@@ -44,7 +44,7 @@ export CMAKE_PREFIX_PATH="$VENV"
 unset COLCON_PREFIX_PATH PYTHONHOME || true
 # DDS never leaves loopback, even if something in the build happens to start a node.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-57}"
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"
 # Keep colcon from reading a user's ~/.colcon/defaults.yaml or mixins.
 export COLCON_HOME="$REPO/build/.colcon_home"
 mkdir -p "$COLCON_HOME"

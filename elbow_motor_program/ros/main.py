@@ -34,6 +34,8 @@ STOP_GRACE = 1.0
 #: and waiting in short slices keeps that thread in Python code [s].
 SIGNAL_POLL = 0.02
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: A signal within this time of the first is a duplicate; a later one ends the process at once [s].
+REPEAT_GRACE = 0.5
 
 
 def run_node(make_node, logger_name, args=None, threads=1, *, description=None,
@@ -70,13 +72,18 @@ class _StopRequest:
 
     def __init__(self):
         self.signal = None
+        self.since = None
         self.creating = True
         self.event = threading.Event()
 
     def handle(self, signum, _frame):
-        if self.signal is not None:  # a second signal: the user insists
-            os._exit(128 + signum)
-        self.signal = signum
+        if self.signal is not None:
+            # A second signal soon after the first is the same request (Ctrl-C reaches the whole
+            # process group, and a script may forward it); later, the user insists.
+            if time.monotonic() - self.since > REPEAT_GRACE:
+                os._exit(128 + signum)
+            return
+        self.signal, self.since = signum, time.monotonic()
         if self.creating:
             raise KeyboardInterrupt
 
