@@ -1,0 +1,154 @@
+"""What a user meets after the documented set-up (`source tools/ros_env.sh`): the CLI and the
+executables on the PATH, --help instead of a second server, one default domain, the package
+importable from anywhere in the venv, the launch file installed, `make nodes`, the pytest plugin."""
+
+import ast
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from rclpy.node import Node
+
+from elbow_motor_program.core import names
+from elbow_motor_program.testing import call_service, spinning_in_background
+from elbow_motor_program_interfaces.srv import PlanMovement
+
+from process_helpers import installed_executable
+
+REPO = Path(__file__).resolve().parents[1]
+EXECUTABLES = ("elbow-motor-program", "motor_program_server", "spinal_plant",
+               "motor_program_recorder")
+#: --help of a node only parses arguments: far below a node's start-up (1-4 s here).
+HELP_TIMEOUT = 30.0  # s, generous for a loaded machine
+#: The issue's requirement for every stop.
+STOP_LIMIT = 2.0  # s
+
+
+def sourced(command, cwd=REPO, **env):
+    """Run ``command`` in a new bash that only sourced tools/ros_env.sh (a clean environment:
+    what a user's new terminal has)."""
+    clean = {"HOME": os.environ.get("HOME", "/root"), "PATH": "/usr/local/bin:/usr/bin:/bin",
+             "LANG": "C.UTF-8", **env}
+    return subprocess.run(["bash", "-c", f"source {REPO}/tools/ros_env.sh && {command}"],
+                          cwd=cwd, env=clean, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("executable", EXECUTABLES)
+def test_on_the_path_with_help_after_the_set_up(executable, tmp_path):
+    result = sourced(f"command -v {executable} && {executable} --help", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    path, *usage = result.stdout.splitlines()
+    assert Path(path) == installed_executable(executable)
+    assert usage[0].startswith(f"usage: {executable}"), result.stdout
+
+
+@pytest.mark.parametrize("executable", EXECUTABLES[1:])
+def test_a_node_refuses_unknown_arguments_without_starting(executable):
+    result = subprocess.run([str(installed_executable(executable)), "--frobnicate"],
+                            capture_output=True, text=True, timeout=HELP_TIMEOUT)
+    assert result.returncode == 2
+    assert "unrecognized arguments: --frobnicate" in result.stderr
+
+
+def test_one_default_domain():
+    readme = re.search(r"ROS_DOMAIN_ID` of its own \(default (\d+)",
+                       (REPO / "README.md").read_text()).group(1)
+    makefile = re.search(r"^ROS_DOMAIN_ID \?= (\d+)$", (REPO / "Makefile").read_text(), re.M).group(1)
+    env = sourced("echo $ROS_DOMAIN_ID").stdout.strip()
+    assert readme == makefile == env == "42"
+
+
+def test_the_venv_pth_makes_the_install_importable_from_anywhere(tmp_path):
+    """tools/link_venv.py (make link) in a throwaway venv: the installed packages resolve from
+    any folder, with no PYTHONPATH."""
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True,
+                   timeout=120)
+    python = venv / "bin" / "python"
+    clean = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    subprocess.run([str(python), str(REPO / "tools" / "link_venv.py")], check=True, env=clean,
+                   timeout=60)
+    probe = ("import importlib.util as u; print(u.find_spec('elbow_motor_program').origin); "
+             "print(u.find_spec('elbow_motor_program_interfaces').origin)")
+    result = subprocess.run([str(python), "-c", probe], cwd=tmp_path, env=clean,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    package, interfaces = map(Path, result.stdout.split())
+    assert package.is_relative_to(REPO / "install" / "elbow_motor_program")
+    assert interfaces.is_relative_to(REPO / "install" / "elbow_motor_program_interfaces")
+
+
+def test_the_launch_file_is_installed_and_names_what_is_installed():
+    """`launch` is not on PyPI: what can be checked without it."""
+    from ament_index_python.packages import get_package_share_directory
+    share = Path(get_package_share_directory("elbow_motor_program"))
+    launch_file = share / "launch" / "elbow_chain.launch.py"
+    assert launch_file.read_text() == (REPO / "launch" / "elbow_chain.launch.py").read_text()
+    tree = ast.parse(launch_file.read_text(), str(launch_file))
+    compile(tree, str(launch_file), "exec")
+    assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description"
+               for n in tree.body)
+    constants = {t.id: n.value.value for n in tree.body if isinstance(n, ast.Assign)
+                 for t in n.targets if isinstance(n.value, ast.Constant)}
+    executables = [k.value.value for n in ast.walk(tree) if isinstance(n, ast.Call)
+                   for k in n.keywords if k.arg == "executable"]
+    assert sorted(executables) == sorted(EXECUTABLES[1:])
+    for executable in executables:
+        assert os.access(installed_executable(executable), os.X_OK), executable
+    assert constants["PACKAGE"] == "elbow_motor_program"
+    assert (share / "config" / constants["PARAMETER_FILE"]).is_file()
+
+
+def test_make_nodes_starts_the_chain_and_ctrl_c_stops_it(ros_context):
+    """tools/run_nodes.sh (what `make nodes` runs) in a process group of its own, as a terminal
+    runs it; Ctrl-C reaches the whole group (the script forwards it too)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_context.get_domain_id()))
+    process = subprocess.Popen([str(REPO / "tools" / "run_nodes.sh")], env=env,
+                               start_new_session=True, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    try:
+        client_node = Node("make_nodes_client", context=ros_context)
+        with spinning_in_background(ros_context, client_node):
+            client = client_node.create_client(PlanMovement, names.PLAN_SERVICE)
+            answer = call_service(client, PlanMovement.Request(
+                p0=1.3962634015954636, pf=2.0, p_h=1.0, duration=0.3, execute=True), timeout=60)
+        assert answer.success, answer.message
+        assert "the plant: executing a program" in answer.message, answer.message
+        assert "other model parameters" not in answer.message  # one parameter file for both
+    finally:
+        os.killpg(process.pid, signal.SIGINT)
+        try:
+            output, _ = process.communicate(timeout=STOP_LIMIT + 1.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            output, _ = process.communicate()
+            raise
+    assert process.returncode == 0, output
+    assert "closed " in output and "Traceback" not in output, output
+
+
+def test_the_plugin_works_in_a_users_project(tmp_path):
+    """The pytest11 entry point: a test in a folder of its own (not this repository) gets the
+    fixtures from the installed package."""
+    (tmp_path / "test_mine.py").write_text(textwrap.dedent('''
+        from rclpy.node import Node
+        from elbow_motor_program.testing import wait_for
+
+        def test_plant_publishes(ros_context, spinal_plant, spin):
+            from sensor_msgs.msg import JointState
+            seen = []
+            node = Node("mine", context=ros_context)
+            node.create_subscription(JointState, "joint_states", seen.append, 10)
+            spin(node)
+            assert wait_for(lambda: len(seen) >= 5, timeout=20)
+    '''))
+    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                             "test_mine.py"], cwd=tmp_path, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "1 passed" in result.stdout
