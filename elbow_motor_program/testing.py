@@ -71,8 +71,7 @@ def call_service(client, request, timeout=20.0):
 def spinning_in_background(context, *nodes, threads=1):
     """Spin ``nodes`` in a thread (SingleThreadedExecutor, or multi-threaded with ``threads``
     > 1) until the block ends; then the executor is shut down and the nodes destroyed."""
-    from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
-                                 SingleThreadedExecutor)
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
     executor = (MultiThreadedExecutor(num_threads=threads, context=context) if threads > 1
                 else SingleThreadedExecutor(context=context))
     for node in nodes:

@@ -9,11 +9,12 @@ Without `launch` (the PyPI wheels have none): `make nodes` or tools/run_nodes.sh
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 PACKAGE = "elbow_motor_program"
 PARAMETER_FILE = "elbow.yaml"

@@ -1,11 +1,11 @@
 """The installed executables started as separate processes, the way `ros2 run` starts them."""
 
 import os
-from pathlib import Path
 import signal
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 
 def installed_executable(name):
@@ -25,7 +25,7 @@ class ExecutableProcess:
                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         self.lines = []
         self.exit_time = None  # time.monotonic() when the process exited
-        self._log = open(log, "w") if log else None
+        self._log = open(log, "w") if log else None  # noqa: SIM115 - closed by kill()
         self._changed = threading.Condition()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()

@@ -4,21 +4,20 @@ importable from anywhere in the venv, the launch file installed, `make nodes`, t
 
 import ast
 import os
-from pathlib import Path
 import re
 import signal
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
+from elbow_motor_program_interfaces.srv import PlanMovement
+from process_helpers import installed_executable
 from rclpy.node import Node
 
 from elbow_motor_program.core import names
 from elbow_motor_program.testing import call_service, spinning_in_background
-from elbow_motor_program_interfaces.srv import PlanMovement
-
-from process_helpers import installed_executable
 
 REPO = Path(__file__).resolve().parents[1]
 EXECUTABLES = ("elbow-motor-program", "motor_program_server", "spinal_plant",
@@ -35,7 +34,7 @@ def sourced(command, cwd=REPO, **env):
     clean = {"HOME": os.environ.get("HOME", "/root"), "PATH": "/usr/local/bin:/usr/bin:/bin",
              "LANG": "C.UTF-8", **env}
     return subprocess.run(["bash", "-c", f"source {REPO}/tools/ros_env.sh && {command}"],
-                          cwd=cwd, env=clean, capture_output=True, text=True, timeout=120)
+                          cwd=cwd, env=clean, capture_output=True, text=True, timeout=120, check=False)
 
 
 @pytest.mark.parametrize("executable", EXECUTABLES)
@@ -50,7 +49,7 @@ def test_on_the_path_with_help_after_the_set_up(executable, tmp_path):
 @pytest.mark.parametrize("executable", EXECUTABLES[1:])
 def test_a_node_refuses_unknown_arguments_without_starting(executable):
     result = subprocess.run([str(installed_executable(executable)), "--frobnicate"],
-                            capture_output=True, text=True, timeout=HELP_TIMEOUT)
+                            capture_output=True, text=True, timeout=HELP_TIMEOUT, check=False)
     assert result.returncode == 2
     assert "unrecognized arguments: --frobnicate" in result.stderr
 
@@ -58,7 +57,7 @@ def test_a_node_refuses_unknown_arguments_without_starting(executable):
 def test_one_default_domain():
     readme = re.search(r"ROS_DOMAIN_ID` of its own \(default (\d+)",
                        (REPO / "README.md").read_text()).group(1)
-    makefile = re.search(r"^ROS_DOMAIN_ID \?= (\d+)$", (REPO / "Makefile").read_text(), re.M).group(1)
+    makefile = re.search(r"^ROS_DOMAIN_ID \?= (\d+)$", (REPO / "Makefile").read_text(), re.MULTILINE).group(1)
     env = sourced("echo $ROS_DOMAIN_ID").stdout.strip()
     assert readme == makefile == env == "42"
 
@@ -76,7 +75,7 @@ def test_the_venv_pth_makes_the_install_importable_from_anywhere(tmp_path):
     probe = ("import importlib.util as u; print(u.find_spec('elbow_motor_program').origin); "
              "print(u.find_spec('elbow_motor_program_interfaces').origin)")
     result = subprocess.run([str(python), "-c", probe], cwd=tmp_path, env=clean,
-                            capture_output=True, text=True, timeout=60)
+                            capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 0, result.stderr
     package, interfaces = map(Path, result.stdout.split())
     assert package.is_relative_to(REPO / "install" / "elbow_motor_program")
@@ -149,6 +148,6 @@ def test_the_plugin_works_in_a_users_project(tmp_path):
     '''))
     result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                              "test_mine.py"], cwd=tmp_path, capture_output=True, text=True,
-                            timeout=120)
+                            timeout=120, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "1 passed" in result.stdout

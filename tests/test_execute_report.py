@@ -2,17 +2,16 @@
 
 import math
 
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-
-from elbow_motor_program.core.names import PLAN_SERVICE
-from elbow_motor_program.ros.qos import PROGRAM_QOS
-from elbow_motor_program.ros.motor_program_node import MotorProgramNode
-from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 from elbow_motor_program_interfaces.msg import MotorProgram
 from elbow_motor_program_interfaces.srv import PlanMovement
-
+from rclpy.node import Node
+from rclpy.parameter import Parameter
 from ros_helpers import call, spin_until, spinning
+
+from elbow_motor_program.core.names import PLAN_SERVICE
+from elbow_motor_program.ros.motor_program_node import MotorProgramNode
+from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 
 D = math.radians
 #: The plant starts at its default initial_position, 80 deg (config/spinal_plant.yaml).

@@ -3,6 +3,7 @@
 
 import json
 import subprocess
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -13,8 +14,6 @@ from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.parameters import model_parameters_of
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 from elbow_motor_program.testing import next_domain
-
-from pathlib import Path
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "elbow.yaml"
 
@@ -63,7 +62,7 @@ def test_planner_plant_and_cli_read_the_same_model(tmp_path, change):
     # The CLI's plan reads the same file (its /** section, then motor_program's).
     result = subprocess.run(["elbow-motor-program", "plan", "--params-file", str(parameter_file),
                              "--no-plot", "--out", str(tmp_path / "out")],
-                            capture_output=True, text=True, timeout=120)
+                            capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 0, result.stderr
     program = json.loads((tmp_path / "out" / "program.json").read_text())
     assert ModelParameters(**program["parameters"]).digest() == expected

@@ -3,10 +3,10 @@ verbatim, and the README's own `plan` command reproduces the numbers the README 
 
 import json
 import math
-from pathlib import Path
 import re
 import shlex
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -16,7 +16,7 @@ README = (REPO / "README.md").read_text()
 
 def quoted(pattern):
     """The groups of the one place in the README that matches ``pattern``."""
-    found = re.findall(pattern, README, re.S)
+    found = re.findall(pattern, README, re.DOTALL)
     assert len(found) == 1, f"the README should quote {pattern!r} once, found {len(found)}"
     return found[0]
 
@@ -29,13 +29,13 @@ def test_the_example_test_is_the_shipped_file_verbatim():
 @pytest.fixture(scope="module")
 def plan_command():
     """The README's `elbow-motor-program plan ...` command line (Command line section)."""
-    (line,) = re.findall(r"^elbow-motor-program plan [^\n]*--out DIR$", README, re.M)
+    (line,) = re.findall(r"^elbow-motor-program plan [^\n]*--out DIR$", README, re.MULTILINE)
     return shlex.split(line)
 
 
 def run_plan(command, out, *extra):
     result = subprocess.run([*command[:-1], str(out), *extra], capture_output=True, text=True,
-                            timeout=300)
+                            timeout=300, check=False)
     assert result.returncode == 0, result.stderr
     return json.loads((out / "program.json").read_text())
 

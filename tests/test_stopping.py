@@ -8,15 +8,14 @@ import os
 import signal
 import time
 
+from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus
+from elbow_motor_program_interfaces.srv import PlanMovement
+from process_helpers import ExecutableProcess
 from rclpy.node import Node
+from ros_helpers import spin_until, spinning
 from sensor_msgs.msg import JointState
 
 from elbow_motor_program.core import names
-from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus
-from elbow_motor_program_interfaces.srv import PlanMovement
-
-from process_helpers import ExecutableProcess
-from ros_helpers import spin_until, spinning
 
 #: The issue's requirement: a node stops on the first SIGINT or SIGTERM within 2 s.
 STOP_LIMIT = 2.0  # s

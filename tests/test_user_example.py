@@ -2,11 +2,11 @@
 
 import math
 
+from elbow_motor_program_interfaces.srv import PlanMovement
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from elbow_motor_program.testing import wait_for
-from elbow_motor_program_interfaces.srv import PlanMovement
 
 #: An executed program ends within 0.5 deg of its target (the planner's success criterion).
 REACH_TOLERANCE = math.radians(0.5)

@@ -8,9 +8,9 @@ its own install). Idempotent. ``make test``, ``make demo`` and ``make nodes`` ru
 """
 
 import os
-from pathlib import Path
 import sys
 import sysconfig
+from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("elbow_motor_program", "elbow_motor_program_interfaces")

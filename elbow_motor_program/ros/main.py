@@ -141,7 +141,7 @@ def _spin(executor, stop, failure):
         # all the same. Anything else is a real error.
         if executor.context.ok():
             failure.append(sys.exc_info()[1])
-    except BaseException as error:  # noqa: B036 - handed to the main thread
+    except BaseException as error:  # noqa: BLE001 - handed to the main thread
         failure.append(error)
     finally:
         stop.event.set()
