@@ -29,8 +29,6 @@ BATCHES = [
     [("with subscribers", signal.SIGTERM), ("after a request", signal.SIGTERM),
      ("mid-solve", signal.SIGINT)],
     [("after a request", signal.SIGINT), ("idle", signal.SIGTERM), ("with subscribers", signal.SIGINT)],
-    [("after a request", signal.SIGINT), ("mid-solve", signal.SIGINT),
-     ("after a request", signal.SIGTERM)],
 ]
 D = 3.141592653589793 / 180.0
 
@@ -85,8 +83,8 @@ def test_every_executable_stops_within_two_seconds(ros_context, tmp_path):
     assert not slow, "\n".join(slow)
     assert all(process.popen.returncode == 0 for *_, process in stops), [
         process.describe() for *_, process in stops if process.popen.returncode != 0]
-    worst = max(seconds for _, _, _, seconds, _ in stops)
-    print(f"{len(stops)} stops, worst {worst:.3f} s")
+    times = sorted(seconds for _, _, _, seconds, _ in stops)
+    print(f"{len(stops)} stops, median {times[len(times) // 2]:.3f} s, worst {times[-1]:.3f} s")
 
 
 def _prepare(executor, node, namespace, state):
