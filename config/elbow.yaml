@@ -36,6 +36,8 @@ motor_program:
     max_iterations: 1000  # IPOPT max_iter
     max_wall_time: 30.0   # IPOPT max_wall_time [s]
     warm_start: false     # warm-start from the last program on the same grid
+    solver: ipopt         # NLP solver: ipopt or fatrop
+    execute_ack_timeout: 1.0  # execute = true: wait this long for the plant's report [s]
 
 spinal_plant:
   ros__parameters:

@@ -28,6 +28,8 @@ motor_program:
     max_iterations: 1000  # IPOPT max_iter
     max_wall_time: 30.0   # IPOPT max_wall_time [s]
     warm_start: false     # warm-start from the last program on the same grid
+    solver: ipopt         # NLP solver: ipopt or fatrop
     # Controller-facing outputs
     trajectory_point_spacing: 0.0  # ~/joint_trajectory and ~/impedance point spacing [s]; 0 = the program's grid
     heartbeat_rate: 10.0           # ~/heartbeat rate [Hz] (read-only)
+    execute_ack_timeout: 1.0       # execute = true: wait this long for the plant's report [s]

@@ -187,3 +187,20 @@ def test_failed_program_figure_is_marked_and_dashed():
     assert ok._suptitle.get_color() != "red" and "FAILED" not in ok._suptitle.get_text()
     assert "J = " in ok._suptitle.get_text() and "N·m·rad/s" in ok._suptitle.get_text()
     assert json.dumps(failed.to_dict(), allow_nan=False)  # nothing non-finite left
+
+
+def test_every_setting_of_the_node_is_known_to_the_params_file_reader(ros_context):
+    """A --params-file written for the motor_program node plans: every parameter the node
+    declares is a model parameter, used by the CLI or ignored with a note."""
+    from elbow_motor_program.apps.cli import FILE_SETTINGS_IGNORED, FILE_SETTINGS_USED
+    from elbow_motor_program.core.parameters import PARAMETER_SPECS
+    from elbow_motor_program.ros.motor_program_node import MotorProgramNode
+    node = MotorProgramNode(context=ros_context)
+    try:
+        declared = set(node.list_parameters([], 0).names) - {
+            "use_sim_time", "start_type_description_service"}
+        ignored_defaults = {name: node.get_parameter(name).value for name in FILE_SETTINGS_IGNORED}
+    finally:
+        node.destroy_node()
+    assert declared - set(PARAMETER_SPECS) == set(FILE_SETTINGS_USED) | set(FILE_SETTINGS_IGNORED)
+    assert ignored_defaults == FILE_SETTINGS_IGNORED, "the notes compare with the node's defaults"

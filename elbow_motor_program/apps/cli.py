@@ -40,11 +40,15 @@ FIG2 = {"p0_deg": 80.0, "pf_deg": 116.0, "p_h": 1.0, "duration": 0.25}
 DEFAULT_INTERVALS = 100
 #: Settings of the motor_program node that a --params-file may hold besides the model
 #: parameters: the ones the CLI uses (with the flag that overrides them) and the ones it ignores.
-FILE_SETTINGS_USED = {"intervals": "--intervals"}
+FILE_SETTINGS_USED = {"intervals": "--intervals", "solver": "--solver"}
+#: The node's other settings, with their defaults (a note names those that differ):
+#: tests/test_cli.py checks that every parameter the node declares is in one of the tables.
 FILE_SETTINGS_IGNORED = {"tolerance": SolverOptions.tolerance,
                          "max_iterations": SolverOptions.max_iterations,
                          "max_wall_time": SolverOptions.max_wall_time, "warm_start": False,
-                         "joint_name": JOINT_NAME, "service_introspection": "off"}
+                         "joint_name": JOINT_NAME, "service_introspection": "off",
+                         "execute_ack_timeout": 1.0, "trajectory_point_spacing": 0.0,
+                         "heartbeat_rate": 10.0}
 #: Messages between two progress lines of a long export (on stderr).
 PROGRESS_EVERY = 50_000
 
@@ -70,8 +74,8 @@ def _add_plan(subparsers):
                       help="reciprocal-inhibition gain r_f = r_e in 1/rad (default 1.0); "
                            "overrides --param r_f/r_e and the --params-file")
     _add_parameter_options(plan)
-    plan.add_argument("--solver", choices=SOLVERS, default=SolverOptions.solver,
-                      help=f"NLP solver (default {SolverOptions.solver})")
+    plan.add_argument("--solver", choices=SOLVERS, default=None,
+                      help=f"NLP solver (default: the --params-file's, else {SolverOptions.solver})")
     plan.add_argument("--out", type=Path, default=Path("motor_program_out"),
                       help="output folder, created if missing (default ./motor_program_out)")
     plan.add_argument("--no-plot", action="store_true", help="skip program.png")
@@ -242,7 +246,11 @@ def _run_plan(args):
     if ignored:
         print(f"note: --params-file {args.params_file}: ignored {', '.join(ignored)} (no CLI "
               f"option; the CLI plans cold with the default solver options)", file=sys.stderr)
-    planner = planner_for(intervals, SolverOptions(solver=args.solver))
+    solver = args.solver or settings.get("solver", SolverOptions.solver)
+    if solver not in SOLVERS:
+        raise InvalidInputError(f"--params-file {args.params_file}: solver = {solver!r} is not one "
+                                f"of {', '.join(SOLVERS)}")
+    planner = planner_for(intervals, SolverOptions(solver=solver))
     try:
         program = plan(request, params, planner=planner)
     except ElbowMotorProgramError as error:
