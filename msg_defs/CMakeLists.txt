@@ -5,12 +5,15 @@ find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
+find_package(action_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/MotorProgram.msg"
   "msg/PlantStatus.msg"
+  "msg/GoalRejection.msg"
   "srv/PlanMovement.srv"
-  DEPENDENCIES std_msgs builtin_interfaces
+  "action/ExecuteMovement.action"
+  DEPENDENCIES std_msgs builtin_interfaces action_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

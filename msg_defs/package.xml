@@ -3,7 +3,7 @@
 <package format="3">
   <name>elbow_motor_program_interfaces</name>
   <version>0.1.0</version>
-  <description>Interfaces of the elbow motor program: PlanMovement (service), MotorProgram and PlantStatus (messages).</description>
+  <description>Interfaces of the elbow motor program: PlanMovement (service), ExecuteMovement (action), MotorProgram, PlantStatus and GoalRejection (messages).</description>
   <maintainer email="maintainers@users.noreply.github.com">elbow_motor_program maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -12,6 +12,7 @@
 
   <depend>std_msgs</depend>
   <depend>builtin_interfaces</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

@@ -61,12 +61,28 @@ class MovementRequest:
         p_h: pulse height, the upper bound of N(t) in (11) [-], 0 < p_h <= 1.
         duration: movement window t_f [s], > 0; None: chosen by velocity scaling
             (only through :func:`elbow_motor_program.core.planning.plan`).
+        initial_state: None (rest at P0, the boundary conditions (15)) or a full measured
+            state (theta, theta_dot, beta, a_f, a_e, c) in SI units to plan from; its theta
+            must equal ``p0`` (:meth:`from_state` builds such a request).
     """
 
     p0: float
     pf: float
     p_h: float = 1.0
     duration: float = 0.25
+    initial_state: tuple = None
+
+    @classmethod
+    def from_state(cls, state, pf, p_h=1.0, duration=0.25):
+        """A request from the measured ``state`` (theta, theta_dot, beta, a_f, a_e, c)."""
+        state = tuple(float(v) for v in np.ravel(state))
+        return cls(state[0] if state else math.nan, pf, p_h, duration, state)
+
+    def start_state(self, params):
+        """The state x(0) the movement starts from: the initial state, or rest at P0."""
+        if self.initial_state is None:
+            return model.rest_state(self.p0, params)
+        return np.array(self.initial_state, dtype=float)
 
     def validated(self, params, auto_duration=False):
         """The request with every field checked against ``params``; raises InvalidInputError.
@@ -80,12 +96,49 @@ class MovementRequest:
                     "elbow_motor_program.core.planning.plan, not by the planner itself")
             duration = check_range("duration", duration, 0.0, MAX_DURATION, unit="s",
                                    low_open=True)
+        initial_state = None
+        if self.initial_state is not None:
+            initial_state = check_initial_state(self.initial_state, params)
+            if not math.isclose(float(self.p0), initial_state[0], rel_tol=0.0, abs_tol=1e-9):
+                raise InvalidInputError(
+                    f"p0 = {float(self.p0):.6g} rad differs from the initial state's theta = "
+                    f"{initial_state[0]:.6g} rad; they must agree (or give no initial state)")
         return MovementRequest(
             p0=_check_angle("p0", self.p0, low, high),
             pf=_check_angle("pf", self.pf, low, high),
             p_h=check_range("p_h", self.p_h, 0.0, 1.0, low_open=True),
             duration=duration,
+            initial_state=initial_state,
         )
+
+
+def check_initial_state(state, params):
+    """The initial state (theta, theta_dot, beta, a_f, a_e, c) as a tuple of floats; raises
+    InvalidInputError, naming the value and the allowed range, unless it has six finite values,
+    theta lies in the joint range (9), beta - theta within (10), a_f, a_e and c in [0, 1]."""
+    try:
+        values = [float(v) for v in np.ravel(np.asarray(state, dtype=float))]
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"initial_state = {state!r} is not a list of numbers") from None
+    if len(values) != len(model.STATE_NAMES):
+        raise InvalidInputError(
+            f"initial_state has {len(values)} values; 6 are required "
+            f"({', '.join(model.STATE_NAMES)}), or none for rest at p0")
+    for name, value in zip(model.STATE_NAMES, values):
+        if not math.isfinite(value):
+            raise InvalidInputError(f"initial_state {name} = {value} is not a finite number")
+    theta, _, beta, *activations = values
+    _check_angle("initial_state theta", theta, params.theta_min, params.theta_max)
+    low, high = model.offset_bounds(params)
+    offset = beta - theta
+    if not low <= offset <= high:
+        raise InvalidInputError(
+            f"initial_state beta - theta = {offset:.4g} rad ({math.degrees(offset):.2f} deg) "
+            f"violates constraint (10): it must lie in [{low:.4g}, {high:.4g}] rad "
+            "(both muscle inputs non-negative)")
+    for name, value in zip(model.STATE_NAMES[3:], activations):
+        check_range(f"initial_state {name}", value, 0.0, 1.0)
+    return tuple(values)
 
 
 def _check_angle(name, value, low, high):
@@ -370,7 +423,7 @@ class MotorProgramPlanner:
         n = self.intervals
         state_low = np.tile([[params.theta_min], [-np.inf], [-np.inf], [0.0], [0.0], [0.0]], n + 1)
         state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
-        state_low[:, 0] = state_high[:, 0] = model.rest_state(request.p0, params)
+        state_low[:, 0] = state_high[:, 0] = request.start_state(params)
         state_low[:, -1] = state_high[:, -1] = model.rest_state(request.pf, params)
         control_low = np.tile([[-np.inf], [0.0]], n)
         control_high = np.tile([[np.inf], [request.p_h]], n)
@@ -467,13 +520,15 @@ def _clip_to_bounds(decision, lbx, ubx, tolerance):
 
 
 def initial_guess(request, params, n):
-    """A minimum-jerk movement with beta on theta and co-activation at rest."""
+    """A minimum-jerk movement with beta on theta and co-activation at rest (from a measured
+    initial state: the first node is that state, the rest as from rest at its theta)."""
     s = np.linspace(0.0, 1.0, n + 1)
     amplitude = request.pf - request.p0
     theta = request.p0 + amplitude * (10 * s**3 - 15 * s**4 + 6 * s**5)
     theta_dot = amplitude * (30 * s**2 - 60 * s**3 + 30 * s**4) / request.duration
     c = np.full(n + 1, params.c_rest)
     states = np.vstack([theta, theta_dot, theta, 0.5 * c, 0.5 * c, c])
+    states[:, 0] = request.start_state(params)
     controls = np.vstack([np.diff(theta) / (request.duration / n), np.full(n, params.c_rest)])
     return join_decision(states, controls)
 

@@ -6,6 +6,7 @@ whose ``duration`` is None has it chosen by velocity scaling (Sect. 4.4,
 (grid, solver options) and kept in a bounded LRU cache (:func:`planner_for`).
 """
 
+import dataclasses
 import functools
 
 from elbow_motor_program.core.parameters import ModelParameters
@@ -34,6 +35,11 @@ def plan(request, params=ModelParameters(), planner=None, warm_start=None):
     scaled = scaled_duration(planner, request.p0, request.pf, request.p_h, params,
                              warm_start=warm_start)
     program = scaled.program
+    if request.initial_state is not None and program.success:
+        # the duration of the movement from rest at the initial theta, planned from the state
+        program = planner.plan(dataclasses.replace(request, duration=program.request.duration),
+                               params, warm_start=program)
     program.message += (f" Duration {program.request.duration:.3f} s chosen by velocity scaling"
-                        f" (scaling error {scaled.fit.error:.4f}, {scaled.solves} solves).")
+                        f" (scaling error {scaled.fit.error:.4f}, {scaled.solves} solves"
+                        f"{', from rest at the initial theta' if request.initial_state else ''}).")
     return program

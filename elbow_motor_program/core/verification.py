@@ -134,8 +134,9 @@ METHODS = ("dopri", "scipy")
 
 
 def resimulate(program, method="dopri"):
-    """Re-simulate ``program`` from its start posture and compare with its planned theta."""
-    start = model.rest_state(program.request.p0, program.parameters)
+    """Re-simulate ``program`` from its start state (rest at P0 or the request's initial state)
+    and compare with its planned theta."""
+    start = program.request.start_state(program.parameters)
     if method == "dopri":
         states, substeps = simulate_dopri(program.t, program.beta, program.N, program.parameters,
                                           start)
