@@ -26,8 +26,11 @@ Safety:
   non-finite values, times not increasing, more than :data:`MAX_PROGRAM_SAMPLES` samples, longer
   than :data:`MAX_PROGRAM_DURATION` or starting later than that) and when stale: a program whose
   start posture beta[0] is more than ``PlantOptions.program_start_tolerance`` from the joint angle
-  when it is loaded (a planned program starts at rest at P0, beta[0] = theta = P0), for
-  instance the last program of a transient-local topic replayed to a restarted plant.
+  when it is loaded and from the beta command in force at its start (a planned program starts
+  at rest at P0, beta[0] = theta = P0; a replanned one continues the command it splices into),
+  for instance the last program of a transient-local topic replayed to a restarted plant.
+* Pushes (:meth:`PlantSimulator.add_push`): a torque pulse on top of the external torque, with
+  the integration step split at its start and end.
 
 Static joint stiffness. At steady state (theta_dot = 0, a_i = u_i, c = N) the net torque is
 ``T = c [m_f kappa_f (0.5 + r_f d) - m_e kappa_e (0.5 - r_e d)] + b_f - b_e`` with
@@ -339,7 +342,8 @@ class PlantSimulator:
         self._x = model.rest_state(theta, p)
         self._origin, self._steps = float(t), 0
         self._n_applied = p.c_rest
-        self._tau_in[0] = 0.0
+        self._tau_in[0] = self._torque = 0.0
+        self._pushes = []  # (start, end, torque) [s, s, N*m]
         self._schedule = self._hold(theta)
         self._commanded_at = float(t)  # when the last streamed command was given
 
@@ -350,7 +354,12 @@ class PlantSimulator:
 
     @property
     def external_torque(self):
-        return float(self._tau_in[0])
+        """The external torque acting now [N*m]: the set torque plus any push in progress."""
+        return self._torque + self._push_torque(self.t, self.t + 2.0 * _KNOT_TOLERANCE)
+
+    def _push_torque(self, start, end):
+        middle = 0.5 * (start + end)
+        return sum(torque for a, b, torque in self._pushes if a <= middle < b)
 
     @property
     def mode(self):
@@ -387,7 +396,8 @@ class PlantSimulator:
         sample the final posture holds (beta = last beta, N = c_rest). Raises InvalidInputError
         (and counts it) for a malformed program (:func:`validate_commands`) and for one whose
         start posture beta[0] is more than ``options.program_start_tolerance`` from the joint
-        angle now (a stale program, planned from another posture)."""
+        angle now and from the beta command in force at its start (a stale program, planned from
+        another posture; a replanned program that continues the command is not stale)."""
         try:
             t, beta, n = validate_commands(commands)
             check_envelope(t, beta, n[:-1], self._params, self._options.max_beta_rate)
@@ -397,11 +407,13 @@ class PlantSimulator:
         if not math.isfinite(start):
             self._reject(f"start_time = {start_time} is not finite")
         theta, tolerance = float(self._x[0]), self._options.program_start_tolerance
-        if abs(beta[0] - theta) > tolerance:
+        spliced = self._schedule.command_at(start)[0]  # the beta command in force at its start
+        if abs(beta[0] - theta) > tolerance and abs(beta[0] - spliced) > tolerance:
             self._reject(
                 f"program starts at beta[0] = {math.degrees(beta[0]):.2f} deg, "
                 f"{math.degrees(abs(beta[0] - theta)):.2f} deg from the joint at "
-                f"{math.degrees(theta):.2f} deg (program_start_tolerance = "
+                f"{math.degrees(theta):.2f} deg and {math.degrees(abs(beta[0] - spliced)):.2f} "
+                f"deg from the beta command at its start (program_start_tolerance = "
                 f"{math.degrees(tolerance):.2f} deg): planned from another posture, not executed")
         self._schedule = _Schedule(start + t, beta, n[:-1], self._schedule.command_at(self.t),
                                    (float(beta[-1]), None), ("waiting", "program", "hold"))
@@ -438,7 +450,17 @@ class PlantSimulator:
         torque = float(torque)
         if not math.isfinite(torque):
             self._reject(f"external torque = {torque} N*m is not finite")
-        self._tau_in[0] = torque
+        self._torque = torque
+
+    def add_push(self, torque, start, duration):
+        """A push: ``torque`` [N*m] (flexion positive) on top of the external torque from
+        simulated time ``start`` [s] for ``duration`` [s]; the step is split at its edges, so it
+        acts exactly that long. Pushes that ended are forgotten."""
+        torque = check_range("push torque", torque, -1e3, 1e3, unit="N*m")
+        start = check_range("push start", start, -math.inf, math.inf, unit="s")
+        duration = check_range("push duration", duration, 0.0, MAX_PROGRAM_DURATION, unit="s")
+        self._pushes = [push for push in self._pushes if push[1] > self.t]
+        self._pushes.append((start, start + duration, torque))
 
     # -- integration ---------------------------------------------------------------------------
     def step(self):
@@ -447,9 +469,14 @@ class PlantSimulator:
         end = self._origin + (self._steps + 1) * self._options.step
         schedule = self._schedule
         knots = schedule.knots_inside(start, end)
+        if self._pushes:
+            edges = [edge for a, b, _ in self._pushes for edge in (a, b)
+                     if start + _KNOT_TOLERANCE < edge < end - _KNOT_TOLERANCE]
+            knots = sorted(set(knots) | set(edges))
         if schedule.deadline_in(start, end):
             self.watchdog_timeouts += 1
         for a, b in zip([start, *knots], [*knots, end]):
+            self._tau_in[0] = self._torque + (self._push_torque(a, b) if self._pushes else 0.0)
             self._integrate(a, b, *schedule.piece(a, b))
         self._steps += 1
 
