@@ -42,6 +42,7 @@ from elbow_motor_program.core.planner import (MAX_INTERVALS, MIN_INTERVALS, Moto
 from elbow_motor_program.core.planning import plan, planner_for
 from elbow_motor_program.core.scaling import warm_up
 from elbow_motor_program.ros.conversions import matrix_to_multiarray, program_message
+from elbow_motor_program.ros.execute_action import ExecuteMovementServer
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
                                                 float_descriptor, integer_descriptor,
@@ -93,6 +94,9 @@ class MotorProgramNode(Node):
             PlanMovement, declared("plan_service"), self._serve,
             callback_group=MutuallyExclusiveCallbackGroup())
         self._configure_introspection(introspection)
+        self.execute_server = ExecuteMovementServer(  # ~/execute: ros/execute_action.py
+            self, self._program_publisher.publish, self.plan_movement,
+            lambda: model_parameters_of(self), self.get_parameter("joint_name").value)
         # Build the default grid, its reference movement and warm-start solver up front.
         try:
             warm_up(self._planner(self.get_parameter("intervals").value), model_parameters_of(self))
@@ -180,7 +184,8 @@ class MotorProgramNode(Node):
             changes = {"r_f": gain, "r_e": gain}
         params = model_parameters_of(self, changes)
         duration = None if request.duration == 0.0 else request.duration
-        movement = MovementRequest(request.p0, request.pf, request.p_h, duration)
+        movement = MovementRequest(request.p0, request.pf, request.p_h, duration,
+                                   tuple(request.initial_state) or None)
         with self._solve_lock:
             planner = self._planner(intervals)
             warm = self._last_program if self.get_parameter("warm_start").value else None
@@ -190,6 +195,14 @@ class MotorProgramNode(Node):
             if program.success:
                 self._last_program = program
         return program
+
+
+    def plan_movement(self, movement):
+        """Plan a core MovementRequest with the node's parameters and default grid (the action's
+        planning; serialised with the service's solves)."""
+        with self._solve_lock:
+            planner = self._planner(self.get_parameter("intervals").value)
+            return plan(movement, model_parameters_of(self), planner=planner)
 
 
 def fill_response(response, program: MotorProgram):
@@ -211,8 +224,8 @@ def fill_response(response, program: MotorProgram):
 
 
 def main(args=None):
-    """Serve until Ctrl-C, SIGTERM or an external shutdown (solves on a second thread)."""
-    return run_node(MotorProgramNode, "motor_program", args, threads=2)
+    """Serve until Ctrl-C, SIGTERM or an external shutdown (solves and goals on other threads)."""
+    return run_node(MotorProgramNode, "motor_program", args, threads=4)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,11 @@ Subscriptions:
   last beta, N = c_rest). The latest command source (program or stream) wins.
 * ``~/external_torque`` (std_msgs/Float64, N*m, flexion positive).
 
+A push (parameters ``push_torque``, ``push_delay``, ``push_duration``): setting
+``push_duration`` > 0 arms it; it acts once, ``push_delay`` after the t = 0 of the next program
+accepted, for ``push_duration`` on top of the external torque (re-armed by setting a push
+parameter again). Model parameters that differ from the planner's make a mismatched plant.
+
 Publications, every tick (``publish_rate``) that integrated at least one step (so the stamps
 increase strictly):
 
@@ -113,6 +118,13 @@ NODE_PARAMETERS = {
                                 "largest |beta[0] - theta| of a program at its arrival; "
                                 "farther programs (planned from another posture) are refused",
                                 False),
+    "push_torque": (0.0, "N*m", -100.0, 100.0,
+                    "external push (flexion positive), armed by setting push_duration > 0", False),
+    "push_delay": (0.0, "s", 0.0, 60.0,
+                   "the armed push starts this long after the next accepted program's t = 0",
+                   False),
+    "push_duration": (0.0, "s", 0.0, 60.0,
+                      "duration of the push; > 0 arms it (once: set it again to re-arm)", False),
     "max_beta_rate": (PlantOptions.max_beta_rate, *OPTION_RANGES["max_beta_rate"],
                       "largest |d beta/dt| of a program or between streamed commands; "
                       "faster ones are refused whole", False),
@@ -161,6 +173,7 @@ class SpinalPlantNode(Node):
         self._last_tick_ns = None
         self._reported_timeouts = 0
         self._published_t = None  # simulated time of the last published sample
+        self._push_armed = self._value("push_duration") > 0.0
         self._check_rest_stability_at_start()
 
         self._joint_state = JointState(name=[self.joint_name], position=[0.0], velocity=[0.0],
@@ -227,6 +240,8 @@ class SpinalPlantNode(Node):
             if names & OPTION_PARAMETERS.keys():
                 self.plant.options = self._plant_options()
         self._update_rest_stability(names)
+        if names & {"push_torque", "push_delay", "push_duration"}:
+            self._push_armed = self._value("push_duration") > 0.0
 
     # -- rest-posture stability (core.stability; see docs/plant.md) ----------------------------
     def _declare_rest_stability_parameter(self):
@@ -340,6 +355,7 @@ class SpinalPlantNode(Node):
                 self._program_span = (start, start + commands[0, -1])
                 self._program_stamp = stamp
                 self.programs_executed += 1
+                push = self._arm_push(start)
                 mismatch = message.model_hash and message.model_hash != self.plant.params.digest()
         except InvalidInputError as error:
             self.programs_refused += 1
@@ -355,9 +371,20 @@ class SpinalPlantNode(Node):
             self.get_logger().warning(note.strip())
         text = (f"executing a program of {commands.shape[1]} samples over "
                 f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} "
-                f"deg from simulated t = {start:.4f} s.{note}")
+                f"deg from simulated t = {start:.4f} s.{note}{push}")
         self.get_logger().info(text)
         self._publish_status(text)
+
+    def _arm_push(self, start):
+        """With a push armed: schedule it relative to the program starting at ``start``."""
+        if not self._push_armed:
+            return ""
+        self._push_armed = False
+        torque, delay = self._value("push_torque"), self._value("push_delay")
+        duration = self._value("push_duration")
+        self.plant.add_push(torque, start + delay, duration)
+        return (f" A push of {torque:g} N*m for {duration:g} s starts {delay:g} s after its "
+                f"t = 0.")
 
     def _publish_status(self, text, program_stamp=None):
         """Report the mode and the last program on ~/status."""
