@@ -194,9 +194,14 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("demo_out"),
                         help="parent folder of the run's output (default ./demo_out)")
+    parser.add_argument("--closed-loop", action="store_true",
+                        help="instead: open vs closed loop on mismatched plants (table, figure)")
     args = parser.parse_args(argv)
     out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
+    if args.closed_loop:
+        from elbow_motor_program.apps import closed_loop_demo
+        return closed_loop_demo.main(out)
     request = {"p0": math.radians(80.0), "pf": math.radians(116.0), "p_h": 1.0, "duration": 0.25}
     print(f"demo: output in {out} (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
           "DDS on loopback)")
