@@ -5,23 +5,21 @@ action keeps time on the plant's clock, so the verdicts do not depend on the mac
 
 import contextlib
 import math
-import threading
 
 import pytest
 import rclpy
 from action_msgs.msg import GoalStatus
+from elbow_motor_program_interfaces.action import ExecuteMovement
+from elbow_motor_program_interfaces.msg import GoalRejection
 from rclpy.action import ActionClient, get_action_names_and_types
 from rclpy.parameter import Parameter
+from ros_helpers import spin_until, spinning
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from elbow_motor_program.core.names import JOINT_STATES_TOPIC, STATE_LAYOUT, STATE_TOPIC
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program_interfaces.action import ExecuteMovement
-from elbow_motor_program_interfaces.msg import GoalRejection
-
-from ros_helpers import spin_until, spinning
 
 D = math.radians
 ACTION = "/motor_program/execute"
@@ -82,9 +80,9 @@ def test_action_in_the_graph_and_open_loop_success(ros_context):
     """What `ros2 action send_goal --feedback` relies on: the action's name and type in the graph;
     then a goal with feedback and a successful result."""
     with chain(ros_context) as c:
-        assert spin_until(c.executor, lambda: (ACTION, ["elbow_motor_program_interfaces/action/"
-                                                        "ExecuteMovement"])
-                          in get_action_names_and_types(c.client_node), 10.0)
+        expected = (ACTION, ["elbow_motor_program_interfaces/action/ExecuteMovement"])
+        assert spin_until(c.executor, lambda: expected in get_action_names_and_types(c.client_node),
+                          10.0)
         handle, feedback = c.send()
         assert handle.accepted
         response = c.result(handle)

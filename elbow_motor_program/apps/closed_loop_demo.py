@@ -51,7 +51,7 @@ def run_cases(cases=CASES):
 def figure(rows, path):
     fig, axes = subplots(len(rows), 1, figsize=(8, 2.6 * len(rows)), sharex=True)
     for axis, (name, runs) in zip(np.atleast_1d(axes), rows.items()):
-        program, start = runs["closed"]["program"], runs["closed"]["start"]
+        program = runs["closed"]["program"]
         axis.plot(program.t, np.degrees(program.theta), "k--", label="planned")
         for mode, style in (("open", "tab:red"), ("closed", "tab:blue")):
             run = runs[mode]

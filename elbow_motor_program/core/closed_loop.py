@@ -33,8 +33,8 @@ joint angle predicted for ts (beta = theta, N = c_rest), beta smooth (smoothstep
 steps: no step in beta or N.
 """
 
-from dataclasses import dataclass, replace
 import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -191,7 +191,7 @@ def predict(state, t0, t1, track, params, step=0.001):
 def ramp_commands(beta0, beta1, n0, n1, duration, step):
     """3 x K commands over ``duration``: beta smoothstep beta0 -> beta1, N linear n0 -> n1 in
     ``step`` steps (its last sample n1, which the plant's hold continues)."""
-    k = max(int(math.ceil(duration / step)), 1)
+    k = max(math.ceil(duration / step), 1)
     t = np.linspace(0.0, duration, k + 1)
     s = t / duration
     beta = beta0 + (beta1 - beta0) * s * s * (3.0 - 2.0 * s)
@@ -436,8 +436,8 @@ def simulate(goal, params, plant_params, planner, settings=ClosedLoopSettings(),
     on meanwhile), ``push`` = (torque [N*m], delay after the first program's start [s],
     duration [s]). Runs ``extra_time`` beyond the goal's end. Returns a dict: outcome, t,
     theta (every sample), first program and its start, events."""
-    from elbow_motor_program.core.plant import PlantSimulator
     from elbow_motor_program.core.planning import plan as plan_movement
+    from elbow_motor_program.core.plant import PlantSimulator
 
     goal = goal.validated(params)
     plant = PlantSimulator(plant_params, theta=goal.pf if theta0 is None else theta0)

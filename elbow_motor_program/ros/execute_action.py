@@ -23,17 +23,22 @@ import math
 import threading
 import time
 
+from elbow_motor_program_interfaces.action import ExecuteMovement
+from elbow_motor_program_interfaces.msg import GoalRejection, PlantStatus
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from elbow_motor_program_interfaces.action import ExecuteMovement
-from elbow_motor_program_interfaces.msg import GoalRejection, PlantStatus
-
 from elbow_motor_program.core import names
-from elbow_motor_program.core.closed_loop import (ClosedLoopExecutor, ClosedLoopSettings,
-                                                  CommandTrack, Goal, PHASES, measured_state)
+from elbow_motor_program.core.closed_loop import (
+    PHASES,
+    ClosedLoopExecutor,
+    ClosedLoopSettings,
+    CommandTrack,
+    Goal,
+    measured_state,
+)
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.names import STATE_LAYOUT
 from elbow_motor_program.ros.conversions import commands_message, program_message, time_message
@@ -54,10 +59,9 @@ class ExecuteMovementServer:
     message to the plant, ``plan(request)`` plans (serialised with the node's other solves),
     ``parameters()`` gives the planner's model parameters."""
 
-    def __init__(self, node, publish, plan, parameters, joint_name,
-                 settings=ClosedLoopSettings()):
+    def __init__(self, node, publish, plan, parameters, joint_name, settings=None):
         self.node, self._publish, self._plan, self._parameters = node, publish, plan, parameters
-        self.joint_name, self.settings = joint_name, settings
+        self.joint_name, self.settings = joint_name, settings or ClosedLoopSettings()
         self._logger = node.get_logger()
         self._condition = threading.Condition()
         self._joint = None  # (stamp ns, theta, theta_dot)
@@ -136,7 +140,7 @@ class ExecuteMovementServer:
                                  params)
 
     def _send(self, start, commands, program):
-        stamp_ns = self._origin_ns + int(round(start * 1e9))
+        stamp_ns = self._origin_ns + round(start * 1e9)
         message = (program_message(program, self.joint_name, stamp_ns) if program is not None
                    else commands_message(commands, self.joint_name, stamp_ns))
         with self._condition:
@@ -204,7 +208,8 @@ class ExecuteMovementServer:
         stamp = None
         while outcome is None:
             with self._condition:
-                self._condition.wait_for(lambda: self._joint[0] != stamp, timeout=FEEDBACK_PERIOD)
+                self._condition.wait_for(lambda seen=stamp: self._joint[0] != seen,
+                                         timeout=FEEDBACK_PERIOD)
                 fresh = self._joint[0] != stamp
                 stamp = self._joint[0]
                 t, x = self._measure(params)
