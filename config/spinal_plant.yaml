@@ -29,6 +29,9 @@ spinal_plant:
     command_timeout: 0.1        # watchdog on ~/descending_command [s]
     program_start_tolerance: 0.08726646259971647  # refuse a program whose beta[0] is farther than 5 deg from the joint [rad]
     max_beta_rate: 300.0        # refuse programs and streamed commands faster than this [rad/s]
+    push_torque: 0.0            # external push [N*m], flexion positive
+    push_delay: 0.0             # the armed push starts this long after the next program's t = 0 [s]
+    push_duration: 0.0          # > 0 arms one push of this duration [s]
     allow_unstable_rest: false  # true: accept parameters whose rest posture oscillates (logged as an error)
     # Timing
     publish_rate: 200.0           # ticks (integrate + publish) per second [Hz] (read-only)

@@ -32,6 +32,9 @@ OPEN_LOOP_MISS = D(2.0)
 #: cancel ramp moves N by at most 0.9 / 100 per ms and beta by at most 1.5 x 0.5 rad / 0.1 s.
 MAX_BETA_STEP = 0.02  # rad
 MAX_N_STEP = 0.02
+#: How far the held posture may lie from the angle at the cancel request: the limb moves on
+#: during the splice lead (up to 0.5 s of plant time under load) and the ramp (0.1 s).
+HOLD_DRIFT = D(10.0)
 TIMEOUT = 60.0  # s of wall time for one goal (the plant may run far slower than real time)
 
 
@@ -118,7 +121,7 @@ def test_new_goal_preempts_and_cancel_holds_without_a_jump(ros_context):
         assert preempted.status == GoalStatus.STATUS_ABORTED
         assert "preempted" in preempted.result.message
         assert spin_until(c.executor, lambda: any(f.elapsed > 0.2 for f in feedback), TIMEOUT)
-        start = len(c.states)
+        start, theta_at_cancel = len(c.states), c.joints[-1].position[0]
         cancel = second.cancel_goal_async()
         assert spin_until(c.executor, cancel.done, 20.0)
         cancelled = c.result(second)
@@ -132,9 +135,10 @@ def test_new_goal_preempts_and_cancel_holds_without_a_jump(ros_context):
                                                  n[start + k - 3:start + k + 4])
         assert max(n_steps) < MAX_N_STEP, max(n_steps)
         assert n[-1] == pytest.approx(0.1)  # c_rest: holding
-        # it holds near where it was (the model's rest posture rings, damping ratio 0.06)
+        # it holds near where it was: the mean of the last 0.3 s (the model's rest posture rings,
+        # damping ratio 0.06) within HOLD_DRIFT of the angle at the cancel request
         holding = [joint.position[0] for joint in c.joints[-300:]]
-        assert D(80) < min(holding) and max(holding) < D(110), (min(holding), max(holding))
+        assert abs(sum(holding) / len(holding) - theta_at_cancel) < HOLD_DRIFT
 
 
 def test_closed_loop_reaches_the_target_where_open_loop_misses(ros_context):

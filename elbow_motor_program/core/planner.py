@@ -323,7 +323,8 @@ class MotorProgram:
             "cost": float(self.cost),
             "success": bool(self.success),
             "message": self.message,
-            "inputs": asdict(self.request),
+            "inputs": {key: value for key, value in asdict(self.request).items()
+                       if value is not None or key != "initial_state"},
             "parameters": self.parameters.as_dict(),
             "solver": {key: value for key, value in asdict(self.solver).items()},
             "verification": {
