@@ -288,3 +288,25 @@ def test_oversized_or_overlong_programs_are_refused():
     with pytest.raises(InvalidInputError, match="start at"):
         plant.load_program([[61.0, 61.5], [D(90), D(95)], [0.1, 0.1]])
     assert plant.rejected_commands == 3
+
+
+def test_a_later_program_splices_onto_the_running_one_without_a_step(fig2):
+    """A program stamped to start later: the running program goes on until then (no hold of the
+    command at arrival, which would step beta at the start); one whose beta[0] is not the
+    command in force at its start is refused."""
+    plant = PlantSimulator(theta=D(80))
+    plant.load_program(fig2.commands(), start_time=0.0)
+    plant.advance_to(0.1)
+    splice_at = 0.15
+    beta_at_splice = float(np.interp(splice_at, fig2.t, fig2.beta))
+    tail = [[0.0, 0.2], [beta_at_splice, D(116)], [0.2, 0.2]]
+    plant.load_program(tail, start_time=splice_at)
+    betas = []
+    while plant.t < 0.3:
+        plant.step()
+        betas.append(plant.state.beta_command)
+    steps = np.abs(np.diff(betas))
+    assert steps.max() < PlantOptions().max_beta_rate * PlantOptions().step  # no step of beta
+    assert betas[int(round((splice_at - 0.1) / 0.001)) - 1] == pytest.approx(beta_at_splice, abs=0.05)
+    with pytest.raises(InvalidInputError, match="from the beta command in force at its start"):
+        plant.load_program([[0.0, 0.2], [D(100), D(116)], [0.2, 0.2]], start_time=0.35)

@@ -360,6 +360,7 @@ def _run_replay(args):
           f"DIFFERS from the recording by more than {args.tolerance:g} rad")
     return 0 if ok else 1
 
+
 def _add_replay(subparsers):
     parser = subparsers.add_parser(
         "replay", help="republish a bag on ROS topics, or re-execute it offline",
@@ -474,6 +475,7 @@ def _run_reproduce(args):
           f"total {total:.1f} s ({'under' if total < reproduction.TIME_TARGET_S else 'OVER'} the "
           f"{reproduction.TIME_TARGET_S:g} s target); wrote {Path(args.out) / 'reproduction.md'}")
     return 0 if ok else 1
+
 
 def _add_reproduce(subparsers):
     command = subparsers.add_parser(

@@ -148,12 +148,14 @@ SIGNALS = tuple(f.name for f in fields(PlantState) if f.name != "mode")
 class _Schedule:
     """Commands over time: beta linear between the K knots, n[k] held on [t_k, t_k+1) (K - 1
     values); the constant (beta, N) commands ``before`` the first knot and ``after`` the last
-    one, where N = None stands for the current c_rest. ``modes`` names the three spans; with
-    ``watchdog`` the last knot is a watchdog deadline."""
+    one, where N = None stands for the current c_rest. ``modes`` names the three spans (the
+    first one also until ``begins``, when the knots start with what was in force before a
+    program); with ``watchdog`` the last knot is a watchdog deadline."""
 
-    def __init__(self, times, beta, n, before, after, modes, watchdog=False):
+    def __init__(self, times, beta, n, before, after, modes, watchdog=False, begins=None):
         self.times, self.beta, self.n = ([float(v) for v in values] for values in (times, beta, n))
         self.before, self.after, self.modes, self.watchdog = before, after, modes, watchdog
+        self.begins = self.times[0] if begins is None else float(begins)
 
     def knots_inside(self, start, end):
         """Knot times strictly inside (start, end), beyond the knot tolerance."""
@@ -181,7 +183,7 @@ class _Schedule:
         return beta, n
 
     def mode_at(self, t):
-        if t < self.times[0] - _KNOT_TOLERANCE:
+        if t < self.begins - _KNOT_TOLERANCE:
             return self.modes[0]
         if t >= self.times[-1] - _KNOT_TOLERANCE:
             return self.modes[2]
@@ -266,38 +268,28 @@ def end_stop_torque(theta, theta_dot, p, stiffness, damping):
     return lower + upper
 
 
-def _build_step_function():
-    """One CasADi function: RK4 step of the model with constraint (10) clamped and end stops at
-    every stage, inputs (x, u, h, parameter vector, external torque, [stop stiffness, stop
-    damping]), output the next state (x[2] = beta is the command, never clamped)."""
+def _build_step_function(stimulated=False):
+    """One CasADi function: the RK4 step of the model with end stops at every stage, inputs (x,
+    u, h, parameter vector, external torque, [stop stiffness, stop damping]), output the next
+    state. Spinal muscles: u = [beta_dot, N], constraint (10) clamped at every stage (x[2] =
+    beta is the command, never clamped). Stimulated muscles: u = the drives [u_f, u_e], no
+    spinal circuit."""
     x, u = casadi.SX.sym("x", 6), casadi.SX.sym("u", 2)
     h, torque = casadi.SX.sym("h"), casadi.SX.sym("external_torque")
     vector = casadi.SX.sym("parameters", len(ModelParameters.names()))
     stops = casadi.SX.sym("stops", 2)
     p = symbolic_parameters(vector)
+
     def stage_torque(stage):
         return torque + end_stop_torque(stage[0], stage[1], p, stops[0], stops[1])
 
-    x_next, _ = model.rk4_step(x, u, h, p, stage_torque, clamp_offset=True)
-    return casadi.Function("plant_step", [x, u, h, vector, torque, stops], [x_next],
+    if stimulated:
+        x_next = model.stimulated_rk4_step(x, u, h, p, stage_torque)
+    else:
+        x_next, _ = model.rk4_step(x, u, h, p, stage_torque, clamp_offset=True)
+    return casadi.Function("plant_stimulated_step" if stimulated else "plant_step",
+                           [x, u, h, vector, torque, stops], [x_next],
                            ["x", "u", "h", "parameters", "external_torque", "stops"], ["x_next"])
-
-
-def _build_stimulated_step_function():
-    """The RK4 step with the muscle inputs given (stimulated muscles, no spinal circuit), end
-    stops at every stage; inputs (x, drives [u_f, u_e], h, parameters, external torque, stops)."""
-    x, drives = casadi.SX.sym("x", 6), casadi.SX.sym("drives", 2)
-    h, torque = casadi.SX.sym("h"), casadi.SX.sym("external_torque")
-    vector = casadi.SX.sym("parameters", len(ModelParameters.names()))
-    stops = casadi.SX.sym("stops", 2)
-    p = symbolic_parameters(vector)
-
-    def stage_torque(stage):
-        return torque + end_stop_torque(stage[0], stage[1], p, stops[0], stops[1])
-
-    x_next = model.stimulated_rk4_step(x, drives, h, p, stage_torque)
-    return casadi.Function("plant_stimulated_step", [x, drives, h, vector, torque, stops],
-                           [x_next])
 
 
 #: Where the muscle inputs u_f, u_e come from: the spinal circuit of eq. (6) (beta, N), or
@@ -320,8 +312,7 @@ class PlantSimulator:
             raise InvalidInputError(f"muscles = {muscles!r} is unknown; one of "
                                     f"{', '.join(MUSCLE_SOURCES)} is required")
         self.muscles = muscles
-        self._function = (_build_step_function() if muscles == "spinal"
-                          else _build_stimulated_step_function())
+        self._function = _build_step_function(stimulated=muscles == "stimulated")
         buffer, self._evaluate = self._function.buffer()
         self._x_in, self._u_in, self._h_in = np.zeros(6), np.zeros(2), np.zeros(1)
         self._p_in, self._tau_in = np.zeros(len(ModelParameters.names())), np.zeros(1)
@@ -448,10 +439,12 @@ class PlantSimulator:
         """Execute a 3 x K program (rows t [s], beta [rad], N [-]) with its times counted from
         ``start_time`` [s] (default: now). Until then the current command holds; after its last
         sample the final posture holds (beta = last beta, N = c_rest). Raises InvalidInputError
-        (and counts it) for a malformed program (:func:`validate_commands`) and for one whose
-        start posture beta[0] is more than ``options.program_start_tolerance`` from the joint
-        angle now and from the beta command in force at its start (a stale program, planned from
-        another posture; a replanned program that continues the command is not stale)."""
+        (and counts it) for a malformed program (:func:`validate_commands`), one outside the
+        envelope (:func:`check_envelope`) and one whose beta[0] is more than
+        ``options.program_start_tolerance`` from the beta command in force at its start: a stale
+        program, planned from another posture, would step the equilibrium (a replanned program
+        that continues the command is not stale). A program that starts later splices: what is
+        in force (a running program) goes on until its start."""
         if self.muscles == "stimulated":
             self._reject("the muscles are stimulated (muscles = 'stimulated'): programs of beta, "
                          "N are not executed")
@@ -463,17 +456,33 @@ class PlantSimulator:
         start = self.t if start_time is None else float(start_time)
         if not math.isfinite(start):
             self._reject(f"start_time = {start_time} is not finite")
-        theta, tolerance = float(self._x[0]), self._options.program_start_tolerance
+        tolerance = self._options.program_start_tolerance
         spliced = self._schedule.command_at(start)[0]  # the beta command in force at its start
-        if abs(beta[0] - theta) > tolerance and abs(beta[0] - spliced) > tolerance:
+        if abs(beta[0] - spliced) > tolerance:
             self._reject(
                 f"program starts at beta[0] = {math.degrees(beta[0]):.2f} deg, "
-                f"{math.degrees(abs(beta[0] - theta)):.2f} deg from the joint at "
-                f"{math.degrees(theta):.2f} deg and {math.degrees(abs(beta[0] - spliced)):.2f} "
-                f"deg from the beta command at its start (program_start_tolerance = "
-                f"{math.degrees(tolerance):.2f} deg): planned from another posture, not executed")
-        self._schedule = _Schedule(start + t, beta, n[:-1], self._schedule.command_at(self.t),
-                                   (float(beta[-1]), None), ("waiting", "program", "hold"))
+                f"{math.degrees(abs(beta[0] - spliced)):.2f} deg from the beta command in force "
+                f"at its start ({math.degrees(spliced):.2f} deg; the joint is at "
+                f"{math.degrees(float(self._x[0])):.2f} deg; program_start_tolerance = "
+                f"{math.degrees(tolerance):.2f} deg): it would step the equilibrium (planned from "
+                f"another posture), not executed")
+        self._schedule = self._spliced(start, start + t, beta, n[:-1])
+
+    def _spliced(self, start, times, beta, n):
+        """The schedule that follows the commands in force until ``start`` (a running program
+        goes on, knot by knot), then the new program's knots: beta never steps, whatever the
+        lead of a stamped program."""
+        old, now = self._schedule, self.t
+        head_times, head_beta, head_n = [], [], []
+        if start > now + _KNOT_TOLERANCE:
+            head_times = [now] + [k for k in old.times
+                                  if now + _KNOT_TOLERANCE < k < start - _KNOT_TOLERANCE]
+            head_beta = [old.command_at(k)[0] for k in head_times]
+            head_n = [self._params.c_rest if n_k is None else n_k  # a hold's N: c_rest
+                      for n_k in (old.command_at(k)[1] for k in head_times)]
+        return _Schedule([*head_times, *times], [*head_beta, *beta], [*head_n, *n],
+                         old.command_at(now), (float(beta[-1]), None),
+                         ("waiting", "program", "hold"), begins=times[0])
 
     def set_command(self, beta, n, timeout=None):
         """Stream one command (beta [rad], N [-]) from now on. With ``timeout`` [s] it is a

@@ -310,7 +310,7 @@ class MotorProgramNode(Node):
         params = model_parameters_of(self, changes)
         duration = None if request.duration == 0.0 else request.duration
         movement = MovementRequest(request.p0, request.pf, request.p_h, duration,
-                                   tuple(request.initial_state) or None)
+                                   initial_state=tuple(request.initial_state) or None)
         with self._solve_lock:
             planner = self._planner(intervals)
             warm = self._last_program if self.get_parameter("warm_start").value else None
