@@ -478,6 +478,12 @@ def initial_guess(request, params, n):
     return join_decision(states, controls)
 
 
+def program_from_decision(request, params, n, decision, cost, report, verify=True):
+    """The :class:`MotorProgram` of a stage-wise decision vector (a solve's, or a program
+    library's entry), judged like a solve's result; re-simulated if ``verify`` and converged."""
+    return _assemble(request, params, n, np.asarray(decision, dtype=float), cost, report, verify)
+
+
 def _assemble(request, params, n, decision, cost, report, verify):
     states, controls = split_decision(decision, n)
     theta, theta_dot, beta, a_f, a_e, c = states
