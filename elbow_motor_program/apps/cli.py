@@ -480,6 +480,64 @@ def _add_reproduce(subparsers):
     command.set_defaults(run=_run_reproduce)
 
 
+def _add_library(subparsers):
+    parser = subparsers.add_parser(
+        "library", help="program libraries: `library build` computes one on Dask",
+        description="Program libraries over (amplitude, P_h, duration): any (P0, Pf) of a "
+                    "library amplitude is answered from it by shifting (and mirroring).")
+    commands = parser.add_subparsers(dest="library_command", required=True)
+    build = commands.add_parser(
+        "build", help="compute a library (resumable: finished entries are kept)",
+        description="Compute every (amplitude, P_h, duration) entry with Dask (a LocalCluster, or "
+                    "--scheduler) into one HDF5 file; run the same command again to resume.")
+    build.add_argument("--amplitudes", type=float, nargs="+", required=True, metavar="DEG",
+                       help="movement amplitudes Pf - P0 in DEGREES (negative: extension)")
+    build.add_argument("--pulse-heights", type=float, nargs="+", required=True, metavar="P_H",
+                       help="pulse heights P_h in (0, 1]")
+    build.add_argument("--durations", type=float, nargs="+", required=True, metavar="SECONDS",
+                       help="movement windows t_f in SECONDS")
+    build.add_argument("--out", type=Path, required=True, help="the library file (.h5)")
+    build.add_argument("--workers", type=int, default=2,
+                       help="local Dask worker processes (default 2: both cores)")
+    build.add_argument("--scheduler", metavar="ADDRESS",
+                       help="an existing Dask scheduler (tcp://host:port) instead of a LocalCluster")
+    build.add_argument("--intervals", type=int, default=None,
+                       help=f"transcription intervals (default: the --params-file's, else "
+                            f"{DEFAULT_INTERVALS})")
+    build.add_argument("--solver", choices=SOLVERS, default=SolverOptions.solver,
+                       help=f"NLP solver (default {SolverOptions.solver})")
+    _add_parameter_options(build)
+    build.set_defaults(run=_run_library)
+
+
+def _run_library(args):
+    from elbow_motor_program.library.build import build_library
+    params, _, settings = model_parameters(args)
+    intervals = _intervals(args, settings)
+    if args.workers < 1:
+        raise InvalidInputError(f"--workers = {args.workers} must be at least 1")
+    amplitudes = []
+    for value in args.amplitudes:
+        check_range("--amplitudes", value, -math.inf, math.inf, unit="deg")
+        amplitudes.append(math.radians(value))
+    started = "resuming" if args.out.exists() else "building"
+    print(f"{started} {args.out}: {len(amplitudes)} amplitudes x {len(args.pulse_heights)} pulse "
+          f"heights x {len(args.durations)} durations on "
+          f"{args.scheduler or f'{args.workers} local Dask workers'}", file=sys.stderr)
+    try:
+        summary = build_library(args.out, amplitudes, args.pulse_heights, args.durations, params,
+                                intervals, SolverOptions(solver=args.solver),
+                                scheduler=args.scheduler, workers=args.workers)
+    except KeyboardInterrupt:
+        print(f"\nelbow-motor-program library build: interrupted; the finished programs are kept "
+              f"in {args.out}: run the same command to compute the rest", file=sys.stderr)
+        return 130
+    print(f"wrote {summary.path}: {summary.computed} programs computed in {summary.wall_s:.1f} s "
+          f"({summary.rate:.1f} programs/s), {summary.kept} kept from an earlier run, "
+          f"{summary.succeeded} of the computed successful, {summary.total} in the library")
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="elbow-motor-program",
@@ -489,6 +547,7 @@ def build_parser():
     _add_reproduce(subparsers)
     _add_replay(subparsers)
     _add_bag_commands(subparsers)
+    _add_library(subparsers)
     _add_export_options(subparsers.choices["export"])
     return parser
 

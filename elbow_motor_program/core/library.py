@@ -147,6 +147,9 @@ class ProgramLibrary:
                 data = {name: f[name][()] for name in ("amplitudes", "pulse_heights", "durations",
                                                        "p0", *ENTRY_FIELDS)}
         except (OSError, KeyError, ValueError) as error:
+            if "already open for write" in str(error):
+                _refuse(self.path, "its build was interrupted while writing (or is still running):"
+                        " run the same `elbow-motor-program library build` again to complete it")
             _refuse(self.path, f"it is not a complete library file ({type(error).__name__}: "
                     f"{error}); rebuild it with `elbow-motor-program library build`")
         if attrs.get("format") != FORMAT:

@@ -110,6 +110,26 @@ def _create(path, axes, params, intervals, options):
     temporary.replace(path)  # a half-created file never carries the final name
 
 
+def _recover(path):
+    """A build killed while writing leaves the file readable only as a SWMR reader (its
+    consistency flags set): copy what it holds into a closed file of the same name."""
+    try:
+        with h5py.File(path, "r"):
+            return
+    except OSError:
+        pass
+    try:
+        source = h5py.File(path, "r", swmr=True)
+    except OSError:
+        return  # not readable at all: _check_resumable says so
+    temporary = path.with_name(path.name + ".recovered")
+    with source, h5py.File(temporary, "w", libver="latest") as target:
+        for name in source:
+            source.copy(source[name], target, name=name)
+        target.attrs.update(dict(source.attrs))
+    temporary.replace(path)
+
+
 def _check_resumable(path, axes, params, intervals, options):
     """Refuse to resume into a file made for something else; returns the done mask."""
     def refuse(reason):
@@ -165,6 +185,7 @@ def build_library(path, amplitudes, pulse_heights, durations, params=ModelParame
     if not path.parent.is_dir():
         raise InvalidInputError(f"--out {path}: the folder {path.parent} does not exist")
     if path.exists():
+        _recover(path)
         done = _check_resumable(path, axes, params, intervals, options)
     else:
         _create(path, axes, params, intervals, options)
