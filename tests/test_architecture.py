@@ -15,8 +15,9 @@ ALLOWED = {
     "plotting": {"core"},
     "recording": {"core", "plotting"},
     "reproduction": {"core", "plotting"},
+    "library": {"core"},  # the Dask build of program libraries (their format and look-up: core)
     "ros": {"core", "recording"},
-    "apps": {"core", "plotting", "recording", "reproduction", "ros"},
+    "apps": {"core", "library", "plotting", "recording", "reproduction", "ros"},
     "testing": {"core", "ros"},
     "": {"core"},  # the package's __init__ re-exports the planner API
 }
@@ -24,7 +25,7 @@ ALLOWED = {
 ROS_PACKAGES = {"rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "rcl_interfaces",
                 "builtin_interfaces", "trajectory_msgs", "action_msgs", "ament_index_python",
                 "elbow_motor_program_interfaces"}
-ROS_FREE = {"core", "recording", "reproduction", "plotting"}
+ROS_FREE = {"core", "library", "recording", "reproduction", "plotting"}
 #: Exceptions to ROS_FREE, each with its reason.
 ROS_FREE_EXCEPTIONS = {
     # Locating the installed message definitions for a bag's schema records (a file look-up in
@@ -123,6 +124,6 @@ def test_the_scan_sees_a_violation(tmp_path):
 
 
 def test_every_subpackage_states_its_rules():
-    for sub in ("core", "recording", "ros", "reproduction", "apps"):
+    for sub in ("core", "library", "recording", "ros", "reproduction", "apps"):
         doc = ast.get_docstring(ast.parse((PACKAGE / sub / "__init__.py").read_text()))
         assert doc and "May import" in doc, f"{sub}/__init__.py must say what it may import"

@@ -17,15 +17,26 @@ A request with ``duration = 0`` has its duration chosen by velocity scaling (Sec
 :func:`elbow_motor_program.core.planning.plan`); the response's ``duration`` is the one chosen.
 The reference is planned and the warm-start solver built at start-up. Solves run in a callback
 group of their own on a MultiThreadedExecutor, so parameter services stay responsive; solves
-are serialised, concurrent callers are answered in turn. Planners are cached per (grid, solver
-options) in the core's bounded LRU cache; the warm start is the last successful program.
+are serialised, concurrent callers are answered in turn, unless ``solver_pool`` > 0: then each
+solve goes to one of that many solver processes (:mod:`elbow_motor_program.ros.solver_pool`) and
+concurrent requests are solved in parallel. Planners are cached per (grid, solver options) in the
+core's bounded LRU cache; the warm start is the last successful program.
+
+Program library (parameter ``library``, an HDF5 file of ``elbow-motor-program library build``,
+:mod:`elbow_motor_program.core.library`): loaded at start; a file that is missing, truncated, of
+another model version, other parameters or another grid is refused with a sentence in the log
+and the node serves cold solves. A request matching an entry is answered from it, shifted (and
+mirrored), re-verified, without a solve; any other request is solved warm-started from the
+nearest entry; duration = 0 picks the duration among the entries. The response's ``source``
+says which: "library", "library_warm_start" or "solve".
 """
 
 import math
+import os
 import threading
 import time
 
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import qos_profile_system_default
 from rclpy.service_introspection import ServiceIntrospectionState
@@ -36,6 +47,7 @@ from elbow_motor_program_interfaces.srv import PlanMovement
 
 from elbow_motor_program.core import names
 from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInputError, check_range
+from elbow_motor_program.core.library import ProgramLibrary
 from elbow_motor_program.core.parameters import PARAMETER_SPECS
 from elbow_motor_program.core.planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
                                               MovementRequest, SOLVERS, SolverOptions)
@@ -47,6 +59,10 @@ from elbow_motor_program.ros.parameters import (check_model_parameter_change, de
                                                 float_descriptor, integer_descriptor,
                                                 model_parameters_of)
 from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.solver_pool import SolverPool
+
+#: Most solver processes a node may start (the machine's cores are what pays off).
+MAX_SOLVER_POOL = 16
 
 
 class MotorProgramNode(Node):
@@ -76,6 +92,14 @@ class MotorProgramNode(Node):
                         "`ros2 service echo`): off, metadata or contents. Recorders use "
                         "~/plan/request and ~/plan/response (docs/logging.md)",
             read_only=True)).value
+        library = self.declare_parameter("library", "", ParameterDescriptor(
+            description="program library file (HDF5, `elbow-motor-program library build`); "
+                        "empty: none", read_only=True)).value
+        pool_descriptor = integer_descriptor(
+            "solver processes for concurrent requests (0: solve in the node, serialised)", 0,
+            MAX_SOLVER_POOL)
+        pool_descriptor.read_only = True
+        pool_size = self.declare_parameter("solver_pool", 0, pool_descriptor).value
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._last_program = None  # warm start: the last successful program (any grid)
@@ -89,9 +113,11 @@ class MotorProgramNode(Node):
             PlanMovement.Request, declared("plan_request"), 10)
         self._response_publisher = self.create_publisher(
             PlanMovement.Response, declared("plan_response"), 10)
+        self._library = self._load_library(library)
+        self._pool = self._start_pool(pool_size)
         self._service = self.create_service(
             PlanMovement, declared("plan_service"), self._serve,
-            callback_group=MutuallyExclusiveCallbackGroup())
+            callback_group=ReentrantCallbackGroup() if self._pool else MutuallyExclusiveCallbackGroup())
         self._configure_introspection(introspection)
         # Build the default grid, its reference movement and warm-start solver up front.
         try:
@@ -134,10 +160,13 @@ class MotorProgramNode(Node):
         return planner_for(intervals, options)
 
     def _serve(self, request, response):
-        """Publish the request, answer it, publish the response."""
-        self._request_publisher.publish(request)
+        """Publish the request, answer it, publish the response (each publication only while
+        a subscriber listens: a recorder or monitor; unheard, they cost a serialisation)."""
+        if self._request_publisher.get_subscription_count():
+            self._request_publisher.publish(request)
         response = self._handle_plan(request, response)
-        self._response_publisher.publish(response)
+        if self._response_publisher.get_subscription_count():
+            self._response_publisher.publish(response)
         return response
 
     def _handle_plan(self, request, response):
@@ -145,7 +174,7 @@ class MotorProgramNode(Node):
         inputs = (f"p0={request.p0:.4g} rad, pf={request.pf:.4g} rad, p_h={request.p_h:.3g}, "
                   f"duration={request.duration:.3g} s")
         try:
-            program = self._plan(request)
+            program, response.source = self._plan(request)
         except InvalidInputError as error:
             response.success, response.message = False, f"Bad request: {error}."
             self.get_logger().warning(f"plan {inputs}: refused: {error}")
@@ -156,14 +185,14 @@ class MotorProgramNode(Node):
             self.get_logger().error(f"plan {inputs}: {response.message}")
             return response
         fill_response(response, program)
-        if program.success:
+        if program.success and (request.execute or self._planned_publisher.get_subscription_count()):
             message = program_message(program, self.get_parameter("joint_name").value)
             self._planned_publisher.publish(message)
             if request.execute:
                 self._program_publisher.publish(message)
         self.get_logger().info(
             f"plan {inputs}: {'ok' if program.success else 'FAILED'} "
-            f"({program.solver.status}, {program.solver.iterations} it), "
+            f"({response.source}, {program.solver.status}, {program.solver.iterations} it), "
             f"t_f={program.request.duration:.3g} s, J={program.cost:.4g}, "
             f"solve {1000 * program.solver.wall_s:.0f} ms, total "
             f"{1000 * (time.perf_counter() - start):.0f} ms"
@@ -181,15 +210,86 @@ class MotorProgramNode(Node):
         params = model_parameters_of(self, changes)
         duration = None if request.duration == 0.0 else request.duration
         movement = MovementRequest(request.p0, request.pf, request.p_h, duration)
-        with self._solve_lock:
-            planner = self._planner(intervals)
-            warm = self._last_program if self.get_parameter("warm_start").value else None
-            if warm is not None and warm.intervals != intervals:
-                warm = None
-            program = plan(movement, params, planner=planner, warm_start=warm)
-            if program.success:
-                self._last_program = program
-        return program
+        answered = self._answer_from_library(movement, params, intervals)
+        if answered is not None and answered[2]:
+            return answered[:2]
+        warm = answered[0] if answered is not None else None
+        if warm is None and self.get_parameter("warm_start").value:
+            warm = self._last_program
+        if warm is not None and warm.intervals != intervals:
+            warm = None
+        if self._pool is not None:
+            program = self._pool.plan(movement, params, intervals, self._planner(intervals).options,
+                                      warm)
+        else:
+            with self._solve_lock:
+                program = plan(movement, params, planner=self._planner(intervals), warm_start=warm)
+        if program.success:
+            self._last_program = program
+        return program, "library_warm_start" if answered is not None else "solve"
+
+    # --- program library and solver pool ---------------------------------------------------
+
+    def _load_library(self, path):
+        """The ProgramLibrary at ``path`` checked against the parameters in force, or None (no
+        path, or refused: the sentence is logged and the node serves cold solves)."""
+        if not path:
+            return None
+        try:
+            library = ProgramLibrary(path, model_parameters_of(self),
+                                     self.get_parameter("intervals").value)
+        except ElbowMotorProgramError as error:
+            self.get_logger().error(f"{error}; serving without a library (cold solves)")
+            return None
+        self.get_logger().info(f"program library {library.describe()}")
+        return library
+
+    def _start_pool(self, size):
+        if not size:
+            return None
+        pool = SolverPool(size, self.get_parameter("intervals").value,
+                          self._planner(self.get_parameter("intervals").value).options,
+                          model_parameters_of(self))
+        self.get_logger().info(f"{size} solver processes")
+        return pool
+
+    def _answer_from_library(self, movement, params, intervals):
+        """(program, source, final): an exact library answer (source "library") or a velocity-
+        scaled one (final), or the nearest entry as a warm start (source "library_warm_start",
+        not final); None without a library, with other parameters or grid, or nothing near."""
+        library = self._library
+        if library is None or params != library.params or intervals != library.intervals:
+            return None
+        request = movement.validated(params, auto_duration=True)
+        if request.duration is None:
+            if request.pf == request.p0:
+                return None
+            with self._solve_lock:
+                scaled = library.scaled(self._planner(intervals), request)
+            if scaled is None:
+                nearest = library.nearest(request)
+                if nearest is None:
+                    return None
+                entry = library.entry_program(nearest, MovementRequest(
+                    request.p0, request.pf, request.p_h, float(library.durations[nearest[2]])),
+                    exact=False, verify=False)
+                return entry, "library_warm_start", False
+            program, error, solves, compared = scaled
+            program.message += (f" Duration {program.request.duration:.3f} s chosen by velocity "
+                                f"scaling over {compared} library entries (scaling error "
+                                f"{error:.4f}, {solves} solves).")
+            return program, "library" if solves == 0 else "library_warm_start", True
+        answer = library.answer(request)
+        if answer is None:
+            return None
+        if answer.kind == "library":
+            return answer.program, "library", True
+        return answer.warm_start, "library_warm_start", False
+
+    def destroy_node(self):
+        if getattr(self, "_pool", None) is not None:
+            self._pool.close()
+        return super().destroy_node()
 
 
 def fill_response(response, program: MotorProgram):
@@ -212,7 +312,8 @@ def fill_response(response, program: MotorProgram):
 
 def main(args=None):
     """Serve until Ctrl-C, SIGTERM or an external shutdown (solves on a second thread)."""
-    return run_node(MotorProgramNode, "motor_program", args, threads=2)
+    # Solves on their own threads: one per solver process of a pool, at least one.
+    return run_node(MotorProgramNode, "motor_program", args, threads=2 + (os.cpu_count() or 2))
 
 
 if __name__ == "__main__":

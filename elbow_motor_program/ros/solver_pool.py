@@ -1,0 +1,44 @@
+"""A pool of solver processes for the motor_program node: concurrent requests solved in parallel.
+
+Measured (benchmarks/bench_service.py): a CasADi solve holds the GIL (two planners in two
+threads take as long as one after the other), so the pool is of processes, one planner cache
+each (:func:`elbow_motor_program.core.planning.planner_for`), spawned (not forked: the node has
+DDS and executor threads) and warmed up at start (default grid, reference movement).
+"""
+
+from concurrent.futures import ProcessPoolExecutor
+import multiprocessing
+
+from elbow_motor_program.core.errors import ElbowMotorProgramError
+from elbow_motor_program.core.planning import plan, planner_for
+from elbow_motor_program.core.scaling import warm_up
+
+
+def _warm(intervals, options, params):
+    try:
+        warm_up(planner_for(intervals, options), params)
+    except ElbowMotorProgramError:
+        pass  # the node reports an infeasible reference itself
+
+
+def _plan(movement, params, intervals, options, warm_start):
+    return plan(movement, params, planner=planner_for(intervals, options), warm_start=warm_start)
+
+
+class SolverPool:
+    """``size`` worker processes; :meth:`plan` blocks the calling thread until its answer."""
+
+    def __init__(self, size, intervals, options, params):
+        self.size = int(size)
+        self._executor = ProcessPoolExecutor(self.size, mp_context=multiprocessing.get_context("spawn"))
+        # One warm-up per worker: the tasks block until every worker has built its planner.
+        for future in [self._executor.submit(_warm, intervals, options, params)
+                       for _ in range(self.size)]:
+            future.result()
+
+    def plan(self, movement, params, intervals, options, warm_start=None):
+        """:func:`elbow_motor_program.core.planning.plan` in a worker, on its planner cache."""
+        return self._executor.submit(_plan, movement, params, intervals, options, warm_start).result()
+
+    def close(self):
+        self._executor.shutdown(wait=True, cancel_futures=True)
