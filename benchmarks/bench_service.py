@@ -1,0 +1,226 @@
+"""Service round trips and throughput against the naive reference solve measured in the same run.
+
+The server is the installed motor_program node as its own process (as `ros2 run` starts it),
+the clients are in this process (DDS on loopback, ROS_DOMAIN_ID from the environment). Rows,
+each with its ratio to the naive reference (benchmarks/bench_planner.py's, Fig. 2, cold):
+
+* round trip of the Fig. 2 movement, cold solve (target <= 0.5 x), and in-process plan();
+* round trip answered from the library, exact (shifted entry; target <= 0.25 x);
+* a velocity-scaled request (duration 0) answered from the library (target <= 1.5 x), and
+  without a library;
+* library build: programs/s on 1 and 2 local Dask workers (warm cluster) and the scaling;
+* throughput: 1, 2 and 8 concurrent clients x ``--requests`` each, serialised (no pool) and on
+  a pool of 2 solver processes: plans/s and p99 latency.
+"""
+
+import argparse
+import math
+import os
+from pathlib import Path
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_planner import FIG2, naive_reference  # noqa: E402
+
+from elbow_motor_program.core.names import PLAN_SERVICE  # noqa: E402
+from elbow_motor_program.core.parameters import ModelParameters  # noqa: E402
+from elbow_motor_program.core.planning import plan, planner_for  # noqa: E402
+from elbow_motor_program.library.build import build_library  # noqa: E402
+from elbow_motor_program_interfaces.srv import PlanMovement  # noqa: E402
+
+D = math.radians
+#: The library of this benchmark: amplitudes (deg), pulse heights, durations (s).
+AMPLITUDES = (20.0, 36.0, 50.0)
+PULSE_HEIGHTS = (1.0, 0.5)
+DURATIONS = tuple(np.round(np.arange(0.20, 0.42, 0.02), 3))
+
+
+def start_server(library="", pool=0):
+    command = [sys.executable, "-m", "elbow_motor_program.ros.motor_program_node", "--ros-args",
+               "-p", f"library:={library}", "-p", f"solver_pool:={pool}",
+               "--log-level", "warn"]
+    return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def stop(process):
+    process.terminate()
+    try:
+        process.wait(10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+
+
+class Clients:
+    def __init__(self, context, count):
+        self.node = Node(f"bench_service_clients_{os.getpid()}", context=context)
+        self.clients = [self.node.create_client(PlanMovement, PLAN_SERVICE) for _ in range(count)]
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def wait(self, timeout=60.0):
+        deadline = time.monotonic() + timeout
+        for client in self.clients:
+            if not client.wait_for_service(timeout_sec=max(0.1, deadline - time.monotonic())):
+                raise RuntimeError(f"{PLAN_SERVICE} not available within {timeout} s")
+
+    def call(self, request, timeout=30.0):
+        start = time.perf_counter()
+        future = self.clients[0].call_async(request)
+        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        if not future.done():
+            raise RuntimeError(f"no answer within {timeout} s")
+        return future.result(), time.perf_counter() - start
+
+    def concurrent(self, requests_of, count, per_client, timeout=120.0):
+        """``count`` clients, each calling ``per_client`` times in a row; (latencies, wall, ok)."""
+        pending, latencies, ok = {}, [], 0
+        issued = [0] * count
+        start = time.perf_counter()
+        for index in range(count):
+            pending[index] = (self.clients[index].call_async(requests_of(index, 0)), time.perf_counter())
+            issued[index] = 1
+        deadline = time.monotonic() + timeout
+        while pending and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+            for index, (future, sent) in list(pending.items()):
+                if future.done():
+                    latencies.append(time.perf_counter() - sent)
+                    ok += bool(future.result().success)
+                    if issued[index] < per_client:
+                        pending[index] = (self.clients[index].call_async(
+                            requests_of(index, issued[index])), time.perf_counter())
+                        issued[index] += 1
+                    else:
+                        del pending[index]
+        if pending:
+            raise RuntimeError("concurrent clients timed out")
+        return latencies, time.perf_counter() - start, ok
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=5.0)
+        self.node.destroy_node()
+
+
+def fig2_request(duration=FIG2.duration, p0=FIG2.p0, amplitude=FIG2.pf - FIG2.p0):
+    return PlanMovement.Request(p0=p0, pf=p0 + amplitude, p_h=FIG2.p_h, duration=duration)
+
+
+def median_ms(values):
+    return 1000 * statistics.median(values)
+
+
+def build_rates(path, workers_list):
+    """Programs/s of library builds on warm LocalClusters of each worker count."""
+    from distributed import Client, LocalCluster
+    rates = {}
+    for workers in workers_list:
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
+            # Warm-up: every worker builds its planner on a first tiny library.
+            build_library(path.with_name(f"warm{workers}.h5"), [D(30)], [1.0],
+                          [0.3 + 0.01 * w for w in range(workers)], client=client, progress=None)
+            target = path.with_name(f"rate{workers}.h5")
+            summary = build_library(target, [D(a) for a in (24, 40)], [1.0, 0.6],
+                                    [0.25, 0.3, 0.35, 0.4], client=client, progress=None)
+            rates[workers] = summary.rate
+    return rates
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--requests", type=int, default=10, help="requests per concurrent client")
+    args = parser.parse_args()
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    folder = Path(tempfile.mkdtemp(prefix="bench_service_"))
+    library = folder / "library.h5"
+    load = os.getloadavg()[0]
+    start = time.perf_counter()
+    build_library(library, [D(a) for a in AMPLITUDES], PULSE_HEIGHTS, DURATIONS, progress=None)
+    build_s = time.perf_counter() - start
+    rates = build_rates(folder / "rates.h5", (1, 2))
+
+    planner = planner_for()
+    reference = naive_reference(planner, FIG2, ModelParameters())
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "63")))
+    rows, servers = [], []
+    try:
+        server = start_server(str(library))
+        servers.append(server)
+        clients = Clients(context, 8)
+        clients.wait()
+        exact = fig2_request(duration=0.24, p0=D(70), amplitude=D(36))
+        scaled = fig2_request(duration=0.0, p0=D(60), amplitude=D(36))
+        for _ in range(2):  # warm-up: DDS matching, first solves
+            clients.call(fig2_request()), clients.call(exact), clients.call(scaled)
+        samples = {name: [] for name in ("reference", "plan", "cold", "library", "scaled")}
+        sources = {}
+        for step in range(args.repeats):
+            samples["reference"].append(reference()[0])
+            begin = time.perf_counter()
+            plan(FIG2, planner=planner)
+            samples["plan"].append(time.perf_counter() - begin)
+            for name, request in (("cold", fig2_request()), ("library", exact), ("scaled", scaled)):
+                response, elapsed = clients.call(request)
+                assert response.success, response.message
+                samples[name].append(elapsed)
+                sources[name] = response.source
+        reference_ms = median_ms(samples["reference"])
+        print(f"load average before the run: {load:.2f} (2 cores); naive reference "
+              f"(SX nlpsol, IPOPT defaults, states-then-controls, cold, Fig. 2): {reference_ms:.1f} ms\n")
+        print("| measurement | median (ms) | ratio to reference | target | source |")
+        print("|---|---|---|---|---|")
+        for name, label, target in (
+                ("plan", "in-process plan() with verification, Fig. 2", "<= 0.35"),
+                ("cold", "service round trip, Fig. 2, solved (no warm start)", "<= 0.5"),
+                ("library", "service round trip answered from the library (36 deg, shifted)", "<= 0.25"),
+                ("scaled", "velocity-scaled request (duration 0) from the library", "<= 1.5")):
+            value = median_ms(samples[name])
+            print(f"| {label} | {value:.1f} | {value / reference_ms:.2f} | {target} | "
+                  f"{sources.get(name, 'in-process')} |")
+        clients.close()
+        stop(server)
+        servers.clear()
+
+        print(f"\nlibrary build: {len(AMPLITUDES) * len(PULSE_HEIGHTS) * len(DURATIONS)} programs "
+              f"in {build_s:.1f} s on 2 local workers including the cluster start; warm cluster: "
+              f"{rates[1]:.1f} programs/s on 1 worker, {rates[2]:.1f} on 2 (scaling "
+              f"{rates[2] / rates[1]:.2f} x)")
+        print("\n| solvers | clients | requests | correct | plans/s | p50 latency (ms) | "
+              "p99 latency (ms) |\n|---|---|---|---|---|---|---|")
+        for pool in (0, 2):
+            server = start_server(pool=pool)
+            servers.append(server)
+            clients = Clients(context, 8)
+            clients.wait()
+            clients.call(fig2_request())
+            for count in (1, 2, 8):
+                def request_of(index, step):
+                    # distinct cold movements: amplitude and duration vary per client and step
+                    return fig2_request(duration=0.25 + 0.005 * step,
+                                        amplitude=D(30 + index + 0.5 * step))
+                latencies, wall, ok = clients.concurrent(request_of, count, args.requests)
+                print(f"| {'in the node (serialised)' if pool == 0 else f'pool of {pool} processes'} "
+                      f"| {count} | {len(latencies)} | {ok} | {len(latencies) / wall:.1f} | "
+                      f"{median_ms(latencies):.0f} | {1000 * np.percentile(latencies, 99):.0f} |")
+            clients.close()
+            stop(server)
+            servers.clear()
+    finally:
+        for server in servers:
+            stop(server)
+        rclpy.shutdown(context=context)
+
+
+if __name__ == "__main__":
+    main()
