@@ -46,8 +46,9 @@ DURATIONS = tuple(np.round(np.arange(0.20, 0.42, 0.02), 3))
 
 def start_server(library="", pool=0):
     command = [sys.executable, "-m", "elbow_motor_program.ros.motor_program_node", "--ros-args",
-               "-p", f"library:={library}", "-p", f"solver_pool:={pool}",
-               "--log-level", "warn"]
+               "-p", f"solver_pool:={pool}", "--log-level", "warn"]
+    if library:
+        command += ["-p", f"library:={library}"]
     return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
@@ -124,7 +125,7 @@ def build_rates(path, workers_list):
     rates = {}
     for workers in workers_list:
         with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
+                          dashboard_address=None, silence_logs=50) as cluster, Client(cluster) as client:
             # Warm-up: every worker builds its planner on a first tiny library.
             build_library(path.with_name(f"warm{workers}.h5"), [D(30)], [1.0],
                           [0.3 + 0.01 * w for w in range(workers)], client=client, progress=None)
@@ -153,45 +154,68 @@ def main():
     reference = naive_reference(planner, FIG2, ModelParameters())
     context = rclpy.context.Context()
     rclpy.init(context=context, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "63")))
-    rows, servers = [], []
+    servers = []
     try:
-        server = start_server(str(library))
-        servers.append(server)
+        # One server at a time (they answer on the same service name): without, then with the
+        # library, then with and without a pool.
+        plain = start_server()
+        servers.append(plain)
+        samples = {name: [] for name in ("reference", "plan", "cold", "scaled_cold", "library",
+                                         "scaled")}
+        sources = {}
         clients = Clients(context, 8)
         clients.wait()
+        cold, scaled = fig2_request(), fig2_request(duration=0.0, p0=D(60), amplitude=D(36))
+        scaled.p_h = 0.5
         exact = fig2_request(duration=0.24, p0=D(70), amplitude=D(36))
-        scaled = fig2_request(duration=0.0, p0=D(60), amplitude=D(36))
         for _ in range(2):  # warm-up: DDS matching, first solves
-            clients.call(fig2_request()), clients.call(exact), clients.call(scaled)
-        samples = {name: [] for name in ("reference", "plan", "cold", "library", "scaled")}
-        sources = {}
+            clients.call(cold), clients.call(scaled)
         for step in range(args.repeats):
             samples["reference"].append(reference()[0])
             begin = time.perf_counter()
             plan(FIG2, planner=planner)
             samples["plan"].append(time.perf_counter() - begin)
-            for name, request in (("cold", fig2_request()), ("library", exact), ("scaled", scaled)):
-                response, elapsed = clients.call(request)
+            for name, message in (("cold", cold), ("scaled_cold", scaled)):
+                if name == "scaled_cold" and step >= 3:
+                    continue  # 8-13 solves each: three are enough for a median
+                response, elapsed = clients.call(message)
                 assert response.success, response.message
                 samples[name].append(elapsed)
                 sources[name] = response.source
+        clients.close()
+        stop(plain)
+        servers.remove(plain)
+        with_library = start_server(str(library))
+        servers.append(with_library)
+        clients = Clients(context, 8)
+        clients.wait()
+        for _ in range(2):
+            clients.call(exact), clients.call(scaled)
+        for step in range(args.repeats):
+            samples["reference"].append(reference()[0])
+            for name, message in (("library", exact), ("scaled", scaled)):
+                response, elapsed = clients.call(message)
+                assert response.success, response.message
+                samples[name].append(elapsed)
+                sources[name] = response.source
+        clients.close()
+        stop(with_library)
+        servers.remove(with_library)
         reference_ms = median_ms(samples["reference"])
         print(f"load average before the run: {load:.2f} (2 cores); naive reference "
               f"(SX nlpsol, IPOPT defaults, states-then-controls, cold, Fig. 2): {reference_ms:.1f} ms\n")
-        print("| measurement | median (ms) | ratio to reference | target | source |")
+        print("| measurement | median (ms) | ratio to reference | target | answered by |")
         print("|---|---|---|---|---|")
         for name, label, target in (
                 ("plan", "in-process plan() with verification, Fig. 2", "<= 0.35"),
                 ("cold", "service round trip, Fig. 2, solved (no warm start)", "<= 0.5"),
                 ("library", "service round trip answered from the library (36 deg, shifted)", "<= 0.25"),
-                ("scaled", "velocity-scaled request (duration 0) from the library", "<= 1.5")):
+                ("scaled", "velocity-scaled request (duration 0, 36 deg, P_h 0.5) from the library",
+                 "<= 1.5"),
+                ("scaled_cold", "the same velocity-scaled request without a library", "-")):
             value = median_ms(samples[name])
             print(f"| {label} | {value:.1f} | {value / reference_ms:.2f} | {target} | "
                   f"{sources.get(name, 'in-process')} |")
-        clients.close()
-        stop(server)
-        servers.clear()
-
         print(f"\nlibrary build: {len(AMPLITUDES) * len(PULSE_HEIGHTS) * len(DURATIONS)} programs "
               f"in {build_s:.1f} s on 2 local workers including the cluster start; warm cluster: "
               f"{rates[1]:.1f} programs/s on 1 worker, {rates[2]:.1f} on 2 (scaling "

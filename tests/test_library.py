@@ -38,7 +38,7 @@ def library_file(tmp_path_factory):
     from distributed import Client, LocalCluster
     path = tmp_path_factory.mktemp("library") / "tiny.h5"
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
-                      silence_logs=40) as cluster, Client(cluster) as client:
+                      silence_logs=50) as cluster, Client(cluster) as client:
         summary = build_library(path, AMPLITUDES, PULSE_HEIGHTS, DURATIONS, client=client,
                                 progress=None)
     assert (summary.computed, summary.succeeded, summary.kept) == (4, 4, 0)
@@ -93,7 +93,7 @@ def test_no_mirror_without_symmetric_muscles(tmp_path):
     path = tmp_path / "asymmetric.h5"
     from distributed import Client, LocalCluster
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
-                      silence_logs=40) as cluster, Client(cluster) as client:
+                      silence_logs=50) as cluster, Client(cluster) as client:
         build_library(path, [D(36)], [1.0], [0.25], params, client=client, progress=None)
     library = ProgramLibrary(path, params)
     assert library.answer(MovementRequest(D(116), D(80), 1.0, 0.25).validated(params)) is None
@@ -172,3 +172,21 @@ def test_interrupted_build_resumes_without_recomputing(tmp_path):
     assert f"{kept} kept from an earlier run" in output.decode()
     library = ProgramLibrary(path)
     assert library.size == (6, 6)
+
+
+def test_reproduction_runner_on_a_dask_client(planner):
+    """The reproduction's ParallelRunner on the library's engine: same interface, same results."""
+    from distributed import Client, LocalCluster
+    from elbow_motor_program.core.scaling import REFERENCE
+    from elbow_motor_program.reproduction import analysis
+    durations = [0.22, 0.25, 0.3, 0.35]
+    serial = analysis.sweep(planner, REFERENCE, "duration", durations, verify=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
+                      silence_logs=50) as cluster, Client(cluster) as client:
+        with analysis.ParallelRunner(client=client) as runner:
+            assert runner.workers == 2
+            parallel = runner.sweep(REFERENCE, "duration", durations, verify=False)
+            assert runner.solves == len(durations)
+    assert [p.request.duration for p in parallel] == durations
+    assert [p.solver.warm_started for p in parallel] == [False, True, False, True]
+    np.testing.assert_allclose([p.cost for p in parallel], [p.cost for p in serial], rtol=1e-6)

@@ -164,7 +164,7 @@ def _client(scheduler, workers, processes):
     if scheduler:
         return Client(scheduler, timeout="10s"), None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                           dashboard_address=None, silence_logs=40)
+                           dashboard_address=None, silence_logs=50)
     return Client(cluster), cluster
 
 

@@ -3,13 +3,17 @@ the feasibility limit in t_f. The velocity-scaling measure lives in :mod:`elbow_
 
 Parallel sweeps. :class:`ParallelRunner` keeps worker processes (default 2: both cores), each
 with its own planner per grid; a sweep is cut into one contiguous chunk per worker and every
-worker warm-starts along its chunk (any task can be chained the same way).
+worker warm-starts along its chunk (any task can be chained the same way). With ``client`` (a
+``dask.distributed`` Client) the same runner submits to a Dask cluster instead, the engine the
+program library is built on (elbow_motor_program.library); the reproduction keeps its process
+pool (measured: no faster on 2 local cores, see the README's Speed section).
 """
 
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, fields
 import math
 import multiprocessing
+import threading
 
 import numpy as np
 
@@ -173,15 +177,16 @@ class _CountingPlanner(MotorProgramPlanner):
         return super().plan(*args, **kwargs)
 
 
-_worker_planners = {}
+_worker_planners = threading.local()  # per worker thread (Dask workers may be threads)
 
 
 def _in_worker(intervals, task, arguments):
-    """In a worker: ``task(planner, **arguments)`` on this process's planner for the grid
+    """In a worker: ``task(planner, **arguments)`` on this thread's planner for the grid
     (built on first use); returns the result and the number of solves it took."""
-    if intervals not in _worker_planners:
-        _worker_planners[intervals] = _CountingPlanner(intervals)
-    planner = _worker_planners[intervals]
+    planners = _worker_planners.__dict__.setdefault("by_grid", {})
+    if intervals not in planners:
+        planners[intervals] = _CountingPlanner(intervals)
+    planner = planners[intervals]
     before = planner.solves
     result = task(planner, **arguments)
     return result, planner.solves - before
@@ -219,22 +224,33 @@ class ParallelRunner:
     Use as a context manager.
     """
 
-    def __init__(self, workers=2, intervals=100):
-        self.workers = int(workers)
+    def __init__(self, workers=2, intervals=100, client=None):
         self.intervals = int(intervals)
         self.solves = 0
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+        self._client = client
+        if client is not None:  # a dask.distributed Client: its worker threads are the workers
+            self.workers = sum(client.nthreads().values())
+            self._pool = None
+        else:
+            self.workers = int(workers)
+            self._pool = ProcessPoolExecutor(self.workers,
+                                             mp_context=multiprocessing.get_context("spawn"))
+
+    def _submit(self, *arguments):
+        if self._client is not None:
+            return self._client.submit(*arguments, pure=False)
+        return self._pool.submit(*arguments)
 
     def submit(self, task, intervals=None, **kwargs):
         """Run ``task(planner, **kwargs)`` in a worker (on ``intervals``, default the runner's)."""
-        return Pending(self, [self._pool.submit(
+        return Pending(self, [self._submit(
             _in_worker, intervals or self.intervals, task, kwargs)], single=True)
 
     def submit_chains(self, task, items, count=None, **common):
         """:func:`run_chain` over ``items``, cut into ``count`` (default: one per worker)
         contiguous chunks, each a warm-started chain in a worker."""
-        return Pending(self, [self._pool.submit(_in_worker, self.intervals, run_chain,
-                                                dict(common, task=task, items=chunk))
+        return Pending(self, [self._submit(_in_worker, self.intervals, run_chain,
+                                           dict(common, task=task, items=chunk))
                               for chunk in chunks(items, count or self.workers)], single=False)
 
     def sweep(self, request, name, values, params=ModelParameters(), verify=True):
@@ -243,7 +259,8 @@ class ParallelRunner:
                                   name=name, params=params, verify=verify).result()
 
     def close(self):
-        self._pool.shutdown()
+        if self._pool is not None:  # a Dask client belongs to its caller
+            self._pool.shutdown()
 
     def __enter__(self):
         return self
