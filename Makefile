@@ -38,6 +38,7 @@ bench: $(STAMP_BUILD)
 	$(RUN) python benchmarks/bench_plant.py
 	$(RUN) python benchmarks/bench_scaling.py
 	$(RUN) python benchmarks/bench_recording.py
+	$(RUN) python benchmarks/bench_service.py
 
 reproduce: $(STAMP_BUILD)
 	$(RUN) python -m elbow_motor_program.apps.cli reproduce --out docs

@@ -44,12 +44,14 @@ PULSE_HEIGHTS = (1.0, 0.5)
 DURATIONS = tuple(np.round(np.arange(0.20, 0.42, 0.02), 3))
 
 
-def start_server(library="", pool=0):
+def start_server(library="", pool=0, code=None):
     command = [sys.executable, "-m", "elbow_motor_program.ros.motor_program_node", "--ros-args",
                "-p", f"solver_pool:={pool}", "--log-level", "warn"]
     if library:
         command += ["-p", f"library:={library}"]
-    return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # ``code``: a folder with another version of the package (python -m puts it first on sys.path)
+    return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            cwd=code)
 
 
 def stop(process):
@@ -131,16 +133,101 @@ def build_rates(path, workers_list):
                           [0.3 + 0.01 * w for w in range(workers)], client=client, progress=None)
             target = path.with_name(f"rate{workers}.h5")
             summary = build_library(target, [D(a) for a in (24, 40)], [1.0, 0.6],
-                                    [0.25, 0.3, 0.35, 0.4], client=client, progress=None)
+                                    [0.25, 0.28, 0.31, 0.34, 0.37, 0.4], client=client,
+                                    progress=None)
             rates[workers] = summary.rate
     return rates
+
+
+def overhead(context, planner, reference, code, repeats):
+    """ROS overhead of a cold Fig. 2 round trip (round trip - in-process plan(), medians) for
+    the node of ``code`` (a checkout, e.g. `git archive main`) and for this one, alternating."""
+    print("\n| node | round trip (ms) | in-process plan() (ms) | overhead (ms) | reference (ms) |"
+          "\n|---|---|---|---|---|")
+    for label, folder in (("before (" + code + ")", code), ("this one", None)) * 2:
+        server = start_server(code=folder)
+        try:
+            clients = Clients(context, 1)
+            clients.wait()
+            for _ in range(2):
+                clients.call(fig2_request())
+            trips, plans, references = [], [], []
+            for _ in range(repeats):
+                trips.append(clients.call(fig2_request())[1])
+                begin = time.perf_counter()
+                plan(FIG2, planner=planner)
+                plans.append(time.perf_counter() - begin)
+                references.append(reference()[0])
+            clients.close()
+        finally:
+            stop(server)
+        print(f"| {label} | {median_ms(trips):.1f} | {median_ms(plans):.1f} | "
+              f"{median_ms(trips) - median_ms(plans):.1f} | {median_ms(references):.1f} |")
+
+
+def server_side_costs(context, repeats=200):
+    """Per-request work of the node outside plan() (ms), the former way and this one: the
+    topic publications (every call; now only while subscribed: none here), the
+    Float64MultiArray fill (list: checked item by item; now array('d')), the log line."""
+    import array
+    from std_msgs.msg import Float64MultiArray
+    from elbow_motor_program.ros.conversions import program_message
+    from elbow_motor_program.ros.motor_program_node import MotorProgramNode, fill_response
+    node = MotorProgramNode(context=context)
+    program = plan(FIG2, planner=planner_for())
+    request = fig2_request()
+
+    def timed(work):
+        begin = time.perf_counter()
+        for _ in range(repeats):
+            work()
+        return 1000 * (time.perf_counter() - begin) / repeats
+
+    def as_list():
+        message = Float64MultiArray()
+        message.data = program.prediction().ravel().tolist()
+        message2 = Float64MultiArray()
+        message2.data = program.commands().ravel().tolist()
+
+    def as_array():
+        message = Float64MultiArray()
+        message.data = array.array("d", program.prediction().tobytes())
+        message2 = Float64MultiArray()
+        message2.data = array.array("d", program.commands().tobytes())
+    response = fill_response(PlanMovement.Response(), program)
+    rows = [
+        ("publish ~/plan/request", timed(lambda: node._request_publisher.publish(request))),
+        ("program_message + publish ~/planned",
+         timed(lambda: node._planned_publisher.publish(program_message(program, "elbow")))),
+        ("publish ~/plan/response", timed(lambda: node._response_publisher.publish(response))),
+        ("commands + prediction arrays as lists (former)", timed(as_list)),
+        ("commands + prediction arrays as array('d') (now)", timed(as_array)),
+        ("whole fill_response (now)", timed(lambda: fill_response(PlanMovement.Response(), program))),
+    ]
+    node.destroy_node()
+    print("\n| server-side work per request, outside plan() | ms |\n|---|---|")
+    for label, value in rows:
+        print(f"| {label} | {value:.3f} |")
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--requests", type=int, default=10, help="requests per concurrent client")
+    parser.add_argument("--before", metavar="DIR",
+                        help="only the ROS overhead, of the node in DIR (another checkout) and this one")
     args = parser.parse_args()
+    if args.before:
+        context = rclpy.context.Context()
+        rclpy.init(context=context, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "63")))
+        try:
+            planner = planner_for()
+            server_side_costs(context)
+            overhead(context, planner, naive_reference(planner, FIG2, ModelParameters()),
+                     args.before, args.repeats)
+        finally:
+            rclpy.shutdown(context=context)
+        return
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     folder = Path(tempfile.mkdtemp(prefix="bench_service_"))
     library = folder / "library.h5"

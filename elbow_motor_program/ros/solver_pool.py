@@ -8,6 +8,7 @@ DDS and executor threads) and warmed up at start (default grid, reference moveme
 
 from concurrent.futures import ProcessPoolExecutor
 import multiprocessing
+import os
 
 from elbow_motor_program.core.errors import ElbowMotorProgramError
 from elbow_motor_program.core.planning import plan, planner_for
@@ -30,6 +31,10 @@ class SolverPool:
 
     def __init__(self, size, intervals, options, params):
         self.size = int(size)
+        # One BLAS thread per solver process (the children inherit the environment): the pool
+        # already uses the cores, more threads per process only contend.
+        for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(name, "1")
         self._executor = ProcessPoolExecutor(self.size, mp_context=multiprocessing.get_context("spawn"))
         # One warm-up per worker: the tasks block until every worker has built its planner.
         for future in [self._executor.submit(_warm, intervals, options, params)
