@@ -122,20 +122,21 @@ def median_ms(values):
 
 
 def build_rates(path, workers_list):
-    """Programs/s of library builds on warm LocalClusters of each worker count."""
+    """Programs/s of library builds on warm LocalClusters of each worker count (the best of
+    the rounds: ``workers_list`` alternates the counts, so both see the same load)."""
     from distributed import Client, LocalCluster
     rates = {}
-    for workers in workers_list:
+    for round_, workers in enumerate(workers_list):
         with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                           dashboard_address=None, silence_logs=50) as cluster, Client(cluster) as client:
             # Warm-up: every worker builds its planner on a first tiny library.
-            build_library(path.with_name(f"warm{workers}.h5"), [D(30)], [1.0],
+            build_library(path.with_name(f"warm{round_}.h5"), [D(30)], [1.0],
                           [0.3 + 0.01 * w for w in range(workers)], client=client, progress=None)
-            target = path.with_name(f"rate{workers}.h5")
+            target = path.with_name(f"rate{round_}.h5")
             summary = build_library(target, [D(a) for a in (24, 40)], [1.0, 0.6],
                                     [0.25, 0.28, 0.31, 0.34, 0.37, 0.4], client=client,
                                     progress=None)
-            rates[workers] = summary.rate
+            rates[workers] = max(rates.get(workers, 0.0), summary.rate)
     return rates
 
 
@@ -235,7 +236,7 @@ def main():
     start = time.perf_counter()
     build_library(library, [D(a) for a in AMPLITUDES], PULSE_HEIGHTS, DURATIONS, progress=None)
     build_s = time.perf_counter() - start
-    rates = build_rates(folder / "rates.h5", (1, 2))
+    rates = build_rates(folder / "rates.h5", (1, 2, 1, 2))
 
     planner = planner_for()
     reference = naive_reference(planner, FIG2, ModelParameters())
@@ -305,7 +306,7 @@ def main():
                   f"{sources.get(name, 'in-process')} |")
         print(f"\nlibrary build: {len(AMPLITUDES) * len(PULSE_HEIGHTS) * len(DURATIONS)} programs "
               f"in {build_s:.1f} s on 2 local workers including the cluster start; warm cluster: "
-              f"{rates[1]:.1f} programs/s on 1 worker, {rates[2]:.1f} on 2 (scaling "
+              f"{rates[1]:.1f} programs/s on 1 worker, {rates[2]:.1f} on 2, best of 2 rounds (scaling "
               f"{rates[2] / rates[1]:.2f} x)")
         print("\n| solvers | clients | requests | correct | plans/s | p50 latency (ms) | "
               "p99 latency (ms) |\n|---|---|---|---|---|---|---|")

@@ -28,3 +28,5 @@ motor_program:
     max_iterations: 1000  # IPOPT max_iter
     max_wall_time: 30.0   # IPOPT max_wall_time [s]
     warm_start: false     # warm-start from the last program on the same grid
+    solver_pool: 0        # solver processes for concurrent requests; 0: in the node (read-only)
+    library: ""           # program library file (HDF5, `elbow-motor-program library build`) (read-only)

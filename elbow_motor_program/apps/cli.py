@@ -44,7 +44,8 @@ FILE_SETTINGS_USED = {"intervals": "--intervals"}
 FILE_SETTINGS_IGNORED = {"tolerance": SolverOptions.tolerance,
                          "max_iterations": SolverOptions.max_iterations,
                          "max_wall_time": SolverOptions.max_wall_time, "warm_start": False,
-                         "joint_name": JOINT_NAME, "service_introspection": "off"}
+                         "joint_name": JOINT_NAME, "service_introspection": "off",
+                         "solver_pool": 0, "library": ""}
 #: Messages between two progress lines of a long export (on stderr).
 PROGRESS_EVERY = 50_000
 

@@ -41,7 +41,6 @@ from elbow_motor_program.core.parameters import ModelParameters
 from elbow_motor_program.core.planner import (MovementRequest, SolverOptions, SolverReport,
                                               program_from_decision)
 from elbow_motor_program.core.scaling import reference_movement, scaling_error
-from elbow_motor_program.core.verification import resimulate
 
 FORMAT = "elbow_motor_program.library"
 FORMAT_VERSION = 1
@@ -313,8 +312,8 @@ class ProgramLibrary:
         """Velocity scaling from the library for a validated request without duration: the
         scaling error of every usable entry of the same |amplitude| and P_h (shifted, mirrored),
         a parabola through the best and its neighbours, one solve there warm-started from the
-        best entry; the better of that solve and the best entry. Returns (program, scaling error, solves, entries
-        compared) or None if no entry has this |amplitude| and P_h."""
+        best entry; the better of that solve and the best entry. Returns (program, scaling
+        error, solves, entries compared) or None if no entry has this |amplitude| and P_h."""
         amplitude = request.pf - request.p0
         tolerance_a, tolerance_p, _ = MATCH_TOLERANCES
         rows = [(i, mirrored) for i, mirrored in self._candidates(amplitude)
