@@ -190,3 +190,15 @@ def test_reproduction_runner_on_a_dask_client(planner):
     assert [p.request.duration for p in parallel] == durations
     assert [p.solver.warm_started for p in parallel] == [False, True, False, True]
     np.testing.assert_allclose([p.cost for p in parallel], [p.cost for p in serial], rtol=1e-6)
+
+
+def test_build_on_an_existing_scheduler(tmp_path):
+    """--scheduler ADDRESS: the build connects to a running cluster instead of starting one."""
+    from distributed import LocalCluster
+    path = tmp_path / "scheduler.h5"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                      dashboard_address=None, silence_logs=50) as cluster:
+        summary = build_library(path, [D(30)], [1.0], [0.3], scheduler=cluster.scheduler_address,
+                                progress=None)
+    assert (summary.computed, summary.succeeded) == (1, 1)
+    assert ProgramLibrary(path).size == (1, 1)

@@ -162,7 +162,11 @@ def _client(scheduler, workers, processes):
     """(client, cluster or None): the scheduler at ``scheduler``, else a LocalCluster."""
     from distributed import Client, LocalCluster
     if scheduler:
-        return Client(scheduler, timeout="10s"), None
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, ValueError, TypeError) as error:
+            raise InvalidInputError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler "
+                                    f"there ({error})") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
                            dashboard_address=None, silence_logs=50)
     return Client(cluster), cluster
@@ -184,11 +188,11 @@ def build_library(path, amplitudes, pulse_heights, durations, params=ModelParame
     axes = checked_grid(amplitudes, pulse_heights, durations, params)
     if not path.parent.is_dir():
         raise InvalidInputError(f"--out {path}: the folder {path.parent} does not exist")
-    if path.exists():
+    exists = path.exists()
+    if exists:
         _recover(path)
         done = _check_resumable(path, axes, params, intervals, options)
     else:
-        _create(path, axes, params, intervals, options)
         done = np.zeros(tuple(len(a) for a in axes), dtype=bool)
     missing = [tuple(int(v) for v in index) for index in np.argwhere(~done)]
     total, kept = done.size, int(done.sum())
@@ -197,8 +201,10 @@ def build_library(path, amplitudes, pulse_heights, durations, params=ModelParame
     if missing:
         own = client is None
         cluster = None
-        if own:
+        if own:  # connect before creating the file: a wrong --scheduler leaves nothing behind
             client, cluster = _client(scheduler, workers, processes)
+        if not exists:
+            _create(path, axes, params, intervals, options)
         futures = []
         try:
             from distributed import as_completed
