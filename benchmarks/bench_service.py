@@ -211,6 +211,31 @@ def server_side_costs(context, repeats=200):
         print(f"| {label} | {value:.3f} |")
 
 
+def threads_against_serial(solves=6):
+    """Does a solve release the GIL? (s one after the other, s on two threads) for ``solves``
+    verified Fig. 2 plans on each of two planners."""
+    import threading
+    from elbow_motor_program.core.planner import MotorProgramPlanner
+    planners = [MotorProgramPlanner(100) for _ in range(2)]
+    for planner in planners:
+        planner.plan(FIG2)
+
+    def work(planner):
+        for _ in range(solves):
+            planner.plan(FIG2)
+    begin = time.perf_counter()
+    for planner in planners:
+        work(planner)
+    serial = time.perf_counter() - begin
+    threads = [threading.Thread(target=work, args=(planner,)) for planner in planners]
+    begin = time.perf_counter()
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return serial, time.perf_counter() - begin
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=15)
@@ -308,6 +333,9 @@ def main():
               f"in {build_s:.1f} s on 2 local workers including the cluster start; warm cluster: "
               f"{rates[1]:.1f} programs/s on 1 worker, {rates[2]:.1f} on 2, best of 2 rounds (scaling "
               f"{rates[2] / rates[1]:.2f} x)")
+        serial, threaded = threads_against_serial()
+        print(f"\nGIL: 2 x 6 plans take {serial:.2f} s one after the other, {threaded:.2f} s on two "
+              f"threads ({serial / threaded:.2f} x): the pool is of processes")
         print("\n| solvers | clients | requests | correct | plans/s | p50 latency (ms) | "
               "p99 latency (ms) |\n|---|---|---|---|---|---|---|")
         for pool in (0, 2):
