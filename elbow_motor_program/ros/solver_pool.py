@@ -1,8 +1,8 @@
 """A pool of solver processes for the motor_program node: concurrent requests solved in parallel.
 
-Measured (benchmarks/bench_service.py): a CasADi solve holds the GIL (two planners in two
-threads take as long as one after the other), so the pool is of processes, one planner cache
-each (:func:`elbow_motor_program.core.planning.planner_for`), spawned (not forked: the node has
+Measured (benchmarks/bench_service.py, README "Speed"): a CasADi solve releases the GIL but
+takes it back again and again, so two planners on two threads ran only 1.1-1.3 x faster than
+one after the other; the pool is of processes, one planner cache each (:func:`elbow_motor_program.core.planning.planner_for`), spawned (not forked: the node has
 DDS and executor threads) and warmed up at start (default grid, reference movement).
 """
 
