@@ -202,3 +202,29 @@ def test_build_on_an_existing_scheduler(tmp_path):
                                 progress=None)
     assert (summary.computed, summary.succeeded) == (1, 1)
     assert ProgramLibrary(path).size == (1, 1)
+
+
+def test_killed_build_resumes_without_recomputing(tmp_path):
+    """SIGKILL, no clean-up at all: the SWMR file keeps every flushed entry; the node refuses
+    the half-written file with a sentence, and the same command completes it."""
+    path = tmp_path / "killed.h5"
+    grid = ["--amplitudes", "20", "36", "--pulse-heights", "1", "--durations", "0.25", "0.3",
+            "--out", str(path), "--workers", "1"]
+    process = _cli("library", "build", *grid)
+    try:
+        seen = _read_until(process.stderr, b" programs (0 kept")
+        assert "library: " in seen, seen
+        process.kill()
+        process.wait(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    with pytest.raises(InvalidInputError, match="its build was interrupted while writing"):
+        ProgramLibrary(path)  # killed while the file was open for writing
+    resumed = _cli("library", "build", *grid)
+    output, error = resumed.communicate(timeout=120)
+    assert resumed.returncode == 0, error.decode()
+    kept = int(output.decode().split(" kept from an earlier run")[0].rsplit(", ", 1)[-1])
+    assert 1 <= kept < 4
+    assert f"{4 - kept} programs computed" in output.decode()
+    assert ProgramLibrary(path).size == (4, 4)
