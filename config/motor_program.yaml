@@ -33,3 +33,5 @@ motor_program:
     trajectory_point_spacing: 0.0  # ~/joint_trajectory and ~/impedance point spacing [s]; 0 = the program's grid
     heartbeat_rate: 10.0           # ~/heartbeat rate [Hz] (read-only)
     execute_ack_timeout: 1.0       # execute = true: wait this long for the plant's report [s]
+    solver_pool: 0        # solver processes for concurrent requests; 0: in the node (read-only)
+    library: ""           # program library file (HDF5, `elbow-motor-program library build`) (read-only)
