@@ -283,7 +283,7 @@ def main():
         exact = fig2_request(duration=0.24, p0=D(70), amplitude=D(36))
         for _ in range(2):  # warm-up: DDS matching, first solves
             clients.call(cold), clients.call(scaled)
-        for _ in range(args.repeats):
+        for step in range(args.repeats):
             samples["reference"].append(reference()[0])
             begin = time.perf_counter()
             plan(FIG2, planner=planner)
