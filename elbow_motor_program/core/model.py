@@ -12,8 +12,15 @@ evaluated, so u_f, u_e stay in [0, c]. The plant integrates with it on: the clam
 the theta of every RK4 stage, not on the theta at the start of a step.
 """
 
+import threading
+
 import casadi
 import numpy as np
+
+#: Held while CasADi functions or solvers are built from the model: building is not thread-safe
+#: (two threads building planners at once aborted the process: Dask workers on threads);
+#: evaluating and solving separate instances in parallel is.
+BUILD_LOCK = threading.RLock()
 
 #: Planner state order: x = [theta, theta_dot, beta, a_f, a_e, c] (controls: [beta_dot, N]).
 STATE_NAMES = ("theta", "theta_dot", "beta", "a_f", "a_e", "c")

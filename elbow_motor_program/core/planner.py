@@ -372,7 +372,8 @@ class MotorProgramPlanner:
         self.intervals = int(check_range("intervals", intervals, MIN_INTERVALS, MAX_INTERVALS))
         self.options = options
         start = time.perf_counter()
-        self._nlps = {"rest": self._build_nlp(self.intervals)}
+        with model.BUILD_LOCK:
+            self._nlps = {"rest": self._build_nlp(self.intervals)}
         self._solvers = {}
         self._solver(False)
         warm_up_verification(self.intervals)
@@ -409,6 +410,13 @@ class MotorProgramPlanner:
     def _solver(self, warm, solver=None, ends="rest"):
         solver_name = solver or self.options.solver
         key = (solver_name, warm, ends)
+        if key in self._solvers:
+            return self._solvers[key]
+        with model.BUILD_LOCK:
+            return self._build_solver(key)
+
+    def _build_solver(self, key):
+        solver_name, warm, ends = key
         if key not in self._solvers:
             if ends not in self._nlps:
                 self._nlps[ends] = self._build_nlp(self.intervals, free_ends=ends == "free_equal")

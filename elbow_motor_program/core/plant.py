@@ -312,7 +312,8 @@ class PlantSimulator:
             raise InvalidInputError(f"muscles = {muscles!r} is unknown; one of "
                                     f"{', '.join(MUSCLE_SOURCES)} is required")
         self.muscles = muscles
-        self._function = _build_step_function(stimulated=muscles == "stimulated")
+        with model.BUILD_LOCK:
+            self._function = _build_step_function(stimulated=muscles == "stimulated")
         buffer, self._evaluate = self._function.buffer()
         self._x_in, self._u_in, self._h_in = np.zeros(6), np.zeros(2), np.zeros(1)
         self._p_in, self._tau_in = np.zeros(len(ModelParameters.names())), np.zeros(1)

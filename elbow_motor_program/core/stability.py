@@ -115,8 +115,9 @@ def _residual_and_jacobian():
     x = casadi.SX.sym("x", 6)
     vector = casadi.SX.sym("parameters", len(_NAMES))
     p = symbolic_parameters(vector)
-    f = model.state_derivative(x, casadi.vertcat(0.0, p.c_rest), p)
-    return casadi.Function("rest_linearisation", [x, vector], [f, casadi.jacobian(f, x)])
+    with model.BUILD_LOCK:
+        f = model.state_derivative(x, casadi.vertcat(0.0, p.c_rest), p)
+        return casadi.Function("rest_linearisation", [x, vector], [f, casadi.jacobian(f, x)])
 
 
 def _equilibrium(vector, theta0):

@@ -80,8 +80,9 @@ def _dopri_simulator(intervals, substeps):
 
 def warm_up_verification(intervals):
     """Build the compiled simulators a typical check of this grid uses (about 60 ms, once)."""
-    _dopri_simulator(intervals, START_SUBSTEPS)
-    _dopri_simulator(intervals, 2 * START_SUBSTEPS)
+    with model.BUILD_LOCK:
+        _dopri_simulator(intervals, START_SUBSTEPS)
+        _dopri_simulator(intervals, 2 * START_SUBSTEPS)
 
 
 def simulate_dopri(t, beta, excitation, params, initial_state):
@@ -98,7 +99,9 @@ def simulate_dopri(t, beta, excitation, params, initial_state):
     start = np.asarray(initial_state, dtype=float)
     substeps, previous = START_SUBSTEPS, None
     while True:
-        states = np.asarray(_dopri_simulator(n, substeps)(start, controls, arguments))
+        with model.BUILD_LOCK:  # a cache miss builds a CasADi function
+            simulator = _dopri_simulator(n, substeps)
+        states = np.asarray(simulator(start, controls, arguments))
         if previous is not None and np.max(np.abs(states - previous)) <= DOPRI_ATOL:
             break
         if substeps >= MAX_SUBSTEPS:
