@@ -1,6 +1,6 @@
 """The ~/execute action, launch-free: the motor_program and spinal_plant nodes and an
 ActionClient on one executor, real DDS on loopback. The plant runs deterministically on
-simulated time (1 ms per tick at 500 Hz: at most half real time, slower under load), and the
+simulated time (4 ms per tick at 100 Hz: at most 0.4 x real time, slower under load), and the
 action keeps time on the plant's clock, so the verdicts do not depend on the machine's load."""
 
 import contextlib
@@ -23,19 +23,26 @@ from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 
 D = math.radians
 ACTION = "/motor_program/execute"
-SLOW = [Parameter("publish_rate", value=500.0), Parameter("simulated_time_per_tick", value=0.001),
+#: The plant on simulated time, 4 ms per tick at 100 Hz (at most 0.4 x real time): fewer
+#: messages than a 1 ms tick at 500 Hz, which this Python process (plant, planner with the
+#: action, client) could not keep up with, so the plant's ticks fell seconds behind.
+SAMPLE = 0.004  # s of plant time between two joint_states / ~/state samples
+SLOW = [Parameter("publish_rate", value=100.0), Parameter("simulated_time_per_tick", value=SAMPLE),
         Parameter("initial_position", value=D(80.0))]
 #: The goal's tolerance (0 = the documented default, 0.5 deg) and the issue's verdicts.
 REACHED = D(0.5)
 OPEN_LOOP_MISS = D(2.0)
-#: Largest change of the plant's beta / N between two 1 ms samples that is not a jump: the
-#: cancel ramp moves N by at most 0.9 / 100 per ms and beta by at most 1.5 x 0.5 rad / 0.1 s.
-MAX_BETA_STEP = 0.02  # rad
-MAX_N_STEP = 0.02
+#: Largest change of the plant's beta / N between two samples that is not a jump: the cancel
+#: ramp moves N by at most 0.9 / 100 per ms and beta by at most 1.5 x 0.5 rad / 0.1 s, so
+#: twice that per sample period.
+MAX_BETA_STEP = 2 * 1.5 * 0.5 / 0.1 * SAMPLE  # rad
+MAX_N_STEP = 2 * 0.9 / 100 / 0.001 * SAMPLE
+#: How close to 0 or P_h = 1 an excitation is a program's pulse level (IPOPT's tolerance).
+PULSE_LEVEL = 1e-3
 #: How far the held posture may lie from the angle at the cancel request: the limb moves on
 #: during the splice lead (up to 0.5 s of plant time under load) and the ramp (0.1 s).
 HOLD_DRIFT = D(10.0)
-TIMEOUT = 60.0  # s of wall time for one goal (the plant may run far slower than real time)
+TIMEOUT = 120.0  # s of wall time for one goal (the plant may run far slower than real time)
 
 
 class Chain:
@@ -126,18 +133,22 @@ def test_new_goal_preempts_and_cancel_holds_without_a_jump(ros_context):
         assert spin_until(c.executor, cancel.done, 20.0)
         cancelled = c.result(second)
         assert cancelled.status == GoalStatus.STATUS_CANCELED, cancelled.result.message
-        assert spin_until(c.executor, lambda: len(c.states) > start + 400, TIMEOUT)
+        assert spin_until(c.executor, lambda: len(c.states) > start + 0.4 / SAMPLE, TIMEOUT)
         beta, n = c.signal("beta"), c.signal("N")
         beta_steps = [abs(b - a) for a, b in zip(beta[start:], beta[start + 1:])]
         n_steps = [abs(b - a) for a, b in zip(n[start:], n[start + 1:])]
         k = max(range(len(beta_steps)), key=beta_steps.__getitem__)
         assert max(beta_steps) < MAX_BETA_STEP, (k, len(beta_steps), beta[start + k - 3:start + k + 4],
                                                  n[start + k - 3:start + k + 4])
-        assert max(n_steps) < MAX_N_STEP, max(n_steps)
+        # N may still step at the running program's own pulse edges (bang-bang between 0 and
+        # P_h = 1) until the ramp starts; a step anywhere else would be a jump of the cancel.
+        edges = [(a, b) for a, b, step in zip(n[start:], n[start + 1:], n_steps)
+                 if step >= MAX_N_STEP]
+        assert all(min(abs(v), abs(v - 1.0)) < PULSE_LEVEL for a, b in edges for v in (a, b)), edges
         assert n[-1] == pytest.approx(0.1)  # c_rest: holding
         # it holds near where it was: the mean of the last 0.3 s (the model's rest posture rings,
         # damping ratio 0.06) within HOLD_DRIFT of the angle at the cancel request
-        holding = [joint.position[0] for joint in c.joints[-300:]]
+        holding = [joint.position[0] for joint in c.joints[-round(0.3 / SAMPLE):]]
         assert abs(sum(holding) / len(holding) - theta_at_cancel) < HOLD_DRIFT
 
 

@@ -552,6 +552,7 @@ def _run_stimulation(args):
         save(figure, args.out / "stimulation.png")
         written.append(args.out / "stimulation.png")
     print("wrote " + ", ".join(str(path) for path in written))
+    return 0
 
 
 def _add_library(subparsers):
