@@ -16,6 +16,9 @@ from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 D = math.radians
 #: The plant starts at its default initial_position, 80 deg (config/spinal_plant.yaml).
 PLANT_START_DEG = 80.0
+#: How long the answer waits for the plant's report here: the default (1 s) with the plant in
+#: the same loaded test process was seen to pass before the report came.
+ACK = [Parameter("execute_ack_timeout", value=10.0)]
 
 
 def request(p0_deg, pf_deg=116.0):
@@ -23,7 +26,7 @@ def request(p0_deg, pf_deg=116.0):
 
 
 def test_a_program_the_plant_refuses_is_a_failure_with_its_reason(ros_context):
-    server = MotorProgramNode(context=ros_context)
+    server = MotorProgramNode(context=ros_context, parameter_overrides=ACK)
     plant = SpinalPlantNode(context=ros_context)
     client_node = Node("execute_client", context=ros_context)
     with spinning(ros_context, server, plant, client_node) as executor:

@@ -196,14 +196,15 @@ class _Rerun:
     def candidates(self, entry, later=0):
         """Steps on which ``entry`` may have been applied, the likeliest first: within the
         ticks around its reception (``later`` > 0: the steps of the ``later``-th tick after
-        those instead, for a plant whose callback ran late)."""
+        those instead, for a plant whose callback ran late; < 0: a tick before, for a parameter
+        change, which rclpy publishes after the plant applied it)."""
         estimate, before, after = self.recording.stamp_of(entry.log_time)
         low = max(self.steps(before) - _SEARCH_MARGIN, 0)
         high = self.steps(after) + _SEARCH_MARGIN
         target = (estimate - self.s0) / self.step_ns
         if later:
             index = int(np.searchsorted(self.recording.stamp, after)) + later
-            if index >= len(self.recording.stamp):
+            if not 0 < index < len(self.recording.stamp):
                 return []
             low = self.steps(self.recording.stamp[index - 1]) + _SEARCH_MARGIN + 1
             high = self.steps(self.recording.stamp[index]) + _SEARCH_MARGIN
@@ -291,10 +292,14 @@ def replay_offline(path):
                       or steps[-1:])
         if unmatched is not None:  # the run differs from here on: no step can match any more
             candidates = candidates[:1]
-        else:  # then the ticks after those, in case the plant took the input late (a busy CPU)
+        else:  # then the ticks after those, in case the plant took the input late (a busy CPU);
+            # a parameter change is published after the plant applied it: earlier ticks too
+            shifts = list(range(1, _LATE_TICKS + 1))
+            if entry.kind == "parameters":
+                shifts += [-shift for shift in range(1, _LATE_TICKS + 1)]
             candidates = itertools.chain(candidates, *(
                 (k for k in rerun.candidates(entry, later) if not steps or k >= steps[-1])
-                for later in range(1, _LATE_TICKS + 1)))
+                for later in shifts))
         best = None
         for k in candidates:
             end = k + int((span + _TAIL) / rerun.options.step)
