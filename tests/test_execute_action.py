@@ -10,7 +10,7 @@ import pytest
 import rclpy
 from action_msgs.msg import GoalStatus
 from elbow_motor_program_interfaces.action import ExecuteMovement
-from elbow_motor_program_interfaces.msg import GoalRejection
+from elbow_motor_program_interfaces.msg import GoalRejection, PlantStatus
 from rclpy.action import ActionClient, get_action_names_and_types
 from rclpy.parameter import Parameter
 from ros_helpers import spin_until, spinning
@@ -18,6 +18,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from elbow_motor_program.core.names import JOINT_STATES_TOPIC, STATE_LAYOUT, STATE_TOPIC
+from elbow_motor_program.core.names import STATUS_TOPIC as STATUS_TOPIC_NAME
+from elbow_motor_program.ros.qos import STATUS_QOS
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 
@@ -37,8 +39,6 @@ OPEN_LOOP_MISS = D(2.0)
 #: twice that per sample period.
 MAX_BETA_STEP = 2 * 1.5 * 0.5 / 0.1 * SAMPLE  # rad
 MAX_N_STEP = 2 * 0.9 / 100 / 0.001 * SAMPLE
-#: How close to 0 or P_h = 1 an excitation is a program's pulse level (IPOPT's tolerance).
-PULSE_LEVEL = 1e-3
 #: How far the held posture may lie from the angle at the cancel request: the limb moves on
 #: during the splice lead (up to 0.5 s of plant time under load) and the ramp (0.1 s).
 HOLD_DRIFT = D(10.0)
@@ -56,6 +56,9 @@ class Chain:
                                              self.rejections.append, 10)
         self.client_node.create_subscription(Float64MultiArray, STATE_TOPIC, self.states.append, 5000)
         self.client_node.create_subscription(JointState, JOINT_STATES_TOPIC, self.joints.append, 5000)
+        self.statuses = []
+        self.client_node.create_subscription(PlantStatus, STATUS_TOPIC_NAME, self.statuses.append,
+                                             STATUS_QOS)
         self.executor = None
 
     def send(self, pf=116.0, p_h=1.0, duration=0.25, replan=False, tolerance=0.0):
@@ -136,15 +139,20 @@ def test_new_goal_preempts_and_cancel_holds_without_a_jump(ros_context):
         assert spin_until(c.executor, lambda: len(c.states) > start + 0.4 / SAMPLE, TIMEOUT)
         beta, n = c.signal("beta"), c.signal("N")
         beta_steps = [abs(b - a) for a, b in zip(beta[start:], beta[start + 1:])]
-        n_steps = [abs(b - a) for a, b in zip(n[start:], n[start + 1:])]
         k = max(range(len(beta_steps)), key=beta_steps.__getitem__)
         assert max(beta_steps) < MAX_BETA_STEP, (k, len(beta_steps), beta[start + k - 3:start + k + 4],
                                                  n[start + k - 3:start + k + 4])
-        # N may still step at the running program's own pulse edges (bang-bang between 0 and
-        # P_h = 1) until the ramp starts; a step anywhere else would be a jump of the cancel.
-        edges = [(a, b) for a, b, step in zip(n[start:], n[start + 1:], n_steps)
-                 if step >= MAX_N_STEP]
-        assert all(min(abs(v), abs(v - 1.0)) < PULSE_LEVEL for a, b in edges for v in (a, b)), edges
+        # N steps at the running program's own interval edges (N[k] is held per interval) until
+        # the cancel's ramp starts; from the last sample before the ramp on, no step: the plant's
+        # status gives the ramp's start (its third program) as a joint-state stamp.
+        assert spin_until(c.executor, lambda: any(s.programs_executed >= 3 for s in c.statuses))
+        ramp = next(s for s in c.statuses if s.programs_executed >= 3).start_stamp
+        ramp_ns = ramp.sec * 1_000_000_000 + ramp.nanosec
+        first = next(i for i, joint in enumerate(c.joints)
+                     if joint.header.stamp.sec * 1_000_000_000 + joint.header.stamp.nanosec >= ramp_ns)
+        first -= len(c.joints) - len(c.states)  # the two topics come from the same ticks
+        ramp_steps = [abs(b - a) for a, b in zip(n[first - 1:], n[first:])]
+        assert ramp_steps and max(ramp_steps) < MAX_N_STEP, max(ramp_steps)
         assert n[-1] == pytest.approx(0.1)  # c_rest: holding
         # it holds near where it was: the mean of the last 0.3 s (the model's rest posture rings,
         # damping ratio 0.06) within HOLD_DRIFT of the angle at the cancel request
