@@ -143,15 +143,16 @@ def test_new_goal_preempts_and_cancel_holds_without_a_jump(ros_context):
         assert max(beta_steps) < MAX_BETA_STEP, (k, len(beta_steps), beta[start + k - 3:start + k + 4],
                                                  n[start + k - 3:start + k + 4])
         # N steps at the running program's own interval edges (N[k] is held per interval) until
-        # the cancel's ramp starts; from the last sample before the ramp on, no step: the plant's
-        # status gives the ramp's start (its third program) as a joint-state stamp.
+        # the cancel's ramp starts, also within the 4 ms sample before it; from the ramp's start
+        # on, no step: the plant's status gives it (its third program) as a joint-state stamp.
+        # That the ramp starts at the command in force is the plant's splice (test_plant.py).
         assert spin_until(c.executor, lambda: any(s.programs_executed >= 3 for s in c.statuses))
         ramp = next(s for s in c.statuses if s.programs_executed >= 3).start_stamp
         ramp_ns = ramp.sec * 1_000_000_000 + ramp.nanosec
         first = next(i for i, joint in enumerate(c.joints)
                      if joint.header.stamp.sec * 1_000_000_000 + joint.header.stamp.nanosec >= ramp_ns)
         first -= len(c.joints) - len(c.states)  # the two topics come from the same ticks
-        ramp_steps = [abs(b - a) for a, b in zip(n[first - 1:], n[first:])]
+        ramp_steps = [abs(b - a) for a, b in zip(n[first:], n[first + 1:])]
         assert ramp_steps and max(ramp_steps) < MAX_N_STEP, max(ramp_steps)
         assert n[-1] == pytest.approx(0.1)  # c_rest: holding
         # it holds near where it was: the mean of the last 0.3 s (the model's rest posture rings,

@@ -299,14 +299,19 @@ def test_a_later_program_splices_onto_the_running_one_without_a_step(fig2):
     plant.advance_to(0.1)
     splice_at = 0.15
     beta_at_splice = float(np.interp(splice_at, fig2.t, fig2.beta))
-    tail = [[0.0, 0.2], [beta_at_splice, D(116)], [0.2, 0.2]]
+    n_at_splice = float(fig2.N[np.searchsorted(fig2.t, splice_at, side="right") - 1])
+    tail = [[0.0, 0.2], [beta_at_splice, D(116)], [n_at_splice, n_at_splice]]
     plant.load_program(tail, start_time=splice_at)
-    betas = []
+    betas, excitations = [], []
     while plant.t < 0.3:
         plant.step()
         betas.append(plant.state.beta_command)
+        excitations.append(plant.state.N)
     steps = np.abs(np.diff(betas))
     assert steps.max() < PlantOptions().max_beta_rate * PlantOptions().step  # no step of beta
+    at = int(round((splice_at - 0.1) / 0.001))  # N goes on through the splice
+    assert excitations[at - 1] == pytest.approx(n_at_splice, abs=1e-6)
+    assert excitations[at] == pytest.approx(n_at_splice, abs=1e-6)
     assert betas[int(round((splice_at - 0.1) / 0.001)) - 1] == pytest.approx(beta_at_splice, abs=0.05)
     with pytest.raises(InvalidInputError, match="from the beta command in force at its start"):
         plant.load_program([[0.0, 0.2], [D(100), D(116)], [0.2, 0.2]], start_time=0.35)
