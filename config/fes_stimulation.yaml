@@ -12,6 +12,8 @@ fes_stimulation:
     watchdog_timeout: 0.5      # ramp after this silence of motor_program/heartbeat [s] (read-only)
     max_start_delay: 0.1       # a program whose t = 0 is older at arrival is stale [s] (read-only)
     max_lateness: 0.1          # ramp when a pulse is this late [s] (read-only)
+    drive_design: matched      # pulse drives: matched (follow the plan in the model) or period_mean (read-only)
+    publish_lead: 0.0          # send pulses this early (stamp = instant): > 0 for receivers acting at the stamp [s] (read-only)
     # the model, to derive the muscle drives of a program (Table 1 and documented defaults)
     m_f: 0.3              # flexor torque/stiffness ratio [rad]
     m_e: 0.3              # extensor torque/stiffness ratio [rad]

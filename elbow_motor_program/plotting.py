@@ -141,7 +141,8 @@ def stimulation_figure(planned_t, planned_drives, schedule, title=None):
         index = ("flexor", "extensor").index(channel.muscle)
         top, bottom = axes[0][column], axes[1][column]
         top.plot(planned_t, planned_drives[index], label=f"planned u ({channel.muscle})")
-        top.stairs(schedule.drives[index], edges, baseline=None, label="pulse drive (period mean)")
+        top.stairs(schedule.drives[index], edges, baseline=None,
+                   label=f"pulse drive ({schedule.design.replace('_', ' ')})")
         top.set_ylabel("muscle drive (-)")
         top.set_title(f"{channel.name}: {channel.muscle}, {channel.shape}")
         scale, unit = (1e6, "µs") if channel.modulation == "pulse_width" else (1e3, "mA")

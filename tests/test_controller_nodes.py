@@ -41,12 +41,13 @@ from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 D = math.radians
 CALIBRATION = str(Path(__file__).resolve().parents[1] / "config" / "fes_calibration.yaml")
 PERIOD = 1.0 / StimulationOptions.frequency
-#: Round trip through real DDS and two real-time nodes. Each pulse takes effect at its arrival
-#: in the plant, not at its stamp: latency and executor delays add to the 0.4 deg of the exact
-#: round trip (tests/test_controller_outputs.py). Measured: 1.06-1.09 deg on a loaded machine,
-#: 2.3 and 5.7 deg at a load average of 10 on 2 cores. Without stimulation the joint would stay
-#: 36 deg short.
-LIVE_ROUND_TRIP_DEG = 8.0
+#: Round trip through real DDS and two real-time nodes, the pulses sent PUBLISH_LEAD ahead of
+#: their stamps and applied by the plant at their stamps. Without the lead each pulse acted at its
+#: arrival and latency and executor delays added up to 1-5.7 deg. Source of the bound: the
+#: issue's 0.5 deg of the round trip (tests/test_controller_outputs.py, 0.15 deg for Fig. 2)
+#: plus the plant's 1 ms step quantising pulse instants against its tick.
+PUBLISH_LEAD = 0.02
+LIVE_ROUND_TRIP_DEG = 0.5
 
 
 def _stamp_ns(stamp):
@@ -194,11 +195,12 @@ def test_stale_program_is_refused_and_nothing_is_stimulated(stimulation, fig2):
 def test_watchdog_ramps_down_when_upstream_falls_silent(stimulation, fig2):
     s = stimulation
     s.ready(s.executor)
+    published_ns = s.probe.get_clock().now().nanoseconds  # the program is the last sign of life
     s.program.publish(program_message(fig2, "elbow"))
     assert s.until(s.executor, lambda: _zeroed(s.commands), beat=False)
     ramp = [c for c in s.commands if c.state == StimulationCommand.RAMPING_DOWN]
     assert "watchdog" in ramp[0].message
-    silence = (_stamp_ns(ramp[0].header.stamp) - _stamp_ns(s.commands[0].header.stamp)) * 1e-9
+    silence = (_stamp_ns(ramp[0].header.stamp) - published_ns) * 1e-9
     assert StimulationOptions.watchdog_timeout <= silence <= StimulationOptions.watchdog_timeout + 2 * PERIOD
 
 
@@ -215,6 +217,30 @@ def test_program_beyond_the_limits_is_refused_whole(ros_context, fig2):
         assert not harness.commands
 
 
+def test_pulses_go_out_publish_lead_before_their_stamps(ros_context, fig2):
+    harness = Stimulation(ros_context, [Parameter("publish_lead", value=PUBLISH_LEAD),
+                                        Parameter("drive_design", value="period_mean")])
+    with spinning(ros_context, harness.node, harness.probe, threads=1) as executor:
+        harness.ready(executor)
+        start_ns = harness.node.get_clock().now().nanoseconds + 200_000_000
+        harness.program.publish(program_message(fig2, "elbow", start_ns))
+        assert harness.until(executor, lambda: len(harness.commands) >= 10)
+    stamps = np.array([_stamp_ns(c.header.stamp) for c in harness.commands])
+    assert stamps[0] == start_ns and np.all(np.abs(np.diff(stamps) - PERIOD * 1e9) <= 1)
+    ahead = (stamps - np.array(harness.arrivals[:len(stamps)])) * 1e-9
+    # received ahead of the stamp by the lead less the transport and executor delays
+    assert np.median(ahead) > PUBLISH_LEAD / 2 and ahead.max() <= PUBLISH_LEAD + 1e-3, ahead
+
+
+@pytest.mark.parametrize("name, value, match", [
+    ("drive_design", "smooth", "drive_design = 'smooth' is not one of"),
+    ("publish_lead", 0.03, r"publish_lead = 0.03 s must lie in \[0, 0.025\) s")])
+def test_bad_timing_or_design_stops_the_node_at_start(ros_context, name, value, match):
+    with pytest.raises(InvalidInputError, match=match):
+        FesStimulationNode(context=ros_context, parameter_overrides=[
+            Parameter("calibration_file", value=CALIBRATION), Parameter(name, value=value)])
+
+
 @pytest.mark.parametrize("field, value", [("threshold", 400e-6), ("muscle", "deltoid"),
                                           ("max_current", -1.0)])
 def test_bad_calibration_stops_the_node_at_start(ros_context, field, value):
@@ -226,7 +252,7 @@ def test_bad_calibration_stops_the_node_at_start(ros_context, field, value):
 
 def test_plant_with_stimulated_muscles_follows_the_stimulation(ros_context, fig2):
     """The round trip live: program -> fes_stimulation -> spinal_plant(muscles=stimulated)."""
-    harness = Stimulation(ros_context)
+    harness = Stimulation(ros_context, [Parameter("publish_lead", value=PUBLISH_LEAD)])
     plant = SpinalPlantNode(context=ros_context, parameter_overrides=[
         Parameter("muscles", value="stimulated"), Parameter("calibration_file", value=CALIBRATION),
         Parameter("initial_position", value=D(80))])
@@ -245,7 +271,8 @@ def test_plant_with_stimulated_muscles_follows_the_stimulation(ros_context, fig2
     assert window.sum() > 50
     reference = np.interp(t[window], np.arange(len(direct["theta"])) * 1e-3, direct["theta"])
     error = math.degrees(np.abs(theta[window] - reference).max())
-    print(f"live round trip: {error:.3f} deg over {window.sum()} joint states")
+    print(f"live round trip: {error:.3f} deg over {window.sum()} joint states, "
+          f"{plant.late_pulses} late pulses")
     assert error < LIVE_ROUND_TRIP_DEG
     assert plant.rejected_messages == 0
 

@@ -11,7 +11,7 @@ from elbow_motor_program import MovementRequest
 from elbow_motor_program.core import model
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.impedance import impedance_schedule
-from elbow_motor_program.core.plant import PlantOptions, PlantSimulator, execute_program
+from elbow_motor_program.core.plant import MAX_DRIVE_LEAD, PlantOptions, PlantSimulator, execute_program
 from elbow_motor_program.core.stimulation import (
     ChannelCalibration,
     StimulationOptions,
@@ -261,10 +261,10 @@ def test_a_program_beyond_a_limit_is_refused_whole(fig2, calibration):
 
 
 # -- round trip ---------------------------------------------------------------------------------
-def _stimulated_run(program, calibration, duration, frequency=40.0):
+def _stimulated_run(program, calibration, duration, frequency=40.0, design="matched"):
     p = program.parameters
     schedule = stimulation_schedule(program.commands(), states_of(program), p, calibration,
-                                    frequency)
+                                    frequency, design=design)
     plant = PlantSimulator(p, PlantOptions(), float(program.theta[0]), muscles="stimulated")
     stimulator = Stimulator(calibration, StimulationOptions(frequency=frequency))
     stimulator.load(schedule, 0.0, 0.0)
@@ -278,33 +278,38 @@ def _stimulated_run(program, calibration, duration, frequency=40.0):
                                                  pulse.current), timeout=1.5 / frequency)
         plant.step()
         theta.append(plant.state.theta)
-    return np.array(theta)
+    return np.array(theta), schedule
 
 
-#: The round trip at the default 40 Hz: the open-loop pulse train (one drive per 25 ms period,
-#: no spinal reflex correcting deviations) misses direct execution by up to 0.58 deg (measured:
-#: 0.41, 0.41, 0.58 deg for the three movements below, largest in the final posture of the slow
-#: one); at 50 Hz (20 ms) the issue's 0.5 deg holds for all three (0.30, 0.29, 0.27 deg).
-ROUND_TRIP_40HZ_DEG = 0.75
-ROUND_TRIP_FREQUENCY = 50.0
+#: The round trip of the period-mean design (held means, no spinal reflex correcting deviations):
+#: measured 0.41, 0.41, 0.58 deg at 40 Hz for the three movements below (largest in the final
+#: posture of the slow one), 0.30, 0.29, 0.27 deg at 50 Hz.
+PERIOD_MEAN_40HZ_DEG = 0.75
+#: The matched design stays near the period means (core.stimulation.DESIGN_WEIGHT; measured: at
+#: most 0.04 of full drive apart).
+MATCHED_DEPARTURE = 0.1
 
 
 @pytest.mark.parametrize("movement", [(80, 116, 1.0, 0.25), (100, 60, 1.0, 0.4),
                                       (40, 100, 0.8, 0.6)])
 def test_round_trip_stimulated_muscles_match_direct_execution(planner, calibration, movement):
     """program -> pulses -> recruitment -> u_i in the plant vs the program executed directly,
-    over the movement and 0.3 s of the final posture: within the issue's 0.5 deg at 50 Hz,
-    within ROUND_TRIP_40HZ_DEG at the default 40 Hz."""
+    over the movement and 0.3 s of the final posture, at the default 40 Hz: within the issue's
+    0.5 deg with the default (matched) drives, within PERIOD_MEAN_40HZ_DEG with period means."""
     p0, pf, p_h, duration = movement
     program = planner.plan(MovementRequest(D(p0), D(pf), p_h, duration))
     assert program.success
     direct = execute_program(program.commands(), program.parameters, duration=duration + 0.3)
-    for frequency, bound in ((ROUND_TRIP_FREQUENCY, AGREEMENT_DEG), (40.0, ROUND_TRIP_40HZ_DEG)):
-        stimulated = _stimulated_run(program, calibration, duration + 0.3, frequency)
+    schedules = {}
+    for design, bound in (("matched", AGREEMENT_DEG), ("period_mean", PERIOD_MEAN_40HZ_DEG)):
+        stimulated, schedules[design] = _stimulated_run(program, calibration, duration + 0.3,
+                                                        40.0, design)
         n = min(len(direct["theta"]), len(stimulated))
         error = math.degrees(np.abs(stimulated[:n] - direct["theta"][:n]).max())
-        print(f"round trip {movement} at {frequency:g} Hz: {error:.3f} deg")
-        assert error < bound, (frequency, error)
+        print(f"round trip {movement} at 40 Hz, {design} drives: {error:.3f} deg")
+        assert error < bound, (design, error)
+    departure = np.abs(schedules["matched"].drives - schedules["period_mean"].drives).max()
+    assert 0.0 < departure < MATCHED_DEPARTURE
 
 
 def test_stimulated_plant_refuses_programs_and_relaxes_without_pulses():
@@ -318,6 +323,38 @@ def test_stimulated_plant_refuses_programs_and_relaxes_without_pulses():
     assert not plant.drives.any() and plant.state.u_f == 0.0
     with pytest.raises(InvalidInputError, match="u_f"):
         plant.set_drives(1.5, 0.0)
+
+
+#: RK4 with 0.5 and 1 ms steps on the stimulated muscles (tau = 50 ms) over 30 ms: agreement to
+#: about 1e-10; a switch one step off would differ by about 1e-5 rad.
+SPLIT_TOLERANCE = 1e-8
+
+
+def test_stimulated_plant_applies_drives_at_their_instant():
+    """Drives set for a later instant wait for it (the step is split there); ones already past
+    act at once and are reported late; beyond MAX_DRIVE_LEAD they are refused."""
+    plant = PlantSimulator(muscles="stimulated", theta=D(90))
+    assert plant.set_drives(0.3, 0.1, timeout=0.05, at=0.0125) is False  # inside step 13
+    plant.advance_to(0.012)
+    assert plant.drives[0] != 0.3
+    plant.advance_to(0.013)
+    assert plant.drives[0] == 0.3 and plant.drives[1] == 0.1
+    # the same switch on a 0.5 ms grid, where 12.5 ms is a step boundary: the same movement
+    fine = PlantSimulator(options=PlantOptions(step=0.0005), muscles="stimulated", theta=D(90))
+    fine.advance_to(0.0125)
+    fine.set_drives(0.3, 0.1, timeout=0.05)
+    plant.advance_to(0.03)
+    fine.advance_to(0.03)
+    assert plant.state.theta == pytest.approx(fine.state.theta, abs=SPLIT_TOLERANCE)
+    assert plant.state.a_f == pytest.approx(fine.state.a_f, abs=SPLIT_TOLERANCE)
+    plant.advance_to(0.063)  # until 12.5 ms + 50 ms, then no stimulation
+    assert not plant.drives.any()
+    late = PlantSimulator(muscles="stimulated", theta=D(90))
+    late.advance_to(0.02)
+    assert late.set_drives(0.3, 0.1, timeout=0.05, at=0.01) is True
+    assert late.drives[0] == 0.3
+    with pytest.raises(InvalidInputError, match="ahead, beyond"):
+        late.set_drives(0.3, 0.1, at=0.02 + MAX_DRIVE_LEAD + 0.1)
 
 
 def test_program_from_dict_reads_plan_output(fig2):

@@ -31,6 +31,7 @@ from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
 from elbow_motor_program.core.planner import (MAX_DURATION, MAX_INTERVALS, MIN_INTERVALS,
                                               MovementRequest, SOLVERS, SolverOptions)
 from elbow_motor_program.core.planning import plan, planner_for
+from elbow_motor_program.core.stimulation import DRIVE_DESIGNS
 from elbow_motor_program.recording.bag import reindex
 from elbow_motor_program.recording.export import export_csv, export_plot
 from elbow_motor_program.recording.replay import replay_offline
@@ -504,6 +505,9 @@ def _add_stimulation(subparsers):
                          help="stimulation frequency in Hz (default 40)")
     command.add_argument("--out", type=Path, default=Path("stimulation_out"),
                          help="output folder (default ./stimulation_out)")
+    command.add_argument("--drive-design", choices=DRIVE_DESIGNS, default=DRIVE_DESIGNS[0],
+                         help="pulse drives: 'matched' (default: period means corrected so the "
+                              "model's stimulated muscles follow the plan) or 'period_mean'")
     command.add_argument("--no-plot", action="store_true", help="skip stimulation.png")
     command.set_defaults(run=_run_stimulation)
 
@@ -524,7 +528,8 @@ def _run_stimulation(args):
     frequency = check_range("--frequency", args.frequency, 1.0, 200.0, unit="Hz")
     commands, states, params = program_from_dict(data)
     calibration = load_calibration(args.calibration)
-    schedule = stimulation_schedule(commands, states, params, calibration, frequency)
+    schedule = stimulation_schedule(commands, states, params, calibration, frequency,
+                                    design=args.drive_design)
     args.out.mkdir(parents=True, exist_ok=True)
     written = []
     for i, channel in enumerate(calibration.channels):

@@ -295,6 +295,8 @@ def _build_step_function(stimulated=False):
 #: Where the muscle inputs u_f, u_e come from: the spinal circuit of eq. (6) (beta, N), or
 #: electrical stimulation (:meth:`PlantSimulator.set_drives`, through the recruitment curves).
 MUSCLE_SOURCES = ("spinal", "stimulated")
+#: How far ahead of the simulated time drives may be set for a later instant [s].
+MAX_DRIVE_LEAD = 1.0
 
 
 class PlantSimulator:
@@ -368,6 +370,7 @@ class PlantSimulator:
         self._commanded_at = float(t)  # when the last streamed command was given
         # stimulated muscles: the drives held, and until when (then no stimulation: zero)
         self._drives, self._drives_until = np.array([0.5 * p.c_rest, 0.5 * p.c_rest]), math.inf
+        self._queued = []  # (instant, drives, timeout) of drives set for later, in time order
 
     @property
     def t(self):
@@ -424,17 +427,27 @@ class PlantSimulator:
             return np.zeros(2)
         return self._drives.copy()
 
-    def set_drives(self, u_f, u_e, timeout=None):
-        """Stimulated muscles: the inputs u_f, u_e of eq. (5) from now on (in [0, 1]), for at
-        most ``timeout`` [s] (then 0: no more pulses, the muscles relax)."""
+    def set_drives(self, u_f, u_e, timeout=None, at=None):
+        """Stimulated muscles: the inputs u_f, u_e of eq. (5) (in [0, 1]) from ``at`` [s,
+        simulated time; None or past: now] on, for at most ``timeout`` [s] (then 0: no more
+        pulses, the muscles relax). Drives for a later instant wait for it (at most
+        MAX_DRIVE_LEAD ahead); returns whether they came late (``at`` already past)."""
         if self.muscles != "stimulated":
             self._reject("muscle drives are only accepted with muscles = 'stimulated'")
         drives = np.array([float(u_f), float(u_e)])
         if not np.isfinite(drives).all() or drives.min() < 0.0 or drives.max() > 1.0:
             self._reject(f"muscle drives (u_f = {drives[0]:.4g}, u_e = {drives[1]:.4g}) must lie "
                          f"in [0, 1]")
-        self._drives = drives
-        self._drives_until = math.inf if timeout is None else self.t + float(timeout)
+        timeout = math.inf if timeout is None else float(timeout)
+        if at is not None and at > self.t + _KNOT_TOLERANCE:
+            if at > self.t + MAX_DRIVE_LEAD:
+                self._reject(f"muscle drives for t = {at:.4f} s lie {at - self.t:.3f} s ahead, "
+                             f"beyond {MAX_DRIVE_LEAD:g} s")
+            self._queued.append((float(at), drives, timeout))
+            self._queued.sort(key=lambda item: item[0])
+            return False
+        self._drives, self._drives_until = drives, self.t + timeout
+        return at is not None and at < self.t - _KNOT_TOLERANCE
 
     def load_program(self, commands, start_time=None):
         """Execute a 3 x K program (rows t [s], beta [rad], N [-]) with its times counted from
@@ -554,16 +567,24 @@ class PlantSimulator:
         self._steps += 1
 
     def _step_stimulated(self, start, end):
-        """One fixed step with the drives held (split at their timeout)."""
-        cut = self._drives_until
-        pieces = ([(start, cut), (cut, end)] if start + _KNOT_TOLERANCE < cut < end - _KNOT_TOLERANCE
-                  else [(start, end)])
-        for a, b in pieces:
+        """One fixed step with the drives held, switched at the instants of queued drives and
+        cut to zero at their timeout."""
+        a = start
+        while True:
+            while self._queued and self._queued[0][0] <= a + _KNOT_TOLERANCE:
+                at, drives, timeout = self._queued.pop(0)
+                self._drives, self._drives_until = drives, at + timeout
+            edges = [edge for edge in (self._drives_until, self._queued[0][0] if self._queued
+                                       else math.inf) if a + _KNOT_TOLERANCE < edge < end - _KNOT_TOLERANCE]
+            b = min(edges, default=end)
             self._x_in[:] = self._x
-            self._u_in[:] = self._drives if a < cut - _KNOT_TOLERANCE else 0.0
+            self._u_in[:] = self._drives if a < self._drives_until - _KNOT_TOLERANCE else 0.0
             self._h_in[0] = b - a
             self._evaluate()
             self._x[:] = self._x_out
+            if b >= end:
+                break
+            a = b
         self._steps += 1
 
     def _integrate(self, start, end, beta_start, beta_end, n):

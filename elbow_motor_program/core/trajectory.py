@@ -91,18 +91,23 @@ def sample_states(commands, states, times, params):
             f"times [{times.min():.6g}, {times.max():.6g}] s lie outside the program "
             f"[{t[0]:.6g}, {t[-1]:.6g}] s")
     out = np.empty((6, times.size))
+    previous = (None, None, None)  # (interval, time, state) of the last time sampled
     for j, time in enumerate(times):
         k = min(max(int(np.searchsorted(t, time + 1e-9, side="right")) - 1, 0), len(t) - 2)
         if abs(time - t[k + 1]) < 1e-9:  # a sample: the planned state itself
             out[:, j] = states[:, k + 1]
             continue
-        x, remaining = states[:, k].astype(float), time - t[k]
+        if previous[0] == k and previous[1] <= time:  # ascending times: go on from the last one
+            x, remaining = previous[2], time - previous[1]
+        else:
+            x, remaining = states[:, k].astype(float), time - t[k]
         if remaining > 1e-12:
             steps = int(np.ceil(remaining / MAX_SUBSTEP - 1e-9))
             u = np.array([beta_dot[k], n[k]])
             for _ in range(steps):
                 x, _ = model.rk4_step(x, u, remaining / steps, params)
         out[:, j] = x
+        previous = (k, time, x)
     return out
 
 

@@ -12,7 +12,13 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
 * subscribes ``motor_program/heartbeat`` (std_msgs/Header): feeds the watchdog;
 * publishes ``~/command`` (elbow_motor_program_interfaces/msg/StimulationCommand) at
   ``frequency`` while a program runs, holds or ramps down, each stamped with its pulse instant
-  (program start + k / frequency: a one-shot timer per pulse, set from its due instant);
+  (program start + k / frequency: a one-shot timer per pulse, set from its due instant) and sent
+  ``publish_lead`` before it (default 0: at the instant, for stimulators that fire on arrival;
+  a receiver that acts at the stamp, like spinal_plant with stimulated muscles, gets each pulse
+  exactly on time with a lead above the transport delay; a stop then takes effect from the
+  first pulse not yet sent);
+* ``drive_design`` chooses how a program's drives become pulses
+  (:data:`~elbow_motor_program.core.stimulation.DRIVE_DESIGNS`, default ``matched``);
 * service ``~/stop`` (std_srvs/Trigger): stop or cancel, ramps every channel to zero within
   ``ramp_down_time``.
 
@@ -37,6 +43,7 @@ from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.stimulation import (
     CHANNEL_UNITS,
+    DRIVE_DESIGNS,
     OPTION_RANGES,
     StimulationOptions,
     Stimulator,
@@ -63,6 +70,7 @@ OPTION_DESCRIPTIONS = {
 STATES = {"running": StimulationCommand.RUNNING, "holding": StimulationCommand.HOLDING,
           "ramping": StimulationCommand.RAMPING_DOWN}
 LATENESS_HISTORY = 100_000  # pulses kept for timing statistics
+MAX_PUBLISH_LEAD = 0.1  # s; further bounded by one pulse period
 
 
 def example_calibration():
@@ -87,6 +95,23 @@ class FesStimulationNode(Node):
             values[name] = self.declare_parameter(
                 name, float(getattr(StimulationOptions, name)), descriptor).value
         self.options = StimulationOptions(**values)
+        self.drive_design = self.declare_parameter("drive_design", DRIVE_DESIGNS[0], ParameterDescriptor(
+            description="how pulse drives are chosen: 'matched' (period means corrected so that "
+                        "the model's stimulated muscles follow the planned movement) or "
+                        "'period_mean'", read_only=True)).value
+        if self.drive_design not in DRIVE_DESIGNS:
+            raise InvalidInputError(f"drive_design = {self.drive_design!r} is not one of "
+                                    f"{', '.join(map(repr, DRIVE_DESIGNS))}")
+        lead = float_descriptor("send each pulse this long before its instant (its stamp): for "
+                                "receivers that act at the stamp, such as spinal_plant with "
+                                "stimulated muscles; 0: at the instant, for stimulators that fire "
+                                "on arrival", "s", 0.0, MAX_PUBLISH_LEAD)
+        lead.read_only = True
+        self.publish_lead = self.declare_parameter("publish_lead", 0.0, lead).value
+        if not 0.0 <= self.publish_lead < self.options.period:
+            raise InvalidInputError(
+                f"publish_lead = {self.publish_lead:g} s must lie in [0, {self.options.period:g}) s "
+                f"(one pulse period at {self.options.frequency:g} Hz: one pulse in flight at most)")
         self.calibration = self._declare_calibration()
         self.stimulator = Stimulator(self.calibration, self.options)  # checks the ramp
         self.lateness = []  # s, actual - due, per pulse sent
@@ -159,10 +184,11 @@ class FesStimulationNode(Node):
             commands = program_commands(message)
             states = program_states(commands, params)
             schedule = stimulation_schedule(commands, states, params, self.calibration,
-                                            self.options.frequency, self.stimulator.last)
+                                            self.options.frequency, self.stimulator.last,
+                                            design=self.drive_design)
             # staleness is judged at arrival; a program that is late (or converted after its
             # t = 0) starts late, never in its middle, as the plant does
-            self.stimulator.load(schedule, start, now, earliest=self._now())
+            self.stimulator.load(schedule, start, now, earliest=self._now() + self.publish_lead)
         except InvalidInputError as error:
             self.refusals.append(str(error))
             self.stimulator.stop(now, f"program refused: {error}")
@@ -197,7 +223,7 @@ class FesStimulationNode(Node):
             self._pulse_timer = None
         if due is None:
             return
-        delay = due - self._now()
+        delay = due - self.publish_lead - self._now()
         if delay <= 0.0:
             self._tick()
             return
@@ -212,7 +238,7 @@ class FesStimulationNode(Node):
         if pulse is None:
             return
         if len(self.lateness) < LATENESS_HISTORY:
-            self.lateness.append(now - pulse.time)
+            self.lateness.append(now + self.publish_lead - pulse.time)
         command = self._command
         command.header.stamp.sec, command.header.stamp.nanosec = divmod(
             self._stamp_ns(pulse.time), 1_000_000_000)

@@ -24,8 +24,10 @@ Subscriptions:
 * With ``muscles = stimulated`` (the FES round trip): ``fes_stimulation/command``
   (StimulationCommand) instead of programs: each pulse, through the recruitment curves of
   ``calibration_file``, sets u_f, u_e of eq. (5) (the spinal circuit is bypassed) for 1.5 pulse
-  periods; then the muscles relax (u = 0). Until the first pulse they keep the rest posture's
-  activation (c_rest / 2 each).
+  periods from its ``header.stamp`` (on the plant clock; a pulse stamped ahead, as
+  fes_stimulation sends them with ``publish_lead`` > 0, waits for its instant; one that arrives
+  after it acts at once and counts in ``late_pulses``); then the muscles relax (u = 0). Until
+  the first pulse they keep the rest posture's activation (c_rest / 2 each).
 
 A push (parameters ``push_torque``, ``push_delay``, ``push_duration``): setting
 ``push_duration`` > 0 arms it; it acts once, ``push_delay`` after the t = 0 of the next program
@@ -177,6 +179,7 @@ class SpinalPlantNode(Node):
         self.programs_executed = 0
         self.programs_refused = 0
         self.parameter_mismatches = 0  # programs planned with other model parameters
+        self.late_pulses = 0  # stimulation pulses that arrived after their stamp
         self._program_stamp = time_message(0)  # header.stamp of the last program accepted
         self._program_span = (math.nan, math.nan)  # its t = 0 and end, simulated [s]
         self._status_mode = None  # the mode last reported on ~/status
@@ -348,7 +351,9 @@ class SpinalPlantNode(Node):
                                  self._on_stimulation, 10)
 
     def _on_stimulation(self, message):
-        """Pulses -> recruitment curves -> u_f, u_e, held for 1.5 periods."""
+        """Pulses -> recruitment curves -> u_f, u_e, held for 1.5 periods from the pulse's
+        stamp (a pulse stamped ahead waits for its instant; one already past acts on arrival
+        and counts as late; a zero stamp: on arrival)."""
         try:
             drives = self.calibration.drives(list(message.channels), list(message.pulse_width),
                                              list(message.current))
@@ -357,7 +362,12 @@ class SpinalPlantNode(Node):
                                         f"be positive")
             with self._lock:
                 self.follow_clock()
-                self.plant.set_drives(*drives, timeout=STIMULATION_HOLD_PERIODS / message.frequency)
+                stamp_ns = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+                at = ((stamp_ns - self._origin_ns) * 1e-9
+                      if stamp_ns and self._origin_ns is not None else None)
+                if self.plant.set_drives(*drives, at=at,
+                                         timeout=STIMULATION_HOLD_PERIODS / message.frequency):
+                    self.late_pulses += 1
         except InvalidInputError as error:
             self._reject("stimulation command", error)
 
@@ -545,13 +555,15 @@ class SpinalPlantNode(Node):
 
     @property
     def counters(self):
-        """Diagnostics: rejected messages, late ticks, skipped time [s], watchdog timeouts."""
+        """Diagnostics: rejected messages, late ticks, skipped time [s], watchdog timeouts,
+        programs, parameter mismatches, stimulation pulses that arrived after their stamp."""
         return {"rejected_messages": self.rejected_messages, "late_cycles": self.late_cycles,
                 "skipped_time": self.skipped_time,
                 "watchdog_timeouts": self.plant.watchdog_timeouts,
                 "programs_executed": self.programs_executed,
                 "programs_refused": self.programs_refused,
-                "parameter_mismatches": self.parameter_mismatches}
+                "parameter_mismatches": self.parameter_mismatches,
+                "late_pulses": self.late_pulses}
 
     def destroy_node(self):
         """Destroy the node, then log the counters (to the console: rosout is gone by then)."""
