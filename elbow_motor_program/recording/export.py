@@ -6,8 +6,12 @@ joint trajectories and impedance schedules, one CSV per message (stimulation com
 per pulse, columns per channel); ``export BAG --plot FILE`` draws the run (joint angle and
 equilibrium angle, velocity, excitation and co-activation, torques) with the program arrivals
 marked and numbered, optionally only a window of it (``--from``/``--to``, s from the first
-message); the figure's folder is created if missing. Long exports report progress through a
-callback.
+message); the figure's folder is created if missing. If the bag holds them, the controller-facing
+outputs are drawn too: the planned joint trajectory over the joint angle and the planned
+feedforward torque over the torques (each point at header.stamp + time_from_start), an axis of
+the impedance schedules (stiffness, damping) and one of the stimulation pulses (pulse width per
+channel, and current where it varies), every header stamp placed on the log-time axis through
+the joint states' stamps (:func:`run_figure`). Long exports report progress through a callback.
 """
 
 import csv
@@ -18,8 +22,10 @@ import numpy as np
 
 from elbow_motor_program.core.arrays import multiarray_to_matrix, stamp_seconds
 from elbow_motor_program.core.errors import InvalidInputError, LogError
-from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC, PROGRAM_TOPIC,
-                                            STATE_TOPIC, TORQUE_TOPIC, UNITS)
+from elbow_motor_program.core.names import (COMMAND_TOPIC, IMPEDANCE_TOPIC, JOINT_NAME,
+                                            JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC,
+                                            PROGRAM_TOPIC, STATE_TOPIC, STIMULATION_TOPIC,
+                                            TORQUE_TOPIC, UNITS)
 from elbow_motor_program.recording.bag import BagReader
 from elbow_motor_program.recording.decoding import parameter_value
 
@@ -223,10 +229,33 @@ def export_csv(bag, folder, progress=None, every=PROGRESS_EVERY):
 
 def export_plot(bag, path, start=None, end=None, progress=None, every=PROGRESS_EVERY):
     """Draw the recorded run into ``path`` (PNG, PDF, ... by its suffix; the folder is created
-    if missing), only from ``start`` to ``end`` [s from the first message] if given.
-    ``progress(line)`` is called every ``every`` messages read."""
-    from elbow_motor_program.plotting import degrees_axis, figure_format, save, subplots
+    if missing), only from ``start`` to ``end`` [s from the first message] if given;
+    returns the path. ``progress(line)`` is called every ``every`` messages read."""
+    from elbow_motor_program.plotting import figure_format, save
     figure_format(path)  # before reading a long bag
+    save(run_figure(bag, start, end, progress, every), path)
+    return Path(path)
+
+
+#: What the plot reads.
+PLOT_TOPICS = (JOINT_STATES_TOPIC, STATE_TOPIC, TORQUE_TOPIC, PROGRAM_TOPIC, JOINT_TRAJECTORY_TOPIC,
+               IMPEDANCE_TOPIC, STIMULATION_TOPIC)
+#: Schedules published ahead of their samples: read from before the window on.
+_SCHEDULES = (JOINT_TRAJECTORY_TOPIC, IMPEDANCE_TOPIC)
+
+
+def _nanoseconds(time):
+    return time.sec * 1_000_000_000 + time.nanosec
+
+
+def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
+    """The Figure of :func:`export_plot`: joint angle (and the planned trajectory), velocity,
+    excitation and co-activation, torques (and the planned feedforward torque), then, if the bag
+    holds them, the impedance schedules and the stimulation pulses. Header stamps are placed on
+    the time axis (log time from the first message) through the joint states' (stamp, log time)
+    pairs, the inverse of how replay maps receptions onto stamps; a zero schedule stamp (start on
+    arrival) is its log time."""
+    from elbow_motor_program.plotting import degrees_axis, subplots
     reader = BagReader(bag)
     first, length = reader.start_time, (reader.end_time - reader.start_time) * 1e-9
     low = 0.0 if start is None else float(start)
@@ -238,16 +267,15 @@ def export_plot(bag, path, start=None, end=None, progress=None, every=PROGRESS_E
         raise InvalidInputError(f"the plot window starts at {low:g} s, after the end of "
                                 f"{reader.path.name} ({length:.1f} s after its first message)")
     counter = _Progress(progress, every, reader)
-    series, arrivals = {}, 0
-    for message in reader.messages([JOINT_STATES_TOPIC, STATE_TOPIC, TORQUE_TOPIC,
-                                    PROGRAM_TOPIC]):
+    series, clock, arrivals = {}, [], 0
+    for message in reader.messages(PLOT_TOPICS):
         counter(message)
         seconds = (message.log_time - first) * 1e-9
         if message.topic == PROGRAM_TOPIC:
             arrivals += 1  # numbered from the bag's start, as replay --offline counts them
         if seconds > high:
             break
-        if seconds < low:
+        if seconds < low and message.topic not in _SCHEDULES:
             continue
         if message.topic == PROGRAM_TOPIC:
             series.setdefault("programs", []).append((seconds, arrivals))
@@ -258,16 +286,52 @@ def export_plot(bag, path, start=None, end=None, progress=None, every=PROGRESS_E
             series.setdefault("joint", []).append((seconds, *(
                 values[i] if i < len(values) else math.nan
                 for values in (decoded.position, decoded.velocity, decoded.effort))))
+            clock.append((_nanoseconds(decoded.header.stamp) - first, seconds))
         elif message.topic == STATE_TOPIC and decoded.layout.dim:
             names = decoded.layout.dim[0].label.split(",")
             series.setdefault("state", []).append((seconds, dict(zip(names, decoded.data))))
         elif message.topic == TORQUE_TOPIC:
             series.setdefault("torque", []).append((seconds, decoded.data))
+        elif message.topic == JOINT_TRAJECTORY_TOPIC and JOINT_NAME in decoded.joint_names:
+            i = list(decoded.joint_names).index(JOINT_NAME)
+            series.setdefault("trajectory", []).append((
+                decoded.header.stamp, seconds, [_seconds(p.time_from_start) for p in decoded.points],
+                [p.positions[i] if i < len(p.positions) else math.nan for p in decoded.points]))
+        elif message.topic == IMPEDANCE_TOPIC and decoded.joint_name == JOINT_NAME:
+            series.setdefault("impedance", []).append((
+                decoded.header.stamp, seconds, list(map(_seconds, decoded.time_from_start)),
+                decoded.stiffness, decoded.damping, decoded.feedforward_torque))
+        elif message.topic == STIMULATION_TOPIC:
+            for channel, width, current in zip(decoded.channels, decoded.pulse_width,
+                                               decoded.current):
+                series.setdefault("stimulation", {}).setdefault(channel, []).append((
+                    _nanoseconds(decoded.header.stamp) - first, width, current))
     window = "" if (start, end) == (None, None) else f" between {low:g} s and {high:g} s"
     if "joint" not in series:
         raise LogError(f"{reader.path} holds no {JOINT_STATES_TOPIC} of joint {JOINT_NAME!r} "
                        f"to plot{window}")
-    figure, axes = subplots(4, 1, figsize=(10, 10), sharex=True)
+    clock_stamp, clock_seconds = (np.array(clock, dtype=float) * (1e-9, 1.0)).T
+
+    def on_axis(stamps_ns):
+        """Stamps [ns after the first message's log time] on the time axis [s]."""
+        stamps = np.asarray(stamps_ns, dtype=float) * 1e-9
+        return stamps + np.interp(stamps, clock_stamp, clock_seconds - clock_stamp)
+
+    def inside(t, *columns):
+        keep = (t >= low) & (t <= high)
+        return [np.asarray(values, dtype=float)[keep] for values in (t, *columns)]
+
+    def schedules(key):
+        """(t, *columns) of the schedules of ``key`` in the window, NaN between two of them."""
+        parts = []
+        for stamp, arrival, offsets, *columns in series.get(key, []):
+            origin = arrival if _nanoseconds(stamp) == 0 else on_axis(_nanoseconds(stamp) - first)
+            parts.append(np.vstack(inside(origin + np.asarray(offsets), *columns)))
+            parts.append(np.full((len(columns) + 1, 1), math.nan))
+        return np.hstack(parts)[:, :-1] if parts else None
+
+    extra = [key for key in ("impedance", "stimulation") if key in series]
+    figure, axes = subplots(4 + len(extra), 1, figsize=(10, 10 + 2.5 * len(extra)), sharex=True)
     t, theta, theta_dot, effort = np.array(series["joint"]).T
     state_t = [seconds for seconds, _ in series.get("state", [])]
 
@@ -276,6 +340,8 @@ def export_plot(bag, path, start=None, end=None, progress=None, every=PROGRESS_E
 
     axes[0].plot(t, theta, label="joint position θ")
     axes[0].plot(state_t, state("beta"), ":", label="equilibrium β")
+    if "trajectory" in series:
+        axes[0].plot(*schedules("trajectory"), "--", label="planned θ (joint_trajectory)")
     axes[0].set_ylabel("angle (rad)")
     degrees_axis(axes[0])
     axes[1].plot(t, theta_dot)
@@ -289,22 +355,46 @@ def export_plot(bag, path, start=None, end=None, progress=None, every=PROGRESS_E
         torque_t, torque = np.array(series["torque"]).T
         axes[3].step(torque_t, torque, where="post", label="external torque")
     axes[3].set_ylabel("torque (N·m)")
-    axes[3].set_xlabel(f"time from the first message (s), {reader.path.name}")
+    if "impedance" in series:
+        impedance_t, stiffness, damping, feedforward = schedules("impedance")
+        axes[3].plot(impedance_t, feedforward, "--", label="planned feedforward torque")
+        axis = axes[4]
+        axis.plot(impedance_t, stiffness, label="stiffness σ")
+        axis.set_ylabel("stiffness (N·m/rad)")
+        twin = axis.twinx()
+        twin.plot(impedance_t, damping, "--", color="tab:orange", label="damping B")
+        twin.set_ylabel("damping (N·m·s/rad)")
+        axis.legend(*(a + b for a, b in zip(axis.get_legend_handles_labels(),
+                                            twin.get_legend_handles_labels())), fontsize=8)
+    if "stimulation" in series:
+        axis, currents = axes[-1], []
+        for channel, pulses in series["stimulation"].items():
+            stamps, widths, amplitudes = np.array(pulses).T
+            pulse_t, widths, amplitudes = inside(on_axis(stamps), widths, amplitudes)
+            axis.step(pulse_t, widths * 1e6, where="post", label=f"{channel} pulse width")
+            currents.append((channel, pulse_t, amplitudes))
+        axis.set_ylabel("pulse width (µs)")
+        if any(np.ptp(amplitudes) > 0 for _, _, amplitudes in currents if len(amplitudes)):
+            twin = axis.twinx()
+            for channel, pulse_t, amplitudes in currents:
+                twin.step(pulse_t, amplitudes * 1e3, ":", where="post", label=f"{channel} current")
+            twin.set_ylabel("current (mA)")
+            twin.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel(f"time from the first message (s), {reader.path.name}")
     programs = series.get("programs", [])
     for index, axis in enumerate(axes):
         for number, (arrival, _) in enumerate(programs):
             axis.axvline(arrival, color="tab:red", alpha=0.5, linewidth=1,
                          label="program arrival" if number == 0 and index == 0 else None)
         axis.grid(alpha=0.3)
-        if axis.get_legend_handles_labels()[0]:
+        if axis.get_legend_handles_labels()[0] and axis.get_legend() is None:
             axis.legend(fontsize=8, loc="best")
     for arrival, number in programs:
         axes[0].annotate(f"program {number}", (arrival, 1.0), xycoords=("data", "axes fraction"),
                          xytext=(2, -2), textcoords="offset points", va="top", fontsize=8,
                          color="tab:red", rotation=90)
     if start is not None or end is not None:
-        axes[3].set_xlim(low, min(high, length))
+        axes[-1].set_xlim(low, min(high, length))
     figure.suptitle(f"{reader.path.name}: {len(t)} joint states{window or f' over {length:.1f} s'}"
                     f", {len(programs)} program{'s' if len(programs) != 1 else ''}")
-    save(figure, path)
-    return Path(path)
+    return figure
