@@ -253,8 +253,8 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
     excitation and co-activation, torques (and the planned feedforward torque), then, if the bag
     holds them, the impedance schedules and the stimulation pulses. Header stamps are placed on
     the time axis (log time from the first message) through the joint states' (stamp, log time)
-    pairs, the inverse of how replay maps receptions onto stamps; a zero schedule stamp (start on
-    arrival) is its log time."""
+    pairs, the inverse of how replay maps receptions onto stamps; a schedule stamped zero (start
+    on arrival) starts at its reception."""
     from elbow_motor_program.plotting import degrees_axis, subplots
     reader = BagReader(bag)
     first, length = reader.start_time, (reader.end_time - reader.start_time) * 1e-9
@@ -286,7 +286,7 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
             series.setdefault("joint", []).append((seconds, *(
                 values[i] if i < len(values) else math.nan
                 for values in (decoded.position, decoded.velocity, decoded.effort))))
-            clock.append((_nanoseconds(decoded.header.stamp) - first, seconds))
+            clock.append((_nanoseconds(decoded.header.stamp), seconds))
         elif message.topic == STATE_TOPIC and decoded.layout.dim:
             names = decoded.layout.dim[0].label.split(",")
             series.setdefault("state", []).append((seconds, dict(zip(names, decoded.data))))
@@ -305,16 +305,17 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
             for channel, width, current in zip(decoded.channels, decoded.pulse_width,
                                                decoded.current):
                 series.setdefault("stimulation", {}).setdefault(channel, []).append((
-                    _nanoseconds(decoded.header.stamp) - first, width, current))
+                    _nanoseconds(decoded.header.stamp), width, current))
     window = "" if (start, end) == (None, None) else f" between {low:g} s and {high:g} s"
     if "joint" not in series:
         raise LogError(f"{reader.path} holds no {JOINT_STATES_TOPIC} of joint {JOINT_NAME!r} "
                        f"to plot{window}")
-    clock_stamp, clock_seconds = (np.array(clock, dtype=float) * (1e-9, 1.0)).T
+    zero = clock[0][0]  # stamps count from the first joint state's, in float64 to the ns
+    clock_stamp = np.array([stamp - zero for stamp, _ in clock]) * 1e-9
+    clock_seconds = np.array([seconds for _, seconds in clock])
 
-    def on_axis(stamps_ns):
-        """Stamps [ns after the first message's log time] on the time axis [s]."""
-        stamps = np.asarray(stamps_ns, dtype=float) * 1e-9
+    def on_axis(stamps):
+        """Stamps [s after the first joint state's] on the time axis [s]."""
         return stamps + np.interp(stamps, clock_stamp, clock_seconds - clock_stamp)
 
     def inside(t, *columns):
@@ -325,8 +326,9 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
         """(t, *columns) of the schedules of ``key`` in the window, NaN between two of them."""
         parts = []
         for stamp, arrival, offsets, *columns in series.get(key, []):
-            origin = arrival if _nanoseconds(stamp) == 0 else on_axis(_nanoseconds(stamp) - first)
-            parts.append(np.vstack(inside(origin + np.asarray(offsets), *columns)))
+            origin = ((_nanoseconds(stamp) - zero) * 1e-9 if _nanoseconds(stamp) else
+                      arrival + np.interp(arrival, clock_seconds, clock_stamp - clock_seconds))
+            parts.append(np.vstack(inside(on_axis(origin + np.asarray(offsets)), *columns)))
             parts.append(np.full((len(columns) + 1, 1), math.nan))
         return np.hstack(parts)[:, :-1] if parts else None
 
@@ -369,8 +371,9 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
     if "stimulation" in series:
         axis, currents = axes[-1], []
         for channel, pulses in series["stimulation"].items():
-            stamps, widths, amplitudes = np.array(pulses).T
-            pulse_t, widths, amplitudes = inside(on_axis(stamps), widths, amplitudes)
+            stamps, widths, amplitudes = zip(*pulses)
+            pulse_t, widths, amplitudes = inside(on_axis((np.array(stamps) - zero) * 1e-9),
+                                                 widths, amplitudes)
             axis.step(pulse_t, widths * 1e6, where="post", label=f"{channel} pulse width")
             currents.append((channel, pulse_t, amplitudes))
         axis.set_ylabel("pulse width (µs)")
