@@ -25,13 +25,20 @@ from elbow_motor_program.core.arrays import multiarray_to_matrix, program_comman
 from elbow_motor_program.ros.qos import PARAMETERS_QOS
 from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
-from elbow_motor_program.recording.export import export_csv
+from elbow_motor_program.recording.export import export_csv, run_figure
 from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PARAMETERS_TOPIC,
                                             PLAN_RESPONSE_TOPIC, PLAN_SERVICE, TORQUE_TOPIC, resolve)
 from elbow_motor_program_interfaces.srv import PlanMovement
 
 from ros_helpers import call, matched, spin_until, spinning
 from test_bag import assert_same
+
+
+#: A time mapped onto the plot's axis and back [s]: float64 rounding.
+ON_AXIS = 1e-9
+#: The plot places stamps through the joint states' receptions, whose latency varies by a few ms
+#: (tens of ms with the solve on 2 loaded cores, see the 200 Hz note below) [s].
+RECEPTION_JITTER = 0.05
 
 
 def contiguous(sequences):
@@ -117,6 +124,22 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         "time_from_start [s],elbow.positions [rad]")
     header = (tmp_path / "csv" / "fes_stimulation__command.csv").read_text().splitlines()[0]
     assert "biceps.pulse_width [s]" in header and "triceps.current [A]" in header
+    # ... and on the plot: the planned trajectory over the joint angle, one axis each for the
+    # impedance schedule and the pulse widths (both channels modulate pulse width: no current axis)
+    figure = run_figure(path)
+    assert [axis.get_ylabel() for axis in figure.axes] == [
+        "angle (rad)", "velocity (rad/s)", "(-)", "torque (N·m)", "stiffness (N·m/rad)",
+        "pulse width (µs)", "damping (N·m·s/rad)"]
+    planned = next(line for line in figure.axes[0].lines if line.get_label().startswith("planned"))
+    t = planned.get_xdata()
+    arrival = messages["/motor_program/joint_trajectory"][0].log_time
+    assert t[0] == pytest.approx((arrival - reader.start_time) * 1e-9, abs=ON_AXIS)  # stamp zero
+    end = trajectory.points[-1].time_from_start
+    assert t[-1] - t[0] == pytest.approx(end.sec + 1e-9 * end.nanosec, abs=RECEPTION_JITTER)
+    assert planned.get_ydata()[-1] == trajectory.points[-1].positions[0]
+    labelled = {line.get_label() for line in figure.axes[5].lines}  # "_..." : the arrival
+    assert {label for label in labelled if not label.startswith("_")} == {
+        "biceps pulse width", "triceps pulse width"}
 
 
 def lookup_failing_for(monkeypatch, name, failing_type):
