@@ -236,6 +236,23 @@ def test_rclpy_serialize_message_pads_with_stray_bytes(payloads):
         store.deserialize_cdr(padded, normalize_msgtype(f"{SRV}_Response"))
 
 
+def test_payloads_of_serialize_message_decode(tmp_path):
+    """Bags written from serialize_message (rosbag2_py scripts do that) carry Fast-CDR's padding
+    before empty float64[] (4 stray bytes each), which rosbags alone refuses; BagReader reads
+    them."""
+    messages = [("/joint_states", "sensor_msgs/msg/JointState",
+                 JointState(name=["elbow"], position=[1.25])),  # velocity, effort empty
+                ("/array", "std_msgs/msg/Float64MultiArray", Float64MultiArray())]
+    writer = BagWriter(tmp_path / "bag")
+    for index, (topic, type_name, message) in enumerate(messages):
+        writer.write(writer.add_topic(topic, type_name), serialize_message(message), index + 1)
+    writer.close()
+    reader = BagReader(tmp_path / "bag")
+    decoded = [reader.decode(message) for message in reader.messages()]
+    assert list(decoded[0].name) == ["elbow"] and list(decoded[0].position) == [1.25]
+    assert not len(decoded[0].effort) and not len(decoded[1].data)
+
+
 KILLED_WRITER = """
 import struct, sys, time
 from elbow_motor_program.recording.bag import BagWriter

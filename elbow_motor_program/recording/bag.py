@@ -676,7 +676,18 @@ class BagReader:
             for topic in self.topics.values():
                 types.update(get_types_from_msg(topic.definition, topic.type))
             self._typestore.register(types)
-        return self._typestore.deserialize_cdr(message.data, normalize_msgtype(message.type))
+        typename = normalize_msgtype(message.type)
+        try:
+            return self._typestore.deserialize_cdr(message.data, typename)
+        except Exception as error:  # rosbags' SerdeError
+            if "size mismatch" not in str(error):
+                raise
+        # Fast-CDR (rclpy, the rmw) pads before an empty float64[] (4 bytes each); rosbags allows
+        # 3 bytes of slack at the end and refuses such messages: parse them without that check.
+        data = message.data
+        msgdef = self._typestore.get_msgdef(typename)
+        parse = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
+        return parse(data[4:], 0, msgdef.cls, self._typestore)[0]
 
     def counts(self):
         """{topic: message count} (decodes every chunk)."""
