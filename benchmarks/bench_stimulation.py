@@ -87,7 +87,7 @@ def measure(executor_kind, program, duration, domain):
             if time.monotonic() > deadline or node.poll() is not None:
                 raise RuntimeError("fes_stimulation did not come up")
             executor.spin_once(timeout_sec=0.05)
-        start = probe.get_clock().now().nanoseconds + 300_000_000
+        start = probe.get_clock().now().nanoseconds + 2_000_000_000  # conversion fits before
         publisher.publish(program_message(program, "elbow", start))
         end = time.monotonic() + duration + 2.0
         while time.monotonic() < end:
@@ -111,14 +111,43 @@ def summary(label, periods, lateness):
     return p
 
 
+def conversion(programs, repeats=5):
+    """Median time to convert each program with each drive design (period mean: the reference)."""
+    from elbow_motor_program.core.stimulation import DRIVE_DESIGNS, load_calibration, stimulation_schedule
+    from elbow_motor_program.core.trajectory import program_states
+    calibration = load_calibration(CALIBRATION)
+    print("\n| program | " + " | ".join(f"{d} conversion (ms)" for d in DRIVE_DESIGNS)
+          + " | ratio matched / period_mean |\n|---|---|---|---|")
+    for label, program in programs:
+        commands = program.commands()
+        states = program_states(commands, program.parameters)
+        times = {}
+        for design in DRIVE_DESIGNS:
+            samples = []
+            for _ in range(repeats):
+                begin = time.perf_counter()
+                stimulation_schedule(commands, states, program.parameters, calibration, 40.0,
+                                     design=design)
+                samples.append(time.perf_counter() - begin)
+            times[design] = 1e3 * float(np.median(samples))
+        print(f"| {label} | " + " | ".join(f"{times[d]:.1f}" for d in DRIVE_DESIGNS)
+              + f" | {times['matched'] / times['period_mean']:.1f} |")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=4.0, help="program length [s]")
     args = parser.parse_args(argv)
     from elbow_motor_program import MotorProgramPlanner, MovementRequest
-    program = MotorProgramPlanner(100).plan(MovementRequest(math.radians(80), math.radians(116),
-                                                            1.0, args.duration))
+    # 10 ms intervals: on 100 intervals a 4 s program's RK4 steps (40 ms, tau_N = 29 ms) leave
+    # the independent re-simulation 1.9 deg off the plan and the planner reports a failure
+    intervals = max(100, int(math.ceil(args.duration / 0.01)))
+    program = MotorProgramPlanner(intervals).plan(MovementRequest(
+        math.radians(80), math.radians(116), 1.0, args.duration))
     assert program.success, program.message
+    fig2 = MotorProgramPlanner(100).plan(MovementRequest(math.radians(80), math.radians(116), 1.0,
+                                                         0.25))
+    conversion([("Fig. 2 (0.25 s)", fig2), (f"80->116 deg in {args.duration:g} s", program)])
     domain = 1 + (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 50) % 101
     load = subprocess.Popen([sys.executable, "-c", LOAD], stdout=subprocess.DEVNULL)
     try:

@@ -12,8 +12,9 @@ its drive holds for its period [t_k, t_k+1). Two designs (``design``, :data:`DRI
   within [0, 1] and near its period mean (:data:`DESIGN_WEIGHT`). Without the spinal reflex
   nothing pulls a stimulated joint back, so the few-tenths-of-a-degree errors of held period
   means persist; measured against direct execution at 40 Hz (Fig. 2, 100->60 deg in 0.4 s,
-  40->100 deg in 0.6 s): 0.15, 0.03, 0.04 deg instead of 0.41, 0.41, 0.58 deg, with drives
-  within 0.04 of the means.
+  40->100 deg in 0.6 s): 0.15, 0.02, 0.07 deg instead of 0.41, 0.41, 0.58 deg, with drives
+  within 0.04 of the means. It costs about 10 ms for Fig. 2 and 0.3 s for a 4 s program
+  (period means: 0.4 and 80 ms; benchmarks/bench_stimulation.py).
 * ``"period_mean"``: the mean drive over the period (a sample at the pulse instant would lag the
   plan by half a period; an activation-matched, exponentially weighted mean tracked worse).
 
@@ -63,7 +64,6 @@ DESIGN_WEIGHT = 0.1
 DESIGN_VELOCITY_WEIGHT = 0.02
 DESIGN_BLOCK = 40
 DESIGN_LOOKAHEAD = 0.3
-_DESIGN_ITERATIONS = 2  # Gauss-Newton with the first Jacobian: the drive-to-angle map is near linear
 _DESIGN_EPSILON = 1e-6  # finite-difference step of a drive
 
 #: (unit, low, high) of every :class:`StimulationOptions` field (the node's descriptors).
@@ -398,7 +398,9 @@ def _simulate(x0, drives, params, period):
 def matched_drives(commands, states, params, mean, hold, period):
     """The ``"matched"`` drives (2 x P, see the module docstring) from the period means
     ``mean`` (2 x P) and the final posture's ``hold`` (2), designed DESIGN_BLOCK pulses at a
-    time from the state the previous ones reach."""
+    time from the state the previous ones reach: one Gauss-Newton step from the means (the map
+    from drives to the movement is nearly linear: a second step changed the round trip by at most
+    0.03 deg), the Jacobian by finite differences, all columns simulated at once."""
     commands = np.asarray(commands, dtype=float)
     start, end = commands[0, 0], commands[0, -1]
     count, look = mean.shape[1], int(math.ceil(DESIGN_LOOKAHEAD / period - 1e-9))
@@ -424,22 +426,17 @@ def matched_drives(commands, states, params, mean, hold, period):
                               DESIGN_VELOCITY_WEIGHT * (theta_dot[:, 1:] - theta_dot[:, :1])
                               / _DESIGN_EPSILON,
                               DESIGN_WEIGHT * np.eye(unknowns)])
-        designed = drives[:, first:last].copy()
-        base = (theta[:, 0], theta_dot[:, 0])
-        for _ in range(_DESIGN_ITERATIONS):
-            residual = np.concatenate([base[0] - goal[0],
-                                       DESIGN_VELOCITY_WEIGHT * (base[1] - goal[1]),
-                                       DESIGN_WEIGHT * (designed - mean[:, first:last]).ravel()])
-            flat = designed.ravel()
-            step = np.linalg.lstsq(jacobian, -residual, rcond=None)[0]
-            if not np.all((flat + step >= 0.0) & (flat + step <= 1.0)):  # a drive at 0 or 1
-                step = lsq_linear(jacobian, -residual, bounds=(-flat, 1.0 - flat),
-                                  method="bvls").x
-            designed = np.clip(designed + step.reshape(designed.shape), 0.0, 1.0)  # rounding only
-            trial = np.concatenate([designed, drives[:, last:last + look]], axis=1)[:, :, None]
-            base = tuple(signal[:, 0] for signal in _simulate(x, trial, params, period)[:2])
-        drives[:, first:last] = designed
-        x = _simulate(x, designed[:, :, None], params, period)[2][:, 0]
+        mean_block = mean[:, first:last]
+        residual = np.concatenate([theta[:, 0] - goal[0],
+                                   DESIGN_VELOCITY_WEIGHT * (theta_dot[:, 0] - goal[1]),
+                                   np.zeros(unknowns)])  # the block starts at its means
+        flat = mean_block.ravel()
+        step = np.linalg.lstsq(jacobian, -residual, rcond=None)[0]
+        if not np.all((flat + step >= 0.0) & (flat + step <= 1.0)):  # a drive at 0 or 1
+            step = lsq_linear(jacobian, -residual, bounds=(-flat, 1.0 - flat), method="bvls").x
+        drives[:, first:last] = np.clip(mean_block + step.reshape(mean_block.shape), 0.0, 1.0)
+        if last < count:  # the next block starts from the state these drives reach
+            x = _simulate(x, drives[:, first:last, None], params, period)[2][:, 0]
     return drives[:, :count]
 
 
