@@ -126,20 +126,24 @@ def main():
                         help="also the opt-in compiled evaluation (a first run compiles each "
                              "solver's NLP for one to two minutes; the build column shows it)")
     args = parser.parse_args()
-    configurations = [(solver, SolverOptions(solver=solver)) for solver in ("ipopt", "fatrop")]
+    # the default options first (compiled="auto": compiled if `make build` cached the NLP), then
+    # each solver on CasADi's virtual machine; --compiled adds Fatrop compiled (compiles once)
+    configurations = [("ipopt (default)", SolverOptions()),
+                      ("ipopt", SolverOptions(compiled=False)),
+                      ("fatrop", SolverOptions(solver="fatrop", compiled=False))]
     if args.compiled:
-        configurations += [(f"{solver} compiled", SolverOptions(solver=solver, compiled=True))
-                           for solver in ("ipopt", "fatrop")]
+        configurations += [("fatrop", SolverOptions(solver="fatrop", compiled=True))]
     rows, (reference_ms, reference_iter, reference_cost) = bench(args.repeats, configurations)
     print(f"naive reference (SX nlpsol, IPOPT defaults, states-then-controls, cold, Fig. 2, 100 "
           f"intervals): {reference_ms:.1f} ms, {reference_iter} iterations, J = {reference_cost:.3f}")
     print()
-    print("| solver | intervals | build (s) | cold solve median (ms) | cold iterations | cold plan() "
-          "with verification (ms) | ratio to reference | warm solve median (ms) "
+    print("| solver | evaluation | intervals | build (s) | cold solve median (ms) | cold iterations "
+          "| cold plan() with verification (ms) | ratio to reference | warm solve median (ms) "
           "| warm iterations (median) | warm plan() with verification (ms) | ratio to reference | J |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['solver']} | {r['intervals']} | {r['build_s']:.2f} | {r['cold_ms']:.1f} | "
+        print(f"| {r['solver']} | {r['planner'].evaluation} | {r['intervals']} | {r['build_s']:.2f} | "
+              f"{r['cold_ms']:.1f} | "
               f"{r['cold_iter']} | {r['cold_plan_ms']:.1f} | {r['cold_plan_ms'] / reference_ms:.2f} | "
               f"{r['warm_ms']:.1f} | {r['warm_iter']:.0f} | {r['warm_plan_ms']:.1f} | "
               f"{r['warm_plan_ms'] / reference_ms:.2f} | {r['cost']:.3f} |")

@@ -9,7 +9,7 @@ from elbow_motor_program import InvalidInputError
 from elbow_motor_program import MotorProgramPlanner
 from elbow_motor_program import MovementRequest
 from elbow_motor_program import SolverOptions
-from elbow_motor_program.core.planner import join_decision, split_decision
+from elbow_motor_program.core.planner import join_decision, precompile, split_decision
 from elbow_motor_program.core.verification import resimulate
 
 D = math.radians
@@ -134,8 +134,25 @@ def test_compiled_evaluation_is_cached_and_gives_the_same_program(tmp_path, solv
     stamp = libraries[0].stat().st_mtime_ns
     again = MotorProgramPlanner(MIN_GRID, options).plan(request, verify=False)
     assert [p.stat().st_mtime_ns for p in tmp_path.glob("*.so")] == [stamp], "loaded, not rebuilt"
-    reference = MotorProgramPlanner(MIN_GRID, SolverOptions(solver=solver)).plan(request, verify=False)
+    reference = MotorProgramPlanner(MIN_GRID, SolverOptions(solver=solver, compiled=False))
+    assert reference.evaluation == "virtual machine" and compiled.evaluation == "compiled"
+    reference = reference.plan(request, verify=False)
     program = compiled.plan(request, verify=False)
     assert program.solver.converged and again.solver.converged
     assert program.cost == pytest.approx(reference.cost, rel=1e-9)
     assert program.solver.iterations == reference.solver.iterations
+    # the default, "auto": the cache's library when it holds this NLP, never a compile
+    auto = MotorProgramPlanner(MIN_GRID, SolverOptions(solver=solver, cache_dir=str(tmp_path)))
+    assert auto.evaluation == "compiled"
+    empty = tmp_path / "empty"
+    auto = MotorProgramPlanner(MIN_GRID, SolverOptions(solver=solver, cache_dir=str(empty)))
+    assert auto.evaluation == "virtual machine" and not empty.exists()
+
+
+def test_precompile_fills_the_cache_once(tmp_path):
+    first = precompile(MIN_GRID, ("ipopt",), cache_dir=str(tmp_path))
+    second = precompile(MIN_GRID, ("ipopt",), cache_dir=str(tmp_path))
+    assert [entry[3] for entry in first + second] == ["compiled", "cached"]
+    assert first[0][1] == second[0][1] and first[0][1].exists()
+    with pytest.raises(InvalidInputError, match="compiled = 'yes' is not one of"):
+        SolverOptions(compiled="yes")

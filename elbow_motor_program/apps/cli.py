@@ -628,9 +628,32 @@ def build_parser():
     _add_replay(subparsers)
     _add_bag_commands(subparsers)
     _add_library(subparsers)
+    _add_compile(subparsers)
     _add_export_options(subparsers.choices["export"])
     _add_stimulation(subparsers)
     return parser
+
+
+def _add_compile(subparsers):
+    parser = subparsers.add_parser(
+        "compile", help="compile the planner's NLP functions into the cache (make build does)",
+        description="Generate C for the NLP functions of each solver on a grid, compile it with "
+                    "gcc -O1 (one process per core) and cache it ($ELBOW_MOTOR_PROGRAM_CACHE or "
+                    "~/.cache/elbow_motor_program); planners then evaluate compiled code "
+                    "(SolverOptions.compiled = 'auto'). An existing entry is kept.")
+    parser.add_argument("--intervals", type=int, default=DEFAULT_INTERVALS,
+                        help=f"transcription intervals (default {DEFAULT_INTERVALS})")
+    parser.add_argument("--solver", choices=SOLVERS, nargs="+", default=[SolverOptions.solver],
+                        help=f"NLP solvers (default {SolverOptions.solver})")
+    parser.set_defaults(run=_run_compile)
+
+
+def _run_compile(args):
+    from elbow_motor_program.core.planner import precompile
+    intervals = int(check_range("--intervals", args.intervals, MIN_INTERVALS, MAX_INTERVALS))
+    for solver, library, seconds, state in precompile(intervals, tuple(args.solver)):
+        print(f"{solver} on {intervals} intervals: {state} in {seconds:.1f} s ({library})")
+    return 0
 
 
 def main(argv=None):

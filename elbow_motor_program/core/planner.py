@@ -55,7 +55,7 @@ MIN_INTERVALS = 10
 MAX_INTERVALS = 2000
 MAX_DURATION = 10.0  # s; far slower than any movement the model is meant for
 #: -O1: the probes' choice (about as fast at run time as -O2/-O3, far quicker to compile).
-COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
+COMPILE_FLAGS = ("-O1", "-fPIC")
 
 #: The boundary co-activations a request may choose (see the module docstring).
 COACTIVATION_ENDS = ("rest", "free_equal")
@@ -175,6 +175,9 @@ def _check_angle(name, value, low, high):
 
 
 SOLVERS = ("ipopt", "fatrop")
+#: ``SolverOptions.compiled``: "auto" (the cache if it holds the NLP), True (compile on a miss),
+#: False (CasADi's virtual machine only).
+COMPILED_CHOICES = ("auto", True, False)
 SOLVER_NAMES = {"ipopt": "IPOPT", "fatrop": "Fatrop"}
 
 
@@ -208,11 +211,13 @@ class SolverOptions:
     mu_strategy: str = "adaptive"  # measured: 26 iterations instead of 63 ("monotone") on Fig. 2
     solver: str = "ipopt"
     objective_scale: float = 0.01
-    #: Opt-in: evaluate the NLP functions from C compiled once with gcc -O1 and cached in
-    #: ``cache_dir`` (default $ELBOW_MOTOR_PROGRAM_CACHE or ~/.cache/elbow_motor_program),
-    #: keyed by a hash of the NLP's structure and the solver; a first build on a fresh machine
-    #: compiles for about a minute at 100 intervals (see benchmarks/bench_planner.py --compiled).
-    compiled: bool = False
+    #: Evaluation of the NLP functions: from C compiled with gcc -O1, cached in ``cache_dir``
+    #: (default $ELBOW_MOTOR_PROGRAM_CACHE or ~/.cache/elbow_motor_program) and keyed by a hash
+    #: of the NLP's structure, the solver, CasADi's version and the flags; or by CasADi's virtual
+    #: machine. "auto" (default): compiled if the cache holds this NLP (``make build`` compiles the
+    #: default grid: :func:`precompile`), else the virtual machine, never compiling on request;
+    #: True: compile on a cache miss (about 30 s on 2 cores at 100 intervals); False: never.
+    compiled: object = "auto"
     cache_dir: str = ""
     #: With solver "fatrop": a solve that does not converge (or ends with J < 0) is repeated
     #: with IPOPT, whose status and result are then reported (wall_s counts both solves).
@@ -223,6 +228,9 @@ class SolverOptions:
             raise InvalidInputError(
                 f"solver = {self.solver!r} is not one of {', '.join(map(repr, SOLVERS))}")
         check_range("objective_scale", self.objective_scale, 0.0, math.inf, low_open=True)
+        if self.compiled not in COMPILED_CHOICES:
+            raise InvalidInputError(f"compiled = {self.compiled!r} is not one of "
+                                    f"{', '.join(map(repr, COMPILED_CHOICES))}")
 
     def ipopt(self, warm):
         options = {
@@ -375,6 +383,7 @@ class MotorProgramPlanner:
         with model.BUILD_LOCK:
             self._nlps = {"rest": self._build_nlp(self.intervals)}
         self._solvers = {}
+        self.compiled_solvers = set()  # keys of the solvers on compiled NLP functions
         self._solver(False)
         warm_up_verification(self.intervals)
         self.build_time = time.perf_counter() - start
@@ -429,33 +438,31 @@ class MotorProgramPlanner:
             else:
                 options = {"ipopt": self.options.ipopt(warm), "print_time": False}
             solver = casadi.nlpsol(name, solver_name, nlp, options)
-            if self.options.compiled:
+            library = self._library(solver_name, nlp)
+            if self.options.compiled is True and not library.exists():
+                _compile(solver, library)
+            if self.options.compiled and library.exists():
                 options.pop("expand", None)
-                solver = casadi.nlpsol(name, solver_name,
-                                       str(self._compiled_nlp(solver, solver_name, nlp)), options)
+                solver = casadi.nlpsol(name, solver_name, str(library), options)
+                self.compiled_solvers.add(key)
             self._solvers[key] = solver
         return self._solvers[key]
 
-    def _compiled_nlp(self, solver, solver_name, nlp):
-        """Path of the compiled NLP functions of ``solver``, compiled on a cache miss."""
+    def _library(self, solver_name, nlp):
+        """Cache path of the compiled NLP functions (whether or not they exist yet)."""
         structure = casadi.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
         digest = hashlib.sha256("|".join(
             [structure, solver_name, casadi.__version__, *COMPILE_FLAGS]).encode()).hexdigest()
         folder = Path(self.options.cache_dir or os.environ.get("ELBOW_MOTOR_PROGRAM_CACHE")
                       or Path.home() / ".cache" / "elbow_motor_program")
-        library = folder / f"nlp_{solver_name}_{self.intervals}_{digest[:20]}.so"
-        if not library.exists():
-            folder.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=folder) as scratch:
-                generator = casadi.CodeGenerator("nlp", {"with_header": False})
-                generator.add(solver.oracle())
-                for name in solver.get_function():
-                    generator.add(solver.get_function(name))
-                source = Path(generator.generate(scratch + os.sep))
-                subprocess.run(["gcc", *COMPILE_FLAGS, str(source), "-o", str(source.with_suffix(".so"))],
-                               check=True, capture_output=True)
-                os.replace(source.with_suffix(".so"), library)  # atomic: no half-written cache entry
-        return library
+        return folder / f"nlp_{solver_name}_{self.intervals}_{digest[:20]}.so"
+
+    @property
+    def evaluation(self):
+        """How the default solver's NLP functions are evaluated: "compiled" or "virtual machine"."""
+        return ("compiled" if (self.options.solver, False, "rest") in self.compiled_solvers
+                else "virtual machine")
+
 
     def bounds(self, request, params):
         """(lbx, ubx, lbg, ubg) of the stage-wise NLP for a validated ``request``."""
@@ -558,6 +565,48 @@ class MotorProgramPlanner:
                 "multipliers": (np.asarray(solution["lam_x"]).ravel(),
                                 np.asarray(solution["lam_g"]).ravel())}
 
+
+def _compile(solver, library):
+    """Generate C for ``solver``'s NLP functions, one file per function, compile them in parallel
+    (one gcc per core; the functions differ tenfold in size) and link ``library`` atomically."""
+    from concurrent.futures import ThreadPoolExecutor
+    library.parent.mkdir(parents=True, exist_ok=True)
+    functions = [solver.oracle()] + [solver.get_function(name) for name in solver.get_function()]
+    with tempfile.TemporaryDirectory(dir=library.parent) as scratch:
+        sources = []
+        for function in functions:
+            generator = casadi.CodeGenerator(f"{function.name()}_code", {"with_header": False})
+            generator.add(function)
+            sources.append(Path(generator.generate(scratch + os.sep)))
+        sources.sort(key=lambda path: -path.stat().st_size)  # the largest first
+
+        def build(source):
+            subprocess.run(["gcc", *COMPILE_FLAGS, "-c", str(source), "-o",
+                            str(source.with_suffix(".o"))], check=True, capture_output=True)
+            return str(source.with_suffix(".o"))
+        with ThreadPoolExecutor(max(1, min(len(sources), os.cpu_count() or 1))) as pool:
+            objects = list(pool.map(build, sources))
+        linked = Path(scratch) / "nlp.so"
+        subprocess.run(["gcc", "-shared", *objects, "-o", str(linked)], check=True,
+                       capture_output=True)
+        os.replace(linked, library)  # atomic: no half-written cache entry
+
+
+def precompile(intervals=100, solvers=("ipopt",), cache_dir=""):
+    """Compile and cache the NLP functions of ``solvers`` on ``intervals`` (what ``make build``
+    runs for the default grid); returns [(solver, library path, seconds, "compiled" or
+    "cached")]."""
+    done = []
+    for solver_name in solvers:
+        start = time.perf_counter()
+        planner = MotorProgramPlanner(intervals, SolverOptions(solver=solver_name, compiled=False,
+                                                               cache_dir=cache_dir))
+        library = planner._library(solver_name, planner._nlps["rest"])
+        state = "cached" if library.exists() else "compiled"
+        if state == "compiled":
+            _compile(planner._solver(False), library)
+        done.append((solver_name, library, time.perf_counter() - start, state))
+    return done
 
 def join_decision(states, controls):
     """The stage-wise decision vector from 6 x (N+1) states and 2 x N controls."""
