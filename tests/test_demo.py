@@ -16,4 +16,5 @@ def test_full_chain_demo(ros_context, tmp_path, monkeypatch, capsys):
     assert summary["exit_codes"] == {name: 0 for name in demo.EXECUTABLES}
     assert len(summary["bags"]) == 1
     assert (run / "planned_vs_executed.png").stat().st_size > 10_000
+    assert (run / "recorded_run.png").stat().st_size > 10_000  # the bag with the controller outputs
     assert "tracking RMS" in capsys.readouterr().out

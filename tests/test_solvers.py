@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from elbow_motor_program import InvalidInputError
+from elbow_motor_program.core.errors import ElbowMotorProgramError
 from elbow_motor_program import MotorProgramPlanner
 from elbow_motor_program import MovementRequest
 from elbow_motor_program import SolverOptions
@@ -156,3 +157,10 @@ def test_precompile_fills_the_cache_once(tmp_path):
     assert first[0][1] == second[0][1] and first[0][1].exists()
     with pytest.raises(InvalidInputError, match="compiled = 'yes' is not one of"):
         SolverOptions(compiled="yes")
+
+
+def test_a_compile_without_gcc_is_a_sentence(tmp_path, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path))  # no gcc on it
+    with pytest.raises(ElbowMotorProgramError, match="cannot compile the NLP functions.*virtual machine"):
+        precompile(MIN_GRID, ("ipopt",), cache_dir=str(tmp_path / "cache"))
+    assert not list((tmp_path / "cache").glob("*.so"))

@@ -5,8 +5,9 @@ Starts the installed ``motor_program_server``, ``spinal_plant``, ``motor_program
 P_h = 1, 0.25 s) with ``execute = true``, watches the plant execute it, and prints planned vs
 executed final angle, peak velocity, tracking RMS and late cycles, and what exoskeleton and FES
 controllers receive (joint trajectory, impedance schedule, stimulation pulses). Writes
-``demo_out/<time>/``: the recorded bag, a figure of planned vs executed trajectories, a
-summary JSON and the three processes' logs. DDS stays on loopback.
+``demo_out/<time>/``: the recorded bag, a figure of planned vs executed trajectories, the
+bag's figure (``export --plot``: with the joint trajectory, impedance schedule and stimulation
+pulses), a summary JSON and the processes' logs. DDS stays on loopback.
 
 This is an application (it imports rclpy), not part of the ROS-free core.
 """
@@ -258,6 +259,9 @@ def main(argv=None):
     summary["exit_codes"] = codes
     summary["bags"] = sorted(str(p) for p in (out / "bags").glob("*") if p.is_dir())
     figure(trajectories, out / "planned_vs_executed.png")
+    if summary["bags"]:  # the recorded run with what the controllers received
+        from elbow_motor_program.recording.export import export_plot
+        export_plot(summary["bags"][0], out / "recorded_run.png")
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(response.message)
     print(f"final angle: planned {summary['planned_final_deg']:.2f} deg, executed "
@@ -268,7 +272,9 @@ def main(argv=None):
     print(f"late cycles of the plant: {summary['late_cycles']}")
     print_controller_outputs(outputs)
     print(f"recorded bag: {', '.join(summary['bags']) or 'none'}")
-    print(f"figure: {out / 'planned_vs_executed.png'}; summary: {out / 'summary.json'}")
+    print(f"figures: {out / 'planned_vs_executed.png'}, {out / 'recorded_run.png'} (the bag: "
+          f"joint trajectory, impedance schedule, stimulation pulses); summary: "
+          f"{out / 'summary.json'}")
     return 0 if all(code == 0 for code in codes.values()) else 1
 
 

@@ -47,7 +47,7 @@ import casadi
 import numpy as np
 
 from elbow_motor_program.core import model
-from elbow_motor_program.core.errors import InvalidInputError, check_range
+from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInputError, check_range
 from elbow_motor_program.core.parameters import ModelParameters, symbolic_parameters
 from elbow_motor_program.core.verification import Verification, resimulate, warm_up_verification
 
@@ -580,15 +580,24 @@ def _compile(solver, library):
             sources.append(Path(generator.generate(scratch + os.sep)))
         sources.sort(key=lambda path: -path.stat().st_size)  # the largest first
 
+        def gcc(*arguments):
+            try:
+                subprocess.run(["gcc", *arguments], check=True, capture_output=True)
+            except (OSError, subprocess.CalledProcessError) as error:
+                detail = (error.stderr.decode(errors="replace").strip().splitlines() or [""])[-1] \
+                    if isinstance(error, subprocess.CalledProcessError) else str(error)
+                raise ElbowMotorProgramError(
+                    f"cannot compile the NLP functions into {library} ({detail}); without them "
+                    "the planner evaluates on CasADi's virtual machine (compiled = 'auto' or "
+                    "False)") from None
+
         def build(source):
-            subprocess.run(["gcc", *COMPILE_FLAGS, "-c", str(source), "-o",
-                            str(source.with_suffix(".o"))], check=True, capture_output=True)
+            gcc(*COMPILE_FLAGS, "-c", str(source), "-o", str(source.with_suffix(".o")))
             return str(source.with_suffix(".o"))
         with ThreadPoolExecutor(max(1, min(len(sources), os.cpu_count() or 1))) as pool:
             objects = list(pool.map(build, sources))
         linked = Path(scratch) / "nlp.so"
-        subprocess.run(["gcc", "-shared", *objects, "-o", str(linked)], check=True,
-                       capture_output=True)
+        gcc("-shared", *objects, "-o", str(linked))
         os.replace(linked, library)  # atomic: no half-written cache entry
 
 
