@@ -357,6 +357,44 @@ def test_stimulated_plant_applies_drives_at_their_instant():
         late.set_drives(0.3, 0.1, at=0.02 + MAX_DRIVE_LEAD + 0.1)
 
 
+def test_a_later_program_is_spliced_in_at_its_start(planner, fig2, calibration):
+    """While a program runs or holds, one stamped for later waits: the running one's pulses go
+    on (its grid) until the new start, then the new program's grid begins there."""
+    options = StimulationOptions()
+    schedule = stimulation_schedule(fig2.commands(), states_of(fig2), fig2.parameters,
+                                    calibration, options.frequency)
+    back = planner.plan(MovementRequest(D(116), D(80), 1.0, 0.25))
+    second = stimulation_schedule(back.commands(), states_of(back), back.parameters,
+                                  calibration, options.frequency)
+    stimulator = Stimulator(calibration, options)
+    stimulator.load(schedule, 0.0, 0.0)
+    pulses = _run(stimulator, 0.0, 0.3)
+    stimulator.load(second, 0.51, 0.3)  # fig2 holds its final posture until then
+    pulses += _run(stimulator, 0.3, 0.6)
+    times = np.array([pulse.time for pulse in pulses])
+    before, after = times[times < 0.51 - 1e-9], times[times >= 0.51 - 1e-9]
+    assert np.allclose(before, np.arange(len(before)) * options.period)  # fig2's grid, no gap
+    assert before[-1] == pytest.approx(0.5) and after[0] == pytest.approx(0.51)
+    assert np.allclose(np.diff(after), options.period)
+    assert {p.state for p in pulses if 0.26 < p.time < 0.51} == {"holding"}
+    assert pulses[len(before)].values == tuple(second.values[:, 0]) and pulses[len(before)].index == 0
+    _check_limits_and_steps(calibration, pulses)
+
+
+def test_a_program_from_a_measured_state_converts_from_that_state(planner, fig2, calibration):
+    """The FES node re-derives a program's states from its commands and the message's
+    initial_state: for a replan from mid-movement, the same drives as from the planned states."""
+    state = states_of(fig2)[:, 40]
+    replan = planner.plan(MovementRequest.from_state(state, D(110), 1.0, 0.2))
+    assert replan.success
+    derived = program_states(replan.commands(), replan.parameters, initial_state=state)
+    assert np.allclose(derived, states_of(replan), atol=1e-6)
+    from_rest = program_states(replan.commands(), replan.parameters)
+    assert not np.allclose(from_rest, states_of(replan), atol=1e-3)
+    with pytest.raises(InvalidInputError, match="initial_state has 2 values"):
+        program_states(replan.commands(), replan.parameters, initial_state=[1.0, 2.0])
+
+
 def test_program_from_dict_reads_plan_output(fig2):
     commands, states, params = program_from_dict(fig2.to_dict())
     assert np.allclose(commands, fig2.commands()) and np.allclose(states, states_of(fig2))

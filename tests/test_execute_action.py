@@ -10,16 +10,18 @@ import pytest
 import rclpy
 from action_msgs.msg import GoalStatus
 from elbow_motor_program_interfaces.action import ExecuteMovement
-from elbow_motor_program_interfaces.msg import GoalRejection, PlantStatus
+from elbow_motor_program_interfaces.msg import GoalRejection, MotorProgram, PlantStatus
 from rclpy.action import ActionClient, get_action_names_and_types
 from rclpy.parameter import Parameter
 from ros_helpers import spin_until, spinning
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
-from elbow_motor_program.core.names import JOINT_STATES_TOPIC, STATE_LAYOUT, STATE_TOPIC
+from elbow_motor_program.core.names import (JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC,
+                                            PROGRAM_TOPIC, STATE_LAYOUT, STATE_TOPIC)
 from elbow_motor_program.core.names import STATUS_TOPIC as STATUS_TOPIC_NAME
-from elbow_motor_program.ros.qos import STATUS_QOS
+from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 
@@ -59,6 +61,11 @@ class Chain:
         self.statuses = []
         self.client_node.create_subscription(PlantStatus, STATUS_TOPIC_NAME, self.statuses.append,
                                              STATUS_QOS)
+        self.programs, self.trajectories = [], []  # what the plant and exoskeletons receive
+        self.client_node.create_subscription(MotorProgram, PROGRAM_TOPIC, self.programs.append,
+                                             PROGRAM_QOS)
+        self.client_node.create_subscription(JointTrajectory, JOINT_TRAJECTORY_TOPIC,
+                                             self.trajectories.append, PROGRAM_QOS)
         self.executor = None
 
     def send(self, pf=116.0, p_h=1.0, duration=0.25, replan=False, tolerance=0.0):
@@ -107,6 +114,10 @@ def test_action_in_the_graph_and_open_loop_success(ros_context):
         assert ExecuteMovement.Feedback.EXECUTING in phases, phases
         assert len(feedback) >= 5
         assert abs(c.joints[-1].position[0] - D(116)) < REACHED
+        # the goal's program also went out as a joint trajectory, with the program's stamp
+        assert spin_until(c.executor, lambda: c.programs and c.trajectories, 10.0)
+        assert c.trajectories[-1].header.stamp == c.programs[-1].header.stamp
+        assert c.trajectories[-1].points[-1].positions[0] == pytest.approx(D(116), abs=1e-6)
 
 
 def test_bad_goals_rejected_with_a_reason(ros_context):

@@ -527,6 +527,7 @@ class Stimulator:
         self._index = 0
         self._ramp = None  # (start values, pulses done) while ramping
         self._hold_until = 0.0
+        self._pending = None  # (schedule, start) of a program spliced in at its start
         self.refused = 0
 
     def feed(self, now):
@@ -537,21 +538,36 @@ class Stimulator:
         """When the next pulse is due (None while idle)."""
         if self.state == "idle":
             return None
-        return self._origin + self._index * self.options.period
+        due = self._origin + self._index * self.options.period
+        return due if self._pending is None else min(due, self._pending[1])
+
+    def _values_before(self, instant):
+        """The values of the last pulse the running phase sends before ``instant``."""
+        index = int(math.ceil((instant - self._origin) / self.options.period - 1e-9)) - 1
+        if index < self._index:
+            return self.last
+        if self.state == "running" and index < self._schedule.values.shape[1]:
+            return self._schedule.values[:, index]
+        return self._schedule.hold
 
     def load(self, schedule, start, now, earliest=None):
         """Run ``schedule`` from ``start`` (its t = 0), received at ``now``; a program whose
         start has passed (or lies before ``earliest``, e.g. the end of its conversion) starts
         late, never in its middle. Refused (InvalidInputError, and a ramp if stimulating) when
-        stale or if its first pulse steps too far from the last one."""
+        stale or if its first pulse steps too far from the last one. While a program runs or
+        holds, one that starts later is spliced in: the running one goes on until that start (as
+        the plant does with programs stamped ahead, such as closed-loop replans)."""
+        begin = max(float(start), now if earliest is None else max(now, earliest))
+        splice = self.state in ("running", "holding") and begin > self.next_time() + 1e-9
         try:
             delay = now - start
             if delay > self.options.max_start_delay:
                 raise InvalidInputError(
                     f"program is stale: its t = 0 was {delay:.3f} s ago at arrival, beyond "
                     f"max_start_delay = {self.options.max_start_delay:g} s")
+            before = self._values_before(begin) if splice else self.last
             for i, channel in enumerate(self.calibration.channels):
-                step = abs(schedule.values[i, 0] - self.last[i])
+                step = abs(schedule.values[i, 0] - before[i])
                 if step > channel.max_step * (1 + 1e-12):
                     raise InvalidInputError(
                         f"channel {channel.name!r} would change by {step:.4g} at the program's "
@@ -560,10 +576,13 @@ class Stimulator:
             self.refused += 1
             self.stop(now, f"program refused: {error}")
             raise
-        begin = max(float(start), now if earliest is None else max(now, earliest))
+        self._fed = now
+        if splice:
+            self._pending = (schedule, begin)
+            return
+        self._pending = None
         self._schedule, self._origin, self._index = schedule, begin, 0
         self.state, self.message, self._ramp = "running", "", None
-        self._fed = now
 
     def stop(self, now, reason):
         """Ramp every channel to zero within ramp_down_time (nothing to do while idle)."""
@@ -576,6 +595,7 @@ class Stimulator:
 
     def _begin_ramp(self, now, reason):
         due = self.next_time()
+        self._pending = None
         self._origin, self._index = (due if due is not None else now), 0
         self.state, self.message = "ramping", reason
         self._ramp = (self.last.copy(), 0)
@@ -593,10 +613,13 @@ class Stimulator:
                 self._begin_ramp(now, f"pulse {now - self.next_time():.3f} s late (max_lateness = "
                                       f"{self.options.max_lateness:g} s)")
         due = self.next_time()
+        if self._pending is not None and due >= self._pending[1] - 1e-9:  # the splice
+            (self._schedule, self._origin), self._index = self._pending, 0
+            self._pending, self.state = None, "running"
         if self.state == "running" and self._index >= self._schedule.values.shape[1]:
             self.state, self._hold = "holding", self._schedule.hold
             self._hold_until = due + self.options.hold_after_end
-        if self.state == "holding" and due >= self._hold_until - 1e-9:
+        if self.state == "holding" and due >= self._hold_until - 1e-9 and self._pending is None:
             self._begin_ramp(now, "program ended")
             due = self.next_time()
         if self.state == "running":

@@ -59,11 +59,19 @@ def states_of(program):
                       program.c])
 
 
-def program_states(commands, params, theta0=None):
+def program_states(commands, params, theta0=None, initial_state=None):
     """6 x K planned states of a 3 x K program (rows t, beta, N): the planner's transcription
-    (one RK4 step per interval, controls held) from rest at ``theta0`` (default beta[0])."""
+    (one RK4 step per interval, controls held) from ``initial_state`` (theta, theta_dot, beta,
+    a_f, a_e, c: a program planned from a measured state), else from rest at ``theta0``
+    (default beta[0])."""
     t, beta, n = validate_commands(commands)
-    x = model.rest_state(float(beta[0]) if theta0 is None else float(theta0), params)
+    if initial_state is not None and len(initial_state):
+        x = np.array(initial_state, dtype=float)
+        if x.shape != (6,) or not np.isfinite(x).all():
+            raise InvalidInputError(f"initial_state has {x.size} values; 6 finite values "
+                                    "(theta, theta_dot, beta, a_f, a_e, c) or none are required")
+    else:
+        x = model.rest_state(float(beta[0]) if theta0 is None else float(theta0), params)
     states = np.empty((6, len(t)))
     states[:, 0] = x
     for k in range(len(t) - 1):

@@ -11,6 +11,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from elbow_motor_program_interfaces.msg import ImpedanceTrajectory
 from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 
+from elbow_motor_program.core.model import STATE_NAMES
+
+
 def matrix_to_multiarray(matrix, labels=("signal", "sample")):
     """A row-major Float64MultiArray of a 2-D array, dims and strides as std_msgs defines them."""
     matrix = np.ascontiguousarray(matrix, dtype=float)
@@ -32,6 +35,7 @@ def program_message(program, joint_name, stamp_ns=0):
     message = commands_message(program.commands(), joint_name, stamp_ns)
     message.theta = np.asarray(program.theta, dtype=float)
     message.theta_dot = np.asarray(program.theta_dot, dtype=float)
+    message.initial_state = np.array([getattr(program, name)[0] for name in STATE_NAMES], dtype=float)
     message.cost = float(program.cost)
     message.model_hash = program.parameters.digest()
     return message

@@ -55,8 +55,9 @@ CANCEL_TIMEOUT = 10.0
 
 
 class ExecuteMovementServer:
-    """The action server, composed into a node: ``publish(message)`` hands a MotorProgram
-    message to the plant, ``plan(request)`` plans (serialised with the node's other solves),
+    """The action server, composed into a node: ``publish(message, program)`` hands a
+    MotorProgram message to the plant (``program``: the core MotorProgram it was made of, None for
+    a ramp or hold of commands), ``plan(request)`` plans (serialised with the node's other solves),
     ``parameters()`` gives the planner's model parameters."""
 
     def __init__(self, node, publish, plan, parameters, joint_name, settings=None):
@@ -147,7 +148,7 @@ class ExecuteMovementServer:
             self._ours[stamp_ns] = start
             if len(self._ours) > 1000:
                 self._ours = dict(list(self._ours.items())[-500:])
-        self._publish(message)
+        self._publish(message, program)
 
     # -- goals ---------------------------------------------------------------------------------
     def _on_goal(self, request):

@@ -4,9 +4,11 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
 
 * subscribes ``motor_program/program`` (MotorProgram, reliable, transient local): each program
   is converted whole (:mod:`elbow_motor_program.core.stimulation`: drives u_f, u_e of the
-  planned movement, re-derived from its commands by the model, through the inverse recruitment
-  curves) and run from its ``header.stamp`` (zero: on arrival; a program converted after its
-  t = 0 starts late, never in its middle); refused whole, with the reason
+  planned movement, re-derived from its commands by the model from its ``initial_state``, or
+  from rest when that is empty, through the inverse recruitment curves) and run from its
+  ``header.stamp`` (zero: on arrival; a program converted after its t = 0 starts late, never in
+  its middle; one stamped after the next pulse of a running program, such as a closed-loop
+  replan, is spliced in: the running one goes on until that instant); refused whole, with the reason
   in the log and on ``~/command``'s ``message``, if a pulse would exceed a limit or a step bound,
   if it is stale or for another joint;
 * subscribes ``motor_program/heartbeat`` (std_msgs/Header): feeds the watchdog;
@@ -182,7 +184,7 @@ class FesStimulationNode(Node):
                                         f"stimulates {self.joint_name!r}")
             params = model_parameters_of(self)
             commands = program_commands(message)
-            states = program_states(commands, params)
+            states = program_states(commands, params, initial_state=message.initial_state)
             schedule = stimulation_schedule(commands, states, params, self.calibration,
                                             self.options.frequency, self.stimulator.last,
                                             design=self.drive_design)

@@ -143,7 +143,7 @@ class MotorProgramNode(Node):
             callback_group=ReentrantCallbackGroup() if self._pool else MutuallyExclusiveCallbackGroup())
         self._configure_introspection(introspection)
         self.execute_server = ExecuteMovementServer(  # ~/execute: ros/execute_action.py
-            self, self._program_publisher.publish, self.plan_movement,
+            self, self._publish_for_execution, self.plan_movement,
             lambda: model_parameters_of(self), self.get_parameter("joint_name").value)
         # Build the default grid, its reference movement and warm-start solver up front.
         try:
@@ -190,6 +190,13 @@ class MotorProgramNode(Node):
     def _beat(self):
         self._heartbeat.stamp = self.get_clock().now().to_msg()
         self._heartbeat_publisher.publish(self._heartbeat)
+
+    def _publish_for_execution(self, message, program=None):
+        """A program for the plant on ~/program, then (when it came from a plan, not a ramp or
+        hold of commands) its JointTrajectory and ImpedanceTrajectory, same stamp."""
+        self._program_publisher.publish(message)
+        if program is not None:
+            self._publish_controller_outputs(program, message)
 
     def _publish_controller_outputs(self, program, message):
         """The executed program as a JointTrajectory and an ImpedanceTrajectory (same stamp)."""
@@ -256,8 +263,7 @@ class MotorProgramNode(Node):
             message = program_message(program, self.get_parameter("joint_name").value)
             self._planned_publisher.publish(message)
             if request.execute:
-                self._execute(message, response)
-                self._publish_controller_outputs(program, message)
+                self._execute(program, message, response)
         self.get_logger().info(
             f"plan {inputs}: {'ok' if program.success else 'FAILED'} "
             f"({response.source}, {program.solver.status}, {program.solver.iterations} it), "
@@ -288,14 +294,16 @@ class MotorProgramNode(Node):
             self._recent_reports.append(status)
             self._plant_reports.notify_all()
 
-    def _execute(self, message, response):
-        """Publish ``message`` for the plant and put in ``response`` what the plant did with it:
-        its first report counting one more program (executed or refused) than before."""
+    def _execute(self, program, message, response):
+        """Publish ``message`` for the plant, and at once its joint trajectory and impedance
+        schedule (so that executors starting on arrival start together), then put in
+        ``response`` what the plant did with it: its first report counting one more program
+        (executed or refused) than before."""
         topic = self._program_publisher.topic_name
         status_topic = self._status_subscription.topic_name
         with self._plant_reports:
             before = self._plant_status
-        self._program_publisher.publish(message)
+        self._publish_for_execution(message, program)
         timeout = self.get_parameter("execute_ack_timeout").value
         if self._program_publisher.get_subscription_count() == 0:
             note = f"published on {topic}, which nobody subscribes to: no plant executes it"
