@@ -4,7 +4,10 @@ Like ``ros2 bag play``: one publisher per recorded topic, with the recorded type
 offers what the recorded publishers offered (a transient-local topic such as
 ``/motor_program/program`` keeps its last message for late joiners); each message is published
 as its stored CDR payload when ``(log time - first log time) / rate`` has passed on the wall
-clock (absolute deadlines: no drift over long bags). :func:`main` runs the node with
+clock (absolute deadlines: no drift over long bags). A topic recorded with another definition of
+its type than the installed one (an older bag, e.g. MotorProgram before ``initial_state``) is
+decoded with the recorded definition and converted field by field (logged once per topic):
+its CDR would not parse as the installed type. :func:`main` runs the node with
 :func:`~elbow_motor_program.ros.main.run_node` like the other executables: the replay starts
 from a one-shot timer and ends by shutting the context down.
 """
@@ -13,8 +16,8 @@ import time
 
 from rclpy.node import Node
 
-from elbow_motor_program.recording.bag import BagReader
-from elbow_motor_program.ros.bag_types import message_class, playback_qos
+from elbow_motor_program.recording.bag import BagReader, message_definition
+from elbow_motor_program.ros.bag_types import converted, message_class, playback_qos
 from elbow_motor_program.core.errors import LogError
 from elbow_motor_program.ros.main import run_node
 
@@ -41,6 +44,15 @@ class BagPlayerNode(Node):
             name: self.create_publisher(message_class(reader.topics[name].type), name,
                                         playback_qos(reader.topics[name].offered_qos))
             for name in self.topics}
+        self._converted = {}  # topic -> installed class, for topics recorded with another definition
+        for name in self.topics:
+            topic = reader.topics[name]
+            if topic.definition and topic.definition != message_definition(topic.type):
+                self._converted[name] = message_class(topic.type)
+                self.get_logger().warning(
+                    f"{name} was recorded with another definition of {topic.type} than the "
+                    "installed one: its messages are converted (fields missing in the recording "
+                    "keep their defaults)")
 
     def wait_for_subscribers(self, topics, timeout=30.0):
         """Block until every topic in ``topics`` has a subscriber matched with this player's
@@ -97,7 +109,9 @@ class BagPlayerNode(Node):
                 if not self._sleep_until(
                         start + (message.log_time - first) * 1e-9 / self.rate):
                     break
-                self._topic_publishers[message.topic].publish(message.data)
+                cls = self._converted.get(message.topic)
+                self._topic_publishers[message.topic].publish(
+                    message.data if cls is None else converted(self.reader.decode(message), cls))
                 published += 1
             if not loop or first is None:
                 break

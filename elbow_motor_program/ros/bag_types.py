@@ -78,3 +78,20 @@ def playback_qos(profiles):
         history=HistoryPolicy.KEEP_LAST, depth=1 if latched else HISTORY_DEPTH,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def converted(value, cls):
+    """A ``cls`` message from ``value``, a message decoded (rosbags) with another version of the
+    definition, as recorded in an older bag: the fields both versions have, nested messages and
+    sequences of them converted alike; fields the recording lacks keep their defaults."""
+    message = cls()
+    for name in cls.get_fields_and_field_types():
+        if not hasattr(value, name):
+            continue
+        item, default = getattr(value, name), getattr(message, name)
+        if hasattr(default, "get_fields_and_field_types"):
+            item = converted(item, type(default))
+        elif isinstance(item, list) and item and hasattr(item[0], "__msgtype__"):
+            item = [converted(element, message_class(element.__msgtype__)) for element in item]
+        setattr(message, name, item)
+    return message
