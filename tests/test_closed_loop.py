@@ -62,6 +62,21 @@ def test_closed_loop_removes_the_offset_of_a_weaker_flexor(planner):
     assert any(event.startswith("replan 1") for event in closed["events"])
 
 
+#: The hold's prediction over its lead on the model the plant runs: RK4 at 1 ms against the
+#: plant's 1 ms RK4 from a 5 ms sample, and the interpolation between samples near rest.
+PREDICTION_DEG = 0.01
+
+
+def test_holds_carry_the_state_predicted_at_their_start(planner):
+    """What fes_stimulation converts a hold from: the state the loop predicts at its start."""
+    run = simulate(Goal(D(116), 1.0, 0.25, True), NOMINAL, NOMINAL, planner, theta0=D(80))
+    assert run["ramps"], "the closed loop's hold updates"
+    for start, state in run["ramps"]:
+        assert state is not None and len(state) == 6
+        theta = np.interp(start, run["t"], run["theta"])
+        assert abs(math.degrees(state[0] - theta)) < PREDICTION_DEG, (start, state[0], theta)
+
+
 def test_a_sustained_push_is_rejected_by_the_loop(planner):
     push = (2.0, 0.125, 30.0)
     open_loop = simulate(Goal(D(116), 1.0, 0.25, False), NOMINAL, NOMINAL, planner, theta0=D(80),

@@ -228,8 +228,10 @@ class ClosedLoopExecutor:
     :meth:`update` on each measurement until it returns an :class:`Outcome` (or :meth:`cancel`).
 
     ``plan(request) -> MotorProgram`` plans; ``now() -> float`` is the plant time now (after a
-    plan: how long it took); ``send(start, commands, program)`` hands a program to the plant,
-    t = 0 at plant time ``start``; ``log(sentence)`` reports events.
+    plan: how long it took); ``send(start, commands, program, state)`` hands a program to the
+    plant, t = 0 at plant time ``start`` (``program``: the MotorProgram, or None for a ramp or hold
+    of commands, whose ``state`` is the state predicted at ``start``); ``log(sentence)`` reports
+    events.
     """
 
     def __init__(self, goal, params, track, plan, now, send, settings=ClosedLoopSettings(),
@@ -339,7 +341,7 @@ class ClosedLoopExecutor:
         elif t >= self._end:
             self.phase = "holding"
             if self.goal.replan and t - self._last_hold >= s.hold_update_period:
-                self._hold_update(t, theta, theta_dot)
+                self._hold_update(t, x_measured)
         return self._check_done(t, theta, theta_dot)
 
     def _replan(self, t, x_measured, error):
@@ -359,8 +361,9 @@ class ClosedLoopExecutor:
                 f"t = {self._program[0]:.3f} s")
         self.phase = "executing"
 
-    def _hold_update(self, t, theta, theta_dot):
+    def _hold_update(self, t, x_measured):
         s = self.settings
+        theta, theta_dot = float(x_measured[0]), float(x_measured[1])
         dt = min(t - self._last_hold, 2.0 * s.hold_update_period) if math.isfinite(
             self._last_hold) else s.hold_update_period
         self._last_hold = t
@@ -374,8 +377,9 @@ class ClosedLoopExecutor:
         beta0, n0 = self.track.command_at(start)
         commands = ramp_commands(beta0, self._beta_hold, n0, self.params.c_rest,
                                  s.hold_update_period, s.ramp_step)
+        x = predict(x_measured, t, start, self.track, self.params, s.prediction_step)
         self.track.add(start, commands)
-        self._send(start, commands, None)
+        self._send(start, commands, None, x)
         self._event = (f"holding: beta_hold = {math.degrees(self._beta_hold):.2f} deg "
                        f"({math.degrees(self._beta_hold - self.goal.pf):+.2f} deg from Pf)")
 
@@ -421,7 +425,7 @@ class ClosedLoopExecutor:
         commands = ramp_commands(beta0, float(x[0]), n0, self.params.c_rest, s.cancel_ramp,
                                  s.ramp_step)
         self.track.add(start, commands)
-        self._send(start, commands, None)
+        self._send(start, commands, None, x)
         self.phase = "holding"
         self._event_log(f"cancelled at t = {t:.3f} s: ramp to a hold at "
                         f"{math.degrees(x[0]):.1f} deg from t = {start:.3f} s")
@@ -435,7 +439,8 @@ def simulate(goal, params, plant_params, planner, settings=ClosedLoopSettings(),
     every ``sample_period``, each plan taking ``latency`` seconds of plant time (the plant runs
     on meanwhile), ``push`` = (torque [N*m], delay after the first program's start [s],
     duration [s]). Runs ``extra_time`` beyond the goal's end. Returns a dict: outcome, t,
-    theta (every sample), first program and its start, events."""
+    theta (every sample), first program and its start, events, late plans, and the ramps and
+    holds sent as (start, predicted state)."""
     from elbow_motor_program.core.planning import plan as plan_movement
     from elbow_motor_program.core.plant import PlantSimulator
 
@@ -443,14 +448,16 @@ def simulate(goal, params, plant_params, planner, settings=ClosedLoopSettings(),
     plant = PlantSimulator(plant_params, theta=goal.pf if theta0 is None else theta0)
     state = plant.state
     track = CommandTrack(state.beta_command, state.N, params.c_rest)
-    first = {}
+    first, ramps = {}, []
 
     def plan(request):
         program = plan_movement(request, params, planner=planner)
         plant.advance_to(plant.t + latency)
         return program
 
-    def send(start, commands, program):
+    def send(start, commands, program, state=None):
+        if program is None:
+            ramps.append((start, state))
         if program is not None and not first:
             first.update(start=start, program=program)
             if push is not None:
@@ -478,4 +485,4 @@ def simulate(goal, params, plant_params, planner, settings=ClosedLoopSettings(),
         thetas.append(plant.state.theta)
     return {"outcome": outcome, "t": np.array(times), "theta": np.array(thetas),
             "program": first.get("program"), "start": first.get("start", math.nan),
-            "events": executor.events, "late_plans": executor.late_plans}
+            "events": executor.events, "late_plans": executor.late_plans, "ramps": ramps}

@@ -23,6 +23,8 @@ import math
 import threading
 import time
 
+import numpy as np
+
 from elbow_motor_program_interfaces.action import ExecuteMovement
 from elbow_motor_program_interfaces.msg import GoalRejection, PlantStatus
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
@@ -140,10 +142,14 @@ class ExecuteMovementServer:
         return t, measured_state(theta, theta_dot, beta, state["K_f"], state["K_e"], state["c"],
                                  params)
 
-    def _send(self, start, commands, program):
+    def _send(self, start, commands, program, state=None):
         stamp_ns = self._origin_ns + round(start * 1e9)
-        message = (program_message(program, self.joint_name, stamp_ns) if program is not None
-                   else commands_message(commands, self.joint_name, stamp_ns))
+        if program is not None:
+            message = program_message(program, self.joint_name, stamp_ns)
+        else:  # a ramp or hold, from the state predicted at its start
+            message = commands_message(commands, self.joint_name, stamp_ns)
+            if state is not None:
+                message.initial_state = np.asarray(state, dtype=float)
         with self._condition:
             self._ours[stamp_ns] = start
             if len(self._ours) > 1000:
