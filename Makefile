@@ -23,8 +23,9 @@ $(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
 
 $(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(wildcard msg_defs/* msg_defs/srv/* msg_defs/msg/* config/* launch/* elbow_motor_program/*.py elbow_motor_program/*/*.py)
 	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/build_ros.sh
-	# the planner's NLP functions compiled for the default grid (kept in ~/.cache when unchanged)
-	$(RUN) python -m elbow_motor_program.apps.cli compile
+	# the planner's NLP functions compiled for the default grid (kept in ~/.cache when unchanged);
+	# without them (no gcc) the planner evaluates on CasADi's virtual machine
+	$(RUN) python -m elbow_motor_program.apps.cli compile || echo "make: no compiled NLP functions (see above); the planner runs without them"
 	touch $@
 
 venv: $(STAMP_VENV)

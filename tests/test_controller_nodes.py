@@ -17,7 +17,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from elbow_motor_program import MovementRequest
+from elbow_motor_program import MotorProgramPlanner, MovementRequest
 from elbow_motor_program.core.arrays import multiarray_to_matrix, stamp_seconds
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.names import (
@@ -31,6 +31,7 @@ from elbow_motor_program.core.names import (
     STIMULATION_TOPIC,
 )
 from elbow_motor_program.core.plant import execute_program
+from elbow_motor_program.core.trajectory import states_of
 from elbow_motor_program.core.stimulation import StimulationOptions, load_calibration
 from elbow_motor_program.ros.conversions import program_message, time_message
 from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
@@ -163,6 +164,37 @@ def test_stimulation_follows_a_program_at_40_hz_aligned_on_its_start(stimulation
     # sent on time: the arrivals follow the stamps (the node's own lateness, measured)
     lateness = np.array(s.node.lateness)
     assert np.median(lateness) < PERIOD / 2, lateness
+
+
+#: Lateness of any pulse while a replan converts: half of max_lateness (0.1 s). Converting the
+#: 1.5 s replan below on the executor's thread blocked it for more than that (tens of ms for
+#: Fig. 2, 0.1-0.2 s for 1-2 s programs); in the conversion process the pulses keep their time.
+CONVERSION_LATENESS = 0.05
+
+
+def test_a_replan_is_converted_aside_and_spliced_in_without_a_gap(stimulation):
+    s = stimulation
+    planner = MotorProgramPlanner(300)  # planned first: the harness spins only in until()
+    long = planner.plan(MovementRequest(D(60), D(120), 0.8, 2.0), verify=False)
+    k = 3 * len(long.t) // 8  # 0.75 s into the program: the splice, about 0.45 s ahead
+    replan = planner.plan(MovementRequest.from_state(states_of(long)[:, k], D(118), 0.8, 1.5),
+                          verify=False)
+    s.ready(s.executor)
+    start_ns = s.node.get_clock().now().nanoseconds + 200_000_000
+    splice_ns = start_ns + round(long.t[k] * 1e9)
+    s.program.publish(program_message(long, "elbow", start_ns))
+    assert s.until(s.executor, lambda: len(s.commands) >= 12)  # 0.3 s into it
+    s.program.publish(program_message(replan, "elbow", splice_ns))
+    assert s.until(s.executor, lambda: len(s.commands) >= round((0.75 + 1.5) / PERIOD) + 5,
+                   timeout=15)
+    assert not s.node.refusals
+    stamps = np.array([_stamp_ns(c.header.stamp) for c in s.commands])
+    assert splice_ns in stamps  # the replan's first pulse at its t = 0
+    assert np.diff(stamps).max() <= 1.5 * PERIOD * 1e9  # no gap at the splice
+    replan_end = splice_ns + round(replan.t[-1] * 1e9)
+    assert {c.state for c, stamp in zip(s.commands, stamps) if stamp < replan_end} == {
+        StimulationCommand.RUNNING}
+    assert max(s.node.lateness) < CONVERSION_LATENESS, max(s.node.lateness)
 
 
 def test_stop_service_ramps_every_channel_to_zero(stimulation, fig2):

@@ -374,11 +374,36 @@ def test_a_later_program_is_spliced_in_at_its_start(planner, fig2, calibration):
     times = np.array([pulse.time for pulse in pulses])
     before, after = times[times < 0.51 - 1e-9], times[times >= 0.51 - 1e-9]
     assert np.allclose(before, np.arange(len(before)) * options.period)  # fig2's grid, no gap
-    assert before[-1] == pytest.approx(0.5) and after[0] == pytest.approx(0.51)
+    # the last pulse before the splice at least half a period before it (no doublet), the gap
+    # below the 1.5 periods a pulse lasts in the plant
+    assert before[-1] == pytest.approx(0.475) and after[0] == pytest.approx(0.51)
     assert np.allclose(np.diff(after), options.period)
     assert {p.state for p in pulses if 0.26 < p.time < 0.51} == {"holding"}
     assert pulses[len(before)].values == tuple(second.values[:, 0]) and pulses[len(before)].index == 0
     _check_limits_and_steps(calibration, pulses)
+
+
+def test_splices_beyond_the_hold_or_interrupted_end_in_a_ramp(planner, fig2, calibration):
+    options = StimulationOptions()
+    schedule = stimulation_schedule(fig2.commands(), states_of(fig2), fig2.parameters,
+                                    calibration, options.frequency)
+    stimulator = Stimulator(calibration, options)
+    stimulator.load(schedule, 0.0, 0.0)
+    _run(stimulator, 0.0, 0.3)
+    with pytest.raises(InvalidInputError, match="after the running program's final posture ends"):
+        stimulator.load(schedule, 5.0, 0.3)  # the hold would stretch to 5 s
+    assert stimulator.state == "ramping"
+    # a pending splice dropped by a stop: the ramp begins at once and nothing restarts
+    stimulator = Stimulator(calibration, options)
+    stimulator.load(schedule, 0.0, 0.0)
+    _run(stimulator, 0.0, 0.1)
+    stimulator.load(schedule, 0.4, 0.1)
+    stimulator.load(schedule, 0.45, 0.1)  # replaces the pending one
+    assert stimulator._pending[1] == 0.45
+    stimulator.stop(0.11, "stop requested")
+    rest = _run(stimulator, 0.11, 2.0)
+    assert {p.state for p in rest} == {"ramping"} and not any(rest[-1].values)
+    assert stimulator.state == "idle"
 
 
 def test_a_program_from_a_measured_state_converts_from_that_state(planner, fig2, calibration):

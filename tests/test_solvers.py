@@ -159,6 +159,17 @@ def test_precompile_fills_the_cache_once(tmp_path):
         SolverOptions(compiled="yes")
 
 
+def test_a_damaged_cache_entry_falls_back_or_is_compiled_again(tmp_path):
+    planner = MotorProgramPlanner(MIN_GRID, SolverOptions(compiled=False, cache_dir=str(tmp_path)))
+    library = planner._library("ipopt", planner._nlps["rest"])
+    library.write_bytes(b"not a shared object")
+    auto = MotorProgramPlanner(MIN_GRID, SolverOptions(cache_dir=str(tmp_path)))
+    assert auto.evaluation == "virtual machine"
+    assert auto.plan(MovementRequest(D(80), D(116), 1.0, 0.25), verify=False).solver.converged
+    repaired = MotorProgramPlanner(MIN_GRID, SolverOptions(compiled=True, cache_dir=str(tmp_path)))
+    assert repaired.evaluation == "compiled" and library.read_bytes()[:4] == b"\x7fELF"
+
+
 def test_a_compile_without_gcc_is_a_sentence(tmp_path, monkeypatch):
     monkeypatch.setenv("PATH", str(tmp_path))  # no gcc on it
     with pytest.raises(ElbowMotorProgramError, match="cannot compile the NLP functions.*virtual machine"):

@@ -443,8 +443,15 @@ class MotorProgramPlanner:
                 _compile(solver, library)
             if self.options.compiled and library.exists():
                 options.pop("expand", None)
-                solver = casadi.nlpsol(name, solver_name, str(library), options)
-                self.compiled_solvers.add(key)
+                for attempt in range(2):
+                    try:
+                        solver = casadi.nlpsol(name, solver_name, str(library), options)
+                        self.compiled_solvers.add(key)
+                        break
+                    except RuntimeError:  # a library that does not load (a damaged cache entry)
+                        if self.options.compiled is not True or attempt:
+                            break  # "auto": the virtual machine's solver built above
+                        _compile(casadi.nlpsol(name, solver_name, nlp, options), library)
             self._solvers[key] = solver
         return self._solvers[key]
 
@@ -462,7 +469,6 @@ class MotorProgramPlanner:
         """How the default solver's NLP functions are evaluated: "compiled" or "virtual machine"."""
         return ("compiled" if (self.options.solver, False, "rest") in self.compiled_solvers
                 else "virtual machine")
-
 
     def bounds(self, request, params):
         """(lbx, ubx, lbg, ubg) of the stage-wise NLP for a validated ``request``."""

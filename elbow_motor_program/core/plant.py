@@ -46,7 +46,7 @@ watchdog timeout, then the holding posture). The holding posture is beta = the l
 N = c_rest. The core never imports rclpy.
 """
 
-from bisect import bisect_right
+from bisect import bisect_right, insort
 from dataclasses import dataclass, fields
 import math
 
@@ -295,8 +295,10 @@ def _build_step_function(stimulated=False):
 #: Where the muscle inputs u_f, u_e come from: the spinal circuit of eq. (6) (beta, N), or
 #: electrical stimulation (:meth:`PlantSimulator.set_drives`, through the recruitment curves).
 MUSCLE_SOURCES = ("spinal", "stimulated")
-#: How far ahead of the simulated time drives may be set for a later instant [s].
+#: How far ahead of the simulated time drives may be set for a later instant [s], and how many
+#: may wait (a second of pulses at 1 kHz).
 MAX_DRIVE_LEAD = 1.0
+MAX_QUEUED_DRIVES = 1000
 
 
 class PlantSimulator:
@@ -443,8 +445,10 @@ class PlantSimulator:
             if at > self.t + MAX_DRIVE_LEAD:
                 self._reject(f"muscle drives for t = {at:.4f} s lie {at - self.t:.3f} s ahead, "
                              f"beyond {MAX_DRIVE_LEAD:g} s")
-            self._queued.append((float(at), drives, timeout))
-            self._queued.sort(key=lambda item: item[0])
+            if len(self._queued) >= MAX_QUEUED_DRIVES:
+                self._reject(f"{len(self._queued)} muscle drives wait already (at most "
+                             f"{MAX_QUEUED_DRIVES})")
+            insort(self._queued, (float(at), drives, timeout), key=lambda item: item[0])
             return False
         self._drives, self._drives_until = drives, self.t + timeout
         return at is not None and at < self.t - _KNOT_TOLERANCE

@@ -45,7 +45,7 @@ from scipy.optimize import lsq_linear
 
 from elbow_motor_program.core import model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.trajectory import sample_states
+from elbow_motor_program.core.trajectory import program_states, sample_states
 
 MUSCLES = ("flexor", "extensor")
 MODULATIONS = ("pulse_width", "current")
@@ -347,7 +347,7 @@ def with_overrides(calibration, overrides):
 @dataclass(frozen=True)
 class StimulationSchedule:
     """Pulses of a program: ``time`` [s from its start] (k / frequency), ``drives`` 2 x P
-    (u_f, u_e: period means), ``values`` C x P (q per channel, calibration
+    (u_f, u_e per pulse, as ``design`` chose them), ``values`` C x P (q per channel, calibration
     order), ``hold`` (q per channel of the final posture, sent for hold_after_end), ``design``
     (one of :data:`DRIVE_DESIGNS`)."""
 
@@ -491,6 +491,23 @@ def stimulation_schedule(commands, states, params, calibration, frequency,
     return StimulationSchedule(times, drives, values, calibration, hold, design)
 
 
+def convert_program(commands, params, initial_state, calibration, frequency, previous, design):
+    """The StimulationSchedule of a program's commands, its states re-derived from
+    ``initial_state`` (empty: rest), or the InvalidInputError that refuses it (returned, not
+    raised: the fes_stimulation node runs this in a process of its own)."""
+    try:
+        states = program_states(commands, params, initial_state=initial_state)
+        return stimulation_schedule(commands, states, params, calibration, frequency, previous,
+                                    design=design)
+    except InvalidInputError as error:
+        return error
+
+
+def warm_up():
+    """Pay a conversion process's imports and first calls (scipy's solver) at its start."""
+    return lsq_linear(np.eye(2), np.ones(2), bounds=(0.0, 0.5), method="bvls").x
+
+
 # -- the stimulator's state machine --------------------------------------------------------------
 @dataclass(frozen=True)
 class Pulse:
@@ -539,11 +556,31 @@ class Stimulator:
         if self.state == "idle":
             return None
         due = self._origin + self._index * self.options.period
-        return due if self._pending is None else min(due, self._pending[1])
+        if self._pending is not None and due > self._last_before(self._pending[1]) + 1e-9:
+            return self._pending[1]
+        return due
 
-    def _values_before(self, instant):
-        """The values of the last pulse the running phase sends before ``instant``."""
-        index = int(math.ceil((instant - self._origin) / self.options.period - 1e-9)) - 1
+    def _last_before(self, instant):
+        """When the running phase sends its last pulse before a program spliced in at
+        ``instant``: at least half a period before it (no doublet closer than that; the gap
+        stays below 1.5 periods)."""
+        period = self.options.period
+        return self._origin + math.floor((instant - 0.5 * period - self._origin) / period
+                                         + 1e-9) * period
+
+    def _hold_end(self):
+        """When the running phase's final-posture pulses end (running or holding)."""
+        if self.state == "holding":
+            return self._hold_until
+        return (self._origin + self._schedule.values.shape[1] * self.options.period
+                + self.options.hold_after_end)
+
+    def values_before(self, instant):
+        """The values last delivered before a program starting at ``instant`` takes over (a
+        splice into the running or holding phase; otherwise the values last delivered)."""
+        if self.state not in ("running", "holding") or instant <= self.next_time() + 1e-9:
+            return self.last
+        index = int(round((self._last_before(instant) - self._origin) / self.options.period))
         if index < self._index:
             return self.last
         if self.state == "running" and index < self._schedule.values.shape[1]:
@@ -556,7 +593,9 @@ class Stimulator:
         late, never in its middle. Refused (InvalidInputError, and a ramp if stimulating) when
         stale or if its first pulse steps too far from the last one. While a program runs or
         holds, one that starts later is spliced in: the running one goes on until that start (as
-        the plant does with programs stamped ahead, such as closed-loop replans)."""
+        the plant does with programs stamped ahead, such as closed-loop replans), its last pulse
+        at least half a period before it; one that starts after the running one's hold ends is
+        refused (it would stretch the hold, or meet a ramp in progress)."""
         begin = max(float(start), now if earliest is None else max(now, earliest))
         splice = self.state in ("running", "holding") and begin > self.next_time() + 1e-9
         try:
@@ -565,7 +604,12 @@ class Stimulator:
                 raise InvalidInputError(
                     f"program is stale: its t = 0 was {delay:.3f} s ago at arrival, beyond "
                     f"max_start_delay = {self.options.max_start_delay:g} s")
-            before = self._values_before(begin) if splice else self.last
+            if splice and begin > self._hold_end() + 1e-9:
+                raise InvalidInputError(
+                    f"program starts at t = {begin:.3f} s, after the running program's final "
+                    f"posture ends at {self._hold_end():.3f} s (hold_after_end = "
+                    f"{self.options.hold_after_end:g} s): send it after the ramp to zero")
+            before = self.values_before(begin)
             for i, channel in enumerate(self.calibration.channels):
                 step = abs(schedule.values[i, 0] - before[i])
                 if step > channel.max_step * (1 + 1e-12):
@@ -576,7 +620,7 @@ class Stimulator:
             self.refused += 1
             self.stop(now, f"program refused: {error}")
             raise
-        self._fed = now
+        self._fed = now if self._fed is None else max(self._fed, now)  # a program is life too
         if splice:
             self._pending = (schedule, begin)
             return
@@ -616,6 +660,7 @@ class Stimulator:
         if self._pending is not None and due >= self._pending[1] - 1e-9:  # the splice
             (self._schedule, self._origin), self._index = self._pending, 0
             self._pending, self.state = None, "running"
+            due = self.next_time()
         if self.state == "running" and self._index >= self._schedule.values.shape[1]:
             self.state, self._hold = "holding", self._schedule.hold
             self._hold_until = due + self.options.hold_after_end

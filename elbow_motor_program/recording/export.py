@@ -305,7 +305,7 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
             for channel, width, current in zip(decoded.channels, decoded.pulse_width,
                                                decoded.current):
                 series.setdefault("stimulation", {}).setdefault(channel, []).append((
-                    _nanoseconds(decoded.header.stamp), width, current))
+                    _nanoseconds(decoded.header.stamp), seconds, width, current))
     window = "" if (start, end) == (None, None) else f" between {low:g} s and {high:g} s"
     if "joint" not in series:
         raise LogError(f"{reader.path} holds no {JOINT_STATES_TOPIC} of joint {JOINT_NAME!r} "
@@ -371,9 +371,10 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
     if "stimulation" in series:
         axis, currents = axes[-1], []
         for channel, pulses in series["stimulation"].items():
-            stamps, widths, amplitudes = zip(*pulses)
-            pulse_t, widths, amplitudes = inside(on_axis((np.array(stamps) - zero) * 1e-9),
-                                                 widths, amplitudes)
+            stamps, arrivals, widths, amplitudes = (np.array(column) for column in zip(*pulses))
+            # a pulse stamped zero (no instant given) is placed at its reception
+            placed = np.where(stamps != 0, on_axis((stamps - zero) * 1e-9), arrivals)
+            pulse_t, widths, amplitudes = inside(placed, widths, amplitudes)
             axis.step(pulse_t, widths * 1e6, where="post", label=f"{channel} pulse width")
             currents.append((channel, pulse_t, amplitudes))
         axis.set_ylabel("pulse width (µs)")

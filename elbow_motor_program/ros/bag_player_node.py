@@ -110,8 +110,15 @@ class BagPlayerNode(Node):
                         start + (message.log_time - first) * 1e-9 / self.rate):
                     break
                 cls = self._converted.get(message.topic)
-                self._topic_publishers[message.topic].publish(
-                    message.data if cls is None else converted(self.reader.decode(message), cls))
+                try:
+                    data = message.data if cls is None else converted(self.reader.decode(message), cls)
+                except Exception as error:  # a field whose type changed between the versions
+                    self.get_logger().warning(
+                        f"skipped a message of {message.topic} that does not convert to the "
+                        f"installed {cls.__name__}: {type(error).__name__}: {error}",
+                        throttle_duration_sec=5.0)
+                    continue
+                self._topic_publishers[message.topic].publish(data)
                 published += 1
             if not loop or first is None:
                 break

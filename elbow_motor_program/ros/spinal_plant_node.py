@@ -363,8 +363,9 @@ class SpinalPlantNode(Node):
             with self._lock:
                 self.follow_clock()
                 stamp_ns = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
-                at = ((stamp_ns - self._origin_ns) * 1e-9
-                      if stamp_ns and self._origin_ns is not None else None)
+                # stamps are node-clock times: on simulated time (ticks) they mean nothing here
+                at = ((stamp_ns - self._origin_ns) * 1e-9 if stamp_ns and self._origin_ns
+                      is not None and self._time_per_tick <= 0.0 else None)
                 if self.plant.set_drives(*drives, at=at,
                                          timeout=STIMULATION_HOLD_PERIODS / message.frequency):
                     self.late_pulses += 1
