@@ -167,8 +167,8 @@ def test_stimulation_follows_a_program_at_40_hz_aligned_on_its_start(stimulation
 
 
 #: Lateness of any pulse while a replan converts: half of max_lateness (0.1 s). Converting the
-#: 1.5 s replan below on the executor's thread blocked it for more than that (tens of ms for
-#: Fig. 2, 0.1-0.2 s for 1-2 s programs); in the conversion process the pulses keep their time.
+#: 2 s replan below on the executor's thread delays the pulses by about 0.1 s (tens of ms for
+#: Fig. 2); in the conversion process the pulses keep their time.
 CONVERSION_LATENESS = 0.05
 
 
@@ -176,16 +176,17 @@ def test_a_replan_is_converted_aside_and_spliced_in_without_a_gap(stimulation):
     s = stimulation
     planner = MotorProgramPlanner(300)  # planned first: the harness spins only in until()
     long = planner.plan(MovementRequest(D(60), D(120), 0.8, 2.0), verify=False)
-    k = 3 * len(long.t) // 8  # 0.75 s into the program: the splice, about 0.45 s ahead
-    replan = planner.plan(MovementRequest.from_state(states_of(long)[:, k], D(118), 0.8, 1.5),
+    k = len(long.t) // 2  # 1 s into the program: the splice, about 0.7 s after the replan is sent
+    replan = planner.plan(MovementRequest.from_state(states_of(long)[:, k], D(118), 0.8, 2.0),
                           verify=False)
     s.ready(s.executor)
+    assert s.until(s.executor, lambda: s.node.conversion_ready, timeout=30)
     start_ns = s.node.get_clock().now().nanoseconds + 200_000_000
     splice_ns = start_ns + round(long.t[k] * 1e9)
     s.program.publish(program_message(long, "elbow", start_ns))
     assert s.until(s.executor, lambda: len(s.commands) >= 12)  # 0.3 s into it
     s.program.publish(program_message(replan, "elbow", splice_ns))
-    assert s.until(s.executor, lambda: len(s.commands) >= round((0.75 + 1.5) / PERIOD) + 5,
+    assert s.until(s.executor, lambda: len(s.commands) >= round((1.0 + 2.0) / PERIOD) + 5,
                    timeout=15)
     assert not s.node.refusals
     stamps = np.array([_stamp_ns(c.header.stamp) for c in s.commands])

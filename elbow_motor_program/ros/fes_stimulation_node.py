@@ -133,7 +133,7 @@ class FesStimulationNode(Node):
         for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(name, "1")
         self._converter = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
-        self._converter.submit(warm_up)
+        self._warm = self._converter.submit(warm_up)
 
         declared = names.declared
         self._publisher = self.create_publisher(StimulationCommand, declared("stimulation_command"),
@@ -301,6 +301,11 @@ class FesStimulationNode(Node):
         if self.stimulator.state == "idle":
             self.get_logger().info(f"every channel at zero ({pulse.message})")
         self._align(self.stimulator.next_time())
+
+    @property
+    def conversion_ready(self):
+        """Whether the conversion process has started (its imports paid: about 1 s after start)."""
+        return self._warm.done()
 
     def destroy_node(self):
         """Destroy the node and stop the conversion process (without waiting for it)."""

@@ -116,6 +116,13 @@ def _run(make_node, logger_name, argv, threads, stop):
         context.try_shutdown()  # ends the spin and tells the node's own loops (context.ok())
         spinner.join(max(0.0, deadline - time.monotonic()))
         executor.shutdown(timeout_sec=max(0.0, deadline - time.monotonic()))
+        if spinner.is_alive():
+            # a callback still runs: destroying its node under it can crash the process, so
+            # leave the node and the context to the process's end
+            rclpy.logging.get_logger(logger_name).warning(
+                f"a callback was still running {STOP_GRACE:g} s after the stop: not destroyed")
+            node = None
+            return 0
         if failure:
             raise failure[0]
     except ElbowMotorProgramError as error:
@@ -124,8 +131,11 @@ def _run(make_node, logger_name, argv, threads, stop):
     finally:
         if node is not None:
             node.destroy_node()
-        context.try_shutdown()
-        context.destroy()  # the DDS participant leaves the graph now, not at interpreter exit
+            context.try_shutdown()
+            context.destroy()  # the DDS participant leaves the graph now, not at interpreter exit
+        elif executor is None:
+            context.try_shutdown()
+            context.destroy()
     return 0
 
 
