@@ -17,7 +17,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from elbow_motor_program import MotorProgramPlanner, MovementRequest
+from elbow_motor_program import MovementRequest
 from elbow_motor_program.core.arrays import multiarray_to_matrix, stamp_seconds
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.names import (
@@ -166,32 +166,31 @@ def test_stimulation_follows_a_program_at_40_hz_aligned_on_its_start(stimulation
     assert np.median(lateness) < PERIOD / 2, lateness
 
 
-#: Lateness of any pulse while a replan converts: half of max_lateness (0.1 s). Converting the
-#: 2 s replan below on the executor's thread delays the pulses by about 0.1 s (tens of ms for
-#: Fig. 2); in the conversion process the pulses keep their time.
+#: Lateness of any pulse while a replan converts: half of max_lateness (0.1 s). A replan of the
+#: closed loop's size (0.5 s on the default grid) converts in about 10-20 ms on the node's
+#: executor; a 1.5 s one delayed the pulses by 65-87 ms (the README says so).
 CONVERSION_LATENESS = 0.05
 
 
-def test_a_replan_is_converted_aside_and_spliced_in_without_a_gap(stimulation):
+def test_a_replan_is_spliced_in_without_a_gap(stimulation, planner):
     s = stimulation
-    planner = MotorProgramPlanner(300)  # planned first: the harness spins only in until()
-    long = planner.plan(MovementRequest(D(60), D(120), 0.8, 2.0), verify=False)
-    k = len(long.t) // 2  # 1 s into the program: the splice, about 0.7 s after the replan is sent
-    replan = planner.plan(MovementRequest.from_state(states_of(long)[:, k], D(118), 0.8, 2.0),
+    long = planner.plan(MovementRequest(D(60), D(120), 0.8, 1.0), verify=False)
+    k = len(long.t) // 2  # 0.5 s into the program: the splice, about 0.2 s after the replan
+    replan = planner.plan(MovementRequest.from_state(states_of(long)[:, k], D(118), 0.8, 0.5),
                           verify=False)
     s.ready(s.executor)
-    assert s.until(s.executor, lambda: s.node.conversion_ready, timeout=30)
     start_ns = s.node.get_clock().now().nanoseconds + 200_000_000
     splice_ns = start_ns + round(long.t[k] * 1e9)
     s.program.publish(program_message(long, "elbow", start_ns))
     assert s.until(s.executor, lambda: len(s.commands) >= 12)  # 0.3 s into it
     s.program.publish(program_message(replan, "elbow", splice_ns))
-    assert s.until(s.executor, lambda: len(s.commands) >= round((1.0 + 2.0) / PERIOD) + 5,
+    assert s.until(s.executor, lambda: len(s.commands) >= round((0.5 + 0.5) / PERIOD) + 5,
                    timeout=15)
     assert not s.node.refusals
     stamps = np.array([_stamp_ns(c.header.stamp) for c in s.commands])
     assert splice_ns in stamps  # the replan's first pulse at its t = 0
-    assert np.diff(stamps).max() <= 1.5 * PERIOD * 1e9  # no gap at the splice
+    gaps = np.diff(stamps)
+    assert gaps.max() <= 1.5 * PERIOD * 1e9 and gaps.min() >= 0.5 * PERIOD * 1e9  # no doublet
     replan_end = splice_ns + round(replan.t[-1] * 1e9)
     assert {c.state for c, stamp in zip(s.commands, stamps) if stamp < replan_end} == {
         StimulationCommand.RUNNING}

@@ -383,6 +383,19 @@ def test_a_later_program_is_spliced_in_at_its_start(planner, fig2, calibration):
     _check_limits_and_steps(calibration, pulses)
 
 
+def test_a_program_replacing_the_running_one_keeps_half_a_period_from_its_last_pulse(
+        fig2, calibration):
+    options = StimulationOptions()
+    schedule = stimulation_schedule(fig2.commands(), states_of(fig2), fig2.parameters,
+                                    calibration, options.frequency)
+    stimulator = Stimulator(calibration, options)
+    stimulator.load(schedule, 0.0, 0.0)
+    sent = _run(stimulator, 0.0, 0.1)  # the last pulse at 0.1 s
+    stimulator.load(schedule, 0.101, 0.101)  # starts "now": 1 ms after that pulse
+    assert stimulator.next_time() == pytest.approx(sent[-1].time + 0.5 * options.period)
+    assert _run(stimulator, 0.101, 0.2)[0].index == 0
+
+
 def test_splices_beyond_the_hold_or_interrupted_end_in_a_ramp(planner, fig2, calibration):
     options = StimulationOptions()
     schedule = stimulation_schedule(fig2.commands(), states_of(fig2), fig2.parameters,

@@ -494,18 +494,13 @@ def stimulation_schedule(commands, states, params, calibration, frequency,
 def convert_program(commands, params, initial_state, calibration, frequency, previous, design):
     """The StimulationSchedule of a program's commands, its states re-derived from
     ``initial_state`` (empty: rest), or the InvalidInputError that refuses it (returned, not
-    raised: the fes_stimulation node runs this in a process of its own)."""
+    raised)."""
     try:
         states = program_states(commands, params, initial_state=initial_state)
         return stimulation_schedule(commands, states, params, calibration, frequency, previous,
                                     design=design)
     except InvalidInputError as error:
         return error
-
-
-def warm_up():
-    """Pay a conversion process's imports and first calls (scipy's solver) at its start."""
-    return lsq_linear(np.eye(2), np.ones(2), bounds=(0.0, 0.5), method="bvls").x
 
 
 # -- the stimulator's state machine --------------------------------------------------------------
@@ -545,6 +540,7 @@ class Stimulator:
         self._ramp = None  # (start values, pulses done) while ramping
         self._hold_until = 0.0
         self._pending = None  # (schedule, start) of a program spliced in at its start
+        self._last_sent = -math.inf  # when the last pulse was due
         self.refused = 0
 
     def feed(self, now):
@@ -590,13 +586,15 @@ class Stimulator:
     def load(self, schedule, start, now, earliest=None):
         """Run ``schedule`` from ``start`` (its t = 0), received at ``now``; a program whose
         start has passed (or lies before ``earliest``, e.g. the end of its conversion) starts
-        late, never in its middle. Refused (InvalidInputError, and a ramp if stimulating) when
+        late, never in its middle (and at least half a period after the last pulse sent).
+        Refused (InvalidInputError, and a ramp if stimulating) when
         stale or if its first pulse steps too far from the last one. While a program runs or
         holds, one that starts later is spliced in: the running one goes on until that start (as
         the plant does with programs stamped ahead, such as closed-loop replans), its last pulse
         at least half a period before it; one that starts after the running one's hold ends is
         refused (it would stretch the hold, or meet a ramp in progress)."""
-        begin = max(float(start), now if earliest is None else max(now, earliest))
+        begin = max(float(start), now if earliest is None else max(now, earliest),
+                    self._last_sent + 0.5 * self.options.period)  # no doublet
         splice = self.state in ("running", "holding") and begin > self.next_time() + 1e-9
         try:
             delay = now - start
@@ -678,6 +676,7 @@ class Stimulator:
             self._ramp = (start, done)
         index = self._index
         self._index += 1
+        self._last_sent = due
         self.last = np.array(values, dtype=float)
         widths, currents, drives = _outputs(self.calibration, self.last)
         pulse = Pulse(time=due, index=index, state=self.state, values=tuple(self.last),

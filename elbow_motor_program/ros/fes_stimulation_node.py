@@ -32,11 +32,7 @@ SingleThreadedExecutor (a MultiThreadedExecutor delivered a fraction of a 200 Hz
 see the README's FES section for the measured period jitter).
 """
 
-from concurrent.futures import ProcessPoolExecutor
-import multiprocessing
-import os
 from pathlib import Path
-import threading
 
 from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand
 from rcl_interfaces.msg import ParameterDescriptor
@@ -56,7 +52,6 @@ from elbow_motor_program.core.stimulation import (
     calibration_to_dict,
     convert_program,
     load_calibration,
-    warm_up,
     with_overrides,
 )
 from elbow_motor_program.ros.main import run_node
@@ -124,16 +119,6 @@ class FesStimulationNode(Node):
         self.refusals = []  # sentences
         self._origin_ns = self.get_clock().now().nanoseconds  # t = 0 of the stimulator's clock
         self._pulse_timer = None
-        self._conversions = 0  # programs received for conversion (the newest one counts)
-        self._converted = None  # a worker's result, waiting for the executor
-        self._conversion_lock = threading.Lock()
-        self._conversion_done = self.create_guard_condition(self._on_converted)
-        # spawned (not forked: DDS and executor threads), started now in the background, with
-        # one BLAS thread (the children inherit the environment; more would contend on 2 cores)
-        for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(name, "1")
-        self._converter = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
-        self._warm = self._converter.submit(warm_up)
 
         declared = names.declared
         self._publisher = self.create_publisher(StimulationCommand, declared("stimulation_command"),
@@ -188,12 +173,11 @@ class FesStimulationNode(Node):
         self.stimulator.feed(self._now())
 
     def _on_program(self, message):
-        """Check the program and convert it: at once while no pulses are due (idle), else in
-        the conversion process, so that the running program's pulses go on meanwhile (the
-        matched design takes tens of ms, a few hundred for long programs; a thread of this
-        process got a fraction of the GIL beside the executor and took ten times longer);
-        :meth:`_on_converted` loads it on the executor's thread. A newer program supersedes one
-        still converting."""
+        """Convert the program whole and load it (refused with a sentence if it cannot be
+        stimulated). The conversion runs on this node's executor: a long program arriving
+        while another is stimulated delays the next pulses by its conversion time (measured:
+        65-87 ms for a 1.5 s replan; a worker thread did worse for the GIL, a conversion
+        process cost a second of CPU at every start)."""
         now = self._now()
         stamp = message.header.stamp
         stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
@@ -204,36 +188,11 @@ class FesStimulationNode(Node):
                                         f"stimulates {self.joint_name!r}")
             params = model_parameters_of(self)
             commands = program_commands(message)
-        except InvalidInputError as error:
-            self._refuse(now, error)
-            return
-        self._conversions += 1
-        number = self._conversions
-        arguments = (commands, params, list(message.initial_state), self.calibration,
-                     self.options.frequency, self.stimulator.values_before(start),
-                     self.drive_design)
-        job = (number, message, commands, params, start, now)
-        if self.stimulator.state == "idle":
-            self._converted = (*job, convert_program(*arguments))
-            self._on_converted()
-            return
-
-        def done(future):  # in the pool's thread: hand the result to the executor
-            with self._conversion_lock:
-                self._converted = (*job, future.exception() or future.result())
-            self._conversion_done.trigger()
-        self._converter.submit(convert_program, *arguments).add_done_callback(done)
-
-    def _on_converted(self):
-        with self._conversion_lock:
-            job, self._converted = self._converted, None
-        if job is None or job[0] != self._conversions:
-            return  # superseded by a newer program (or already handled)
-        _, message, commands, params, start, now, schedule = job
-        try:
-            if isinstance(schedule, Exception):
-                raise schedule if isinstance(schedule, InvalidInputError) else InvalidInputError(
-                    f"the conversion failed: {type(schedule).__name__}: {schedule}")
+            schedule = convert_program(commands, params, list(message.initial_state),
+                                       self.calibration, self.options.frequency,
+                                       self.stimulator.values_before(start), self.drive_design)
+            if isinstance(schedule, InvalidInputError):
+                raise schedule
             # staleness is judged at arrival; a program that is late (or converted after its
             # t = 0) starts late, never in its middle, as the plant does
             self.stimulator.load(schedule, start, now, earliest=self._now() + self.publish_lead)
@@ -301,16 +260,6 @@ class FesStimulationNode(Node):
         if self.stimulator.state == "idle":
             self.get_logger().info(f"every channel at zero ({pulse.message})")
         self._align(self.stimulator.next_time())
-
-    @property
-    def conversion_ready(self):
-        """Whether the conversion process has started (its imports paid: about 1 s after start)."""
-        return self._warm.done()
-
-    def destroy_node(self):
-        """Destroy the node and stop the conversion process (without waiting for it)."""
-        self._converter.shutdown(wait=False, cancel_futures=True)
-        return super().destroy_node()
 
 
 def main(args=None):
