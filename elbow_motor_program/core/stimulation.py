@@ -493,14 +493,10 @@ def stimulation_schedule(commands, states, params, calibration, frequency,
 
 def convert_program(commands, params, initial_state, calibration, frequency, previous, design):
     """The StimulationSchedule of a program's commands, its states re-derived from
-    ``initial_state`` (empty: rest), or the InvalidInputError that refuses it (returned, not
-    raised)."""
-    try:
-        states = program_states(commands, params, initial_state=initial_state)
-        return stimulation_schedule(commands, states, params, calibration, frequency, previous,
-                                    design=design)
-    except InvalidInputError as error:
-        return error
+    ``initial_state`` (empty: rest); raises InvalidInputError if it cannot be stimulated."""
+    states = program_states(commands, params, initial_state=initial_state)
+    return stimulation_schedule(commands, states, params, calibration, frequency, previous,
+                                design=design)
 
 
 # -- the stimulator's state machine --------------------------------------------------------------

@@ -191,8 +191,6 @@ class FesStimulationNode(Node):
             schedule = convert_program(commands, params, list(message.initial_state),
                                        self.calibration, self.options.frequency,
                                        self.stimulator.values_before(start), self.drive_design)
-            if isinstance(schedule, InvalidInputError):
-                raise schedule
             # staleness is judged at arrival; a program that is late (or converted after its
             # t = 0) starts late, never in its middle, as the plant does
             self.stimulator.load(schedule, start, now, earliest=self._now() + self.publish_lead)
