@@ -21,7 +21,7 @@ $(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
 	$(VENV)/bin/pip install --disable-pip-version-check -q -r requirements/venv.txt -c requirements/constraints.txt
 	touch $@
 
-$(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(wildcard msg_defs/* msg_defs/srv/* msg_defs/msg/* config/* launch/* elbow_motor_program/*.py elbow_motor_program/*/*.py)
+$(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(shell find msg_defs config launch elbow_motor_program -type f -not -name '*.pyc')
 	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/build_ros.sh
 	# the planner's NLP functions compiled for the default grid (kept in ~/.cache when unchanged);
 	# without them (no gcc) the planner evaluates on CasADi's virtual machine

@@ -18,10 +18,10 @@ import casadi
 import numpy as np
 
 from elbow_motor_program import ModelParameters, MotorProgramPlanner, MovementRequest, SolverOptions
-from elbow_motor_program.core import model
-from elbow_motor_program.core.parameters import symbolic_parameters
-from elbow_motor_program.core.planner import initial_guess, split_decision
-from elbow_motor_program.core.verification import resimulate
+from elbow_motor_program.core.model import dynamics as model
+from elbow_motor_program.core.model.parameters import symbolic_parameters
+from elbow_motor_program.core.planning.ocp import initial_guess, split_decision
+from elbow_motor_program.core.planning.verification import resimulate
 
 D = math.radians
 FIG2 = MovementRequest(D(80), D(116), 1.0, 0.25)

@@ -43,8 +43,8 @@ def step_costs(repeats=5, steps=5000):
     from elbow_motor_program import ModelParameters
     from elbow_motor_program import MotorProgramPlanner
     from elbow_motor_program import MovementRequest
-    from elbow_motor_program.core import model
-    from elbow_motor_program.core.plant import PlantSimulator
+    from elbow_motor_program.core.model import dynamics as model
+    from elbow_motor_program.core.execution.plant import PlantSimulator
 
     params = ModelParameters()
     program = MotorProgramPlanner(100).plan(MovementRequest(D(80), D(116), 1.0, 0.25))

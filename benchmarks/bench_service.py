@@ -32,9 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planner import FIG2, naive_reference  # noqa: E402
 
 from elbow_motor_program.core.names import PLAN_SERVICE  # noqa: E402
-from elbow_motor_program.core.parameters import ModelParameters  # noqa: E402
-from elbow_motor_program.core.planning import plan, planner_for  # noqa: E402
-from elbow_motor_program.library.build import build_library  # noqa: E402
+from elbow_motor_program.core.model.parameters import ModelParameters  # noqa: E402
+from elbow_motor_program.core.planning.service import plan, planner_for  # noqa: E402
+from elbow_motor_program.cluster.library_build import build_library  # noqa: E402
 from elbow_motor_program_interfaces.srv import PlanMovement  # noqa: E402
 
 D = math.radians
@@ -215,7 +215,7 @@ def threads_against_serial(solves=6):
     """Does a solve release the GIL? (s one after the other, s on two threads) for ``solves``
     verified Fig. 2 plans on each of two planners."""
     import threading
-    from elbow_motor_program.core.planner import MotorProgramPlanner
+    from elbow_motor_program.core.planning.ocp import MotorProgramPlanner
     planners = [MotorProgramPlanner(100) for _ in range(2)]
     for planner in planners:
         planner.plan(FIG2)

@@ -113,8 +113,9 @@ def summary(label, periods, lateness):
 
 def conversion(programs, repeats=5):
     """Median time to convert each program with each drive design (period mean: the reference)."""
-    from elbow_motor_program.core.stimulation import DRIVE_DESIGNS, load_calibration, stimulation_schedule
-    from elbow_motor_program.core.trajectory import program_states
+    from elbow_motor_program.core.outputs.stimulation import (DRIVE_DESIGNS, load_calibration,
+                                                              stimulation_schedule)
+    from elbow_motor_program.core.outputs.trajectory import program_states
     calibration = load_calibration(CALIBRATION)
     print("\n| program | " + " | ".join(f"{d} conversion (ms)" for d in DRIVE_DESIGNS)
           + " | ratio matched / period_mean |\n|---|---|---|---|")

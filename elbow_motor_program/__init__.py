@@ -14,9 +14,11 @@ The planner's public API is re-exported here for notebooks.
 """
 
 from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInputError
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import (MotorProgram, MotorProgramPlanner, MovementRequest,
-                                              SolverOptions)
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.ocp import MotorProgramPlanner
+from elbow_motor_program.core.planning.options import SolverOptions
+from elbow_motor_program.core.planning.program import MotorProgram
+from elbow_motor_program.core.planning.request import MovementRequest
 
 __all__ = [
     "ElbowMotorProgramError",

@@ -10,7 +10,7 @@ import pytest
 from elbow_motor_program import InvalidInputError
 from elbow_motor_program import ModelParameters
 from elbow_motor_program import MovementRequest
-from elbow_motor_program.core import scaling
+from elbow_motor_program.core.planning import scaling
 from elbow_motor_program.reproduction import analysis
 from elbow_motor_program.apps.cli import main
 

@@ -15,22 +15,26 @@ ALLOWED = {
     "plotting": {"core"},
     "recording": {"core", "plotting"},
     "reproduction": {"core", "plotting"},
-    "library": {"core"},  # the Dask build of program libraries (their format and look-up: core)
+    "cluster": {"core"},  # work on Dask: the program-library build (format and look-up: core)
     "ros": {"core", "recording"},
-    "apps": {"core", "library", "plotting", "recording", "reproduction", "ros"},
+    "apps": {"core", "cluster", "plotting", "recording", "reproduction", "ros"},
     "testing": {"core", "ros"},
     "": {"core"},  # the package's __init__ re-exports the planner API
 }
 #: Top-level packages that mean "ROS": forbidden in the ROS-free layers.
 ROS_PACKAGES = {"rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "rcl_interfaces",
                 "builtin_interfaces", "trajectory_msgs", "action_msgs", "ament_index_python",
+                "std_srvs", "launch", "launch_ros", "unique_identifier_msgs",
                 "elbow_motor_program_interfaces"}
-ROS_FREE = {"core", "library", "recording", "reproduction", "plotting"}
+ROS_FREE = {"core", "cluster", "recording", "reproduction", "plotting"}
+#: The core's rooms, in floor order: a room may import the rooms before it (and the top
+#: modules names, arrays, errors, which import no room).
+CORE_ROOMS = ("model", "planning", "execution", "outputs")
 #: Exceptions to ROS_FREE, each with its reason.
 ROS_FREE_EXCEPTIONS = {
     # Locating the installed message definitions for a bag's schema records (a file look-up in
     # the ament index, not ROS communication); imported lazily inside the function.
-    ("recording.bag", "ament_index_python"),
+    ("recording.bag.definitions", "ament_index_python"),
 }
 
 
@@ -61,11 +65,17 @@ def _imports(module, path):
             else:
                 name = node.module
             yield name, node.lineno
-            for alias in node.names:  # "from elbow_motor_program.core import model"
+            for alias in node.names:  # "from elbow_motor_program.core.model import dynamics as model"
                 yield f"{name}.{alias.name}", node.lineno
 
 
 MODULES = dict(_modules())
+
+
+def _room(module):
+    """The floor of a core module: -1 for the top modules, else its room's index."""
+    parts = module.split(".")
+    return CORE_ROOMS.index(parts[1]) if len(parts) > 2 and parts[1] in CORE_ROOMS else -1
 
 
 def violations(module, path):
@@ -78,6 +88,13 @@ def violations(module, path):
             target = _layer(inner) if inner.split(".")[0] in ALLOWED else None
             if target is not None and target != layer and target not in ALLOWED[layer]:
                 found.append(f"line {line}: {layer or 'package root'} imports {name}")
+            elif layer == target == "core" and module.split(".")[1:2] != ["__init__"]:
+                parts = inner.split(".")
+                target_room = CORE_ROOMS.index(parts[1]) if len(parts) > 1 and \
+                    parts[1] in CORE_ROOMS else -1
+                if target_room > _room(module):
+                    found.append(f"line {line}: {module} (floor {_room(module)}) imports {name}, "
+                                 f"a room above it")
         elif top in ROS_PACKAGES and layer in ROS_FREE and (module, top) not in ROS_FREE_EXCEPTIONS:
             found.append(f"line {line}: ROS-free layer {layer} imports {name}")
     return found
@@ -123,7 +140,17 @@ def test_the_scan_sees_a_violation(tmp_path):
     assert violations("apps.bad", bad) == []
 
 
+def test_the_scan_sees_a_room_imported_from_below(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("from elbow_motor_program.core.execution.plant import PlantSimulator\n"
+                   "from elbow_motor_program.core.model import dynamics\n")
+    found = violations("core.planning.bad", bad)
+    assert {sentence.split(":")[0] for sentence in found} == {"line 1"}
+    assert violations("core.outputs.bad", bad) == []
+
+
 def test_every_subpackage_states_its_rules():
-    for sub in ("core", "library", "recording", "ros", "reproduction", "apps"):
+    for sub in ("core", *(f"core/{room}" for room in CORE_ROOMS), "cluster", "recording", "ros",
+                "reproduction", "apps"):
         doc = ast.get_docstring(ast.parse((PACKAGE / sub / "__init__.py").read_text()))
         assert doc and "May import" in doc, f"{sub}/__init__.py must say what it may import"

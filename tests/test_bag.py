@@ -25,7 +25,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.msg import normalize_msgtype
 
 from elbow_motor_program.apps.cli import main
-from elbow_motor_program.recording import bag as bag_module
+from elbow_motor_program.recording.bag import writer as bag_module
 from elbow_motor_program.recording.bag import (DEFINITION_SEPARATOR, BagReader, BagWriter, message_definition,
                                      qos_profile, reindex, type_hash)
 from elbow_motor_program.core.errors import LogError

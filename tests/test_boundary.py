@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from elbow_motor_program import InvalidInputError
-from elbow_motor_program.core.planner import MovementRequest
-from elbow_motor_program.core.scaling import REFERENCE
+from elbow_motor_program.core.planning.request import MovementRequest
+from elbow_motor_program.core.planning.scaling import REFERENCE
 from elbow_motor_program.reproduction import analysis, boundary
 
 D = math.radians

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 
 from elbow_motor_program.apps.cli import main
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MotorProgramPlanner, MovementRequest
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.ocp import MotorProgramPlanner
+from elbow_motor_program.core.planning.request import MovementRequest
 from elbow_motor_program.plotting import program_figure
 
 KEYS = {"t", "beta", "N", "theta", "theta_dot", "u_f", "u_e", "K_f", "K_e", "sigma", "torque", "c",
@@ -193,7 +194,7 @@ def test_every_setting_of_the_node_is_known_to_the_params_file_reader(ros_contex
     """A --params-file written for the motor_program node plans: every parameter the node
     declares is a model parameter, used by the CLI or ignored with a note."""
     from elbow_motor_program.apps.cli import FILE_SETTINGS_IGNORED, FILE_SETTINGS_USED
-    from elbow_motor_program.core.parameters import PARAMETER_SPECS
+    from elbow_motor_program.core.model.parameters import PARAMETER_SPECS
     from elbow_motor_program.ros.motor_program_node import MotorProgramNode
     node = MotorProgramNode(context=ros_context)
     try:

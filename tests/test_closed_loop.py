@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from elbow_motor_program.core.closed_loop import CommandTrack, Goal, ramp_commands, simulate
+from elbow_motor_program.core.execution.closed_loop import CommandTrack, Goal, ramp_commands, simulate
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MovementRequest
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.request import MovementRequest
 
 D = math.radians
 NOMINAL = ModelParameters()

@@ -30,9 +30,9 @@ from elbow_motor_program.core.names import (
     STIMULATION_STOP_SERVICE,
     STIMULATION_TOPIC,
 )
-from elbow_motor_program.core.plant import execute_program
-from elbow_motor_program.core.trajectory import states_of
-from elbow_motor_program.core.stimulation import StimulationOptions, load_calibration
+from elbow_motor_program.core.execution.plant import execute_program
+from elbow_motor_program.core.outputs.trajectory import states_of
+from elbow_motor_program.core.outputs.stimulation import StimulationOptions, load_calibration
 from elbow_motor_program.ros.conversions import program_message, time_message
 from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode

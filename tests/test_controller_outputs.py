@@ -8,11 +8,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from elbow_motor_program import MovementRequest
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.impedance import impedance_schedule
-from elbow_motor_program.core.plant import MAX_DRIVE_LEAD, PlantOptions, PlantSimulator, execute_program
-from elbow_motor_program.core.stimulation import (
+from elbow_motor_program.core.outputs.impedance import impedance_schedule
+from elbow_motor_program.core.execution.plant import (MAX_DRIVE_LEAD, PlantOptions, PlantSimulator,
+                                                      execute_program)
+from elbow_motor_program.core.outputs.stimulation import (
     ChannelCalibration,
     StimulationOptions,
     Stimulator,
@@ -21,7 +22,7 @@ from elbow_motor_program.core.stimulation import (
     load_calibration,
     stimulation_schedule,
 )
-from elbow_motor_program.core.trajectory import (
+from elbow_motor_program.core.outputs.trajectory import (
     program_from_dict,
     program_states,
     states_of,

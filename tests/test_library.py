@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from elbow_motor_program import InvalidInputError, ModelParameters, MovementRequest
-from elbow_motor_program.core.library import MODEL_VERSION, ProgramLibrary, mirror_symmetric
-from elbow_motor_program.library.build import build_library
+from elbow_motor_program.core.planning.library import MODEL_VERSION, ProgramLibrary, mirror_symmetric
+from elbow_motor_program.cluster.library_build import build_library
 
 D = math.radians
 REPO = Path(__file__).resolve().parents[1]
@@ -177,7 +177,7 @@ def test_interrupted_build_resumes_without_recomputing(tmp_path):
 def test_reproduction_runner_on_a_dask_client(planner):
     """The reproduction's ParallelRunner on the library's engine: same interface, same results."""
     from distributed import Client, LocalCluster
-    from elbow_motor_program.core.scaling import REFERENCE
+    from elbow_motor_program.core.planning.scaling import REFERENCE
     from elbow_motor_program.reproduction import analysis
     durations = [0.22, 0.25, 0.3, 0.35]
     serial = analysis.sweep(planner, REFERENCE, "duration", durations, verify=False)

@@ -8,7 +8,7 @@ import pytest
 
 from elbow_motor_program import InvalidInputError
 from elbow_motor_program import ModelParameters
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 
 P = ModelParameters()
 

@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 from elbow_motor_program import ModelParameters, MotorProgram
 from elbow_motor_program import MotorProgramPlanner
 from elbow_motor_program import MovementRequest
-from elbow_motor_program.core.scaling import scaled_duration
+from elbow_motor_program.core.planning.scaling import scaled_duration
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.qos import PROGRAM_QOS
 from elbow_motor_program.core.arrays import program_commands

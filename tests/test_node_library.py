@@ -9,7 +9,7 @@ from rclpy.parameter import Parameter
 
 from elbow_motor_program import MovementRequest
 from elbow_motor_program.core.names import PLAN_SERVICE
-from elbow_motor_program.library.build import build_library
+from elbow_motor_program.cluster.library_build import build_library
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program_interfaces.srv import PlanMovement
 

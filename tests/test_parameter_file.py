@@ -9,7 +9,7 @@ import pytest
 import rclpy
 import yaml
 
-from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
+from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelParameters
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.parameters import model_parameters_of
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode

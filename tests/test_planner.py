@@ -9,7 +9,7 @@ from elbow_motor_program import InvalidInputError
 from elbow_motor_program import ModelParameters
 from elbow_motor_program import MotorProgramPlanner
 from elbow_motor_program import MovementRequest
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.reproduction.analysis import runs
 
 D = math.radians

@@ -10,9 +10,10 @@ from scipy.integrate import solve_ivp
 from elbow_motor_program import InvalidInputError
 from elbow_motor_program import ModelParameters
 from elbow_motor_program import MovementRequest
-from elbow_motor_program.core import model
-from elbow_motor_program.core.plant import (MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES, SIGNALS, beta_range,
-                                       PlantOptions, PlantSimulator, execute_program)
+from elbow_motor_program.core.model import dynamics as model
+from elbow_motor_program.core.execution.plant import (MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES, SIGNALS,
+                                                      beta_range, PlantOptions, PlantSimulator,
+                                                      execute_program)
 
 D = math.radians
 PARAMS = ModelParameters()

@@ -30,7 +30,7 @@ from elbow_motor_program.recording.export import export_csv, export_plot
 from elbow_motor_program.ros.bag_player_node import BagPlayerNode
 from elbow_motor_program.apps.cli import main
 from elbow_motor_program.core.errors import LogError
-from elbow_motor_program.core.plant import PlantSimulator
+from elbow_motor_program.core.execution.plant import PlantSimulator
 from elbow_motor_program.ros.recorder_node import RecorderNode
 from elbow_motor_program.recording.replay import EXACT, replay_offline
 from elbow_motor_program.ros.conversions import commands_message

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from elbow_motor_program.core import scaling
+from elbow_motor_program.core.planning import scaling
 
 from elbow_motor_program.reproduction import analysis
 from elbow_motor_program.reproduction import claims as claims_module

@@ -10,8 +10,8 @@ from elbow_motor_program.core.errors import ElbowMotorProgramError
 from elbow_motor_program import MotorProgramPlanner
 from elbow_motor_program import MovementRequest
 from elbow_motor_program import SolverOptions
-from elbow_motor_program.core.planner import join_decision, precompile, split_decision
-from elbow_motor_program.core.verification import resimulate
+from elbow_motor_program.core.planning.ocp import join_decision, precompile, split_decision
+from elbow_motor_program.core.planning.verification import resimulate
 
 D = math.radians
 MOVEMENTS = {
@@ -142,7 +142,7 @@ def test_compiled_evaluation_is_cached_and_gives_the_same_program(tmp_path, solv
     assert program.solver.converged and again.solver.converged
     assert program.cost == pytest.approx(reference.cost, rel=1e-9)
     assert program.solver.iterations == reference.solver.iterations
-    # the default, "auto": the cache's library when it holds this NLP, never a compile
+    # the default, "auto": the cache's compiled file when it holds this NLP, never a compile
     auto = MotorProgramPlanner(MIN_GRID, SolverOptions(solver=solver, cache_dir=str(tmp_path)))
     assert auto.evaluation == "compiled"
     empty = tmp_path / "empty"
@@ -161,7 +161,7 @@ def test_precompile_fills_the_cache_once(tmp_path):
 
 def test_a_damaged_cache_entry_falls_back_or_is_compiled_again(tmp_path):
     planner = MotorProgramPlanner(MIN_GRID, SolverOptions(compiled=False, cache_dir=str(tmp_path)))
-    library = planner._library("ipopt", planner._nlps["rest"])
+    library = planner._compiled_path("ipopt", planner._nlps["rest"])
     library.write_bytes(b"not a shared object")
     auto = MotorProgramPlanner(MIN_GRID, SolverOptions(cache_dir=str(tmp_path)))
     assert auto.evaluation == "virtual machine"

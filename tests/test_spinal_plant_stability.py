@@ -9,7 +9,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from test_spinal_plant_node import FAST, running
 
 from elbow_motor_program import InvalidInputError, ModelParameters
-from elbow_motor_program.core.stability import rest_stability
+from elbow_motor_program.core.model.stability import rest_stability
 from elbow_motor_program.ros.spinal_plant_node import ALLOW_UNSTABLE_REST, SpinalPlantNode
 
 UNSTABLE = [Parameter("r_f", value=3.0), Parameter("r_e", value=3.0),

@@ -7,9 +7,9 @@ import pytest
 from scipy.signal import find_peaks
 
 from elbow_motor_program import InvalidInputError, ModelParameters
-from elbow_motor_program.core import model
-from elbow_motor_program.core.plant import PlantSimulator
-from elbow_motor_program.core.stability import R_RANGE, RINGING_FRACTION, rest_stability
+from elbow_motor_program.core.model import dynamics as model
+from elbow_motor_program.core.execution.plant import PlantSimulator
+from elbow_motor_program.core.model.stability import R_RANGE, RINGING_FRACTION, rest_stability
 
 D = math.radians
 THETA0 = D(80)  # rest posture of the pushes
@@ -152,7 +152,7 @@ def test_planning_at_r_5_is_fine_holding_is_not(planner):
     """Fig. 3 plans with r up to 5: a finite-horizon program, followed to Pf by the plant, whose
     rest posture at Pf then cannot hold (the plant drifts off it at the linear growth rate)."""
     from elbow_motor_program import MovementRequest
-    from elbow_motor_program.core.plant import execute_program
+    from elbow_motor_program.core.execution.plant import execute_program
     params = ModelParameters(r_f=5.0, r_e=5.0)
     assert not rest_stability(params).stable
     program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.22), params)

@@ -27,11 +27,12 @@ import yaml
 from elbow_motor_program.core.errors import (ElbowMotorProgramError, InvalidInputError, LogError,
                                              check_range)
 from elbow_motor_program.core.names import JOINT_NAME, PLANNER_NODE, UNITS
-from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
-from elbow_motor_program.core.planner import (MAX_DURATION, MAX_INTERVALS, MIN_INTERVALS,
-                                              MovementRequest, SOLVERS, SolverOptions)
-from elbow_motor_program.core.planning import plan, planner_for
-from elbow_motor_program.core.stimulation import DRIVE_DESIGNS
+from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelParameters
+from elbow_motor_program.core.planning.ocp import MAX_INTERVALS, MIN_INTERVALS
+from elbow_motor_program.core.planning.options import SOLVERS, SolverOptions
+from elbow_motor_program.core.planning.request import MAX_DURATION, MovementRequest
+from elbow_motor_program.core.planning.service import plan, planner_for
+from elbow_motor_program.core.outputs.stimulation import DRIVE_DESIGNS
 from elbow_motor_program.recording.bag import reindex
 from elbow_motor_program.recording.export import export_csv, export_plot
 from elbow_motor_program.recording.replay import replay_offline
@@ -516,9 +517,9 @@ def _run_stimulation(args):
     import csv
     import numpy as np
     from elbow_motor_program.core.errors import InvalidInputError, check_range
-    from elbow_motor_program.core.stimulation import (MUSCLES, load_calibration, program_drives,
+    from elbow_motor_program.core.outputs.stimulation import (MUSCLES, load_calibration, program_drives,
                                                       stimulation_schedule)
-    from elbow_motor_program.core.trajectory import program_from_dict
+    from elbow_motor_program.core.outputs.trajectory import program_from_dict
     try:
         data = json.loads(args.program.read_text())
     except OSError as error:
@@ -591,7 +592,7 @@ def _add_library(subparsers):
 
 
 def _run_library(args):
-    from elbow_motor_program.library.build import build_library
+    from elbow_motor_program.cluster.library_build import build_library
     params, _, settings = model_parameters(args)
     intervals = _intervals(args, settings)
     if args.workers < 1:
@@ -649,7 +650,7 @@ def _add_compile(subparsers):
 
 
 def _run_compile(args):
-    from elbow_motor_program.core.planner import precompile
+    from elbow_motor_program.core.planning.ocp import precompile
     intervals = int(check_range("--intervals", args.intervals, MIN_INTERVALS, MAX_INTERVALS))
     for solver, library, seconds, state in precompile(intervals, tuple(args.solver)):
         print(f"{solver} on {intervals} intervals: {state} in {seconds:.1f} s ({library})")

@@ -1,7 +1,7 @@
 """``python -m elbow_motor_program.apps.demo --closed-loop``: open vs closed loop on mismatched
 plants, the measured table and a figure (planned, open-loop and closed-loop theta(t)).
 
-Runs :func:`elbow_motor_program.core.closed_loop.simulate`: the same closed-loop logic the
+Runs :func:`elbow_motor_program.core.execution.closed_loop.simulate`: the same closed-loop logic the
 ``~/execute`` action runs, against the core plant simulator (1 ms RK4) with the plant's model
 parameters differing from the planner's, each plan taking :data:`LATENCY` of plant time.
 Deterministic; no ROS processes (the action itself is exercised in tests/test_execute_action.py).
@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from elbow_motor_program.core.closed_loop import Goal, simulate
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planning import planner_for
+from elbow_motor_program.core.execution.closed_loop import Goal, simulate
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.service import planner_for
 from elbow_motor_program.plotting import subplots
 
 P0, PF, DURATION = math.radians(80.0), math.radians(116.0), 0.25

@@ -4,26 +4,24 @@ Live replay (republishing a bag on ROS topics) is the ROS layer's
 :mod:`elbow_motor_program.ros.bag_player_node`; both are reached through ``elbow-motor-program replay``.
 
 Offline (``--offline``): the recorded run is re-executed in
-:class:`~elbow_motor_program.core.plant.PlantSimulator` with the parameters the ``spinal_plant`` node
-had (its snapshot on ``/recorder/parameters``, then the changes on ``/parameter_events``) and
-compared with the recorded ``/joint_states`` and ``/spinal_plant/state``. Plant time is the
-joint-state stamps' time. The simulation starts at rest at a joint sample shortly before the
-first input. Every input (programs, descending commands, external torques, parameter changes)
-takes effect on an integration step near its reception (reception times are mapped onto the
-stamps by interpolation); which step exactly the bag does not hold, since the plant takes an
-input on the step its own clock is in when the callback runs. So each input, in order, is put
-on the step, among those within the ticks around its reception and nearest first (then those
-of up to five ticks later, for a callback that a busy CPU delayed), that reproduces the
-recorded joint states up to the next input to :data:`EXACT` (each try re-runs the
+:class:`~elbow_motor_program.core.execution.plant.PlantSimulator` with the parameters the
+``spinal_plant`` node had (its snapshot on ``/recorder/parameters``, then the changes on
+``/parameter_events``) and compared with the recorded ``/joint_states`` and
+``/spinal_plant/state``. Plant time is the joint-state stamps' time. The simulation starts at rest
+at a joint sample shortly before the first input. Every input (programs, descending commands,
+external torques, parameter changes) takes effect on an integration step near its reception
+(reception times are mapped onto the stamps by interpolation); which step exactly the bag does not
+hold, since the plant takes an input on the step its own clock is in when the callback runs. So
+each input, in order, is put on the step, among those within the ticks around its reception and
+nearest first (then those of up to five ticks later, for a callback that a busy CPU delayed), that
+reproduces the recorded joint states up to the next input to :data:`EXACT` (each try re-runs the
 simulation from the start, about 4 us per simulated step). Programs need no search: the plant
-reports on ``~/status`` (PlantStatus) the joint-state stamp of each accepted program's t = 0,
-and which programs it refused; the re-execution starts them there (bags without status reports
-fall back to the search). An input the plant refuses (a
-malformed or non-finite one, a program from another posture) is refused in the re-execution
-too and changes nothing, as in the node. With the same parameters the run is
-then reproduced to rounding error; the largest differences are reported. The integration step
-is assumed fixed during the run.
-"""
+reports on ``~/status`` (PlantStatus) the joint-state stamp of each accepted program's t = 0, and
+which programs it refused; the re-execution starts them there (bags without status reports fall
+back to the search). An input the plant refuses (a malformed or non-finite one, a program from
+another posture) is refused in the re-execution too and changes nothing, as in the node. With the
+same parameters the run is then reproduced to rounding error; the largest differences are
+reported. The integration step is assumed fixed during the run. """
 
 from dataclasses import dataclass, field, replace
 import itertools
@@ -34,8 +32,9 @@ import numpy as np
 from elbow_motor_program.recording.bag import BagReader
 from elbow_motor_program.recording.decoding import parameter_value
 from elbow_motor_program.core.errors import InvalidInputError, LogError
-from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
-from elbow_motor_program.core.plant import COMMAND_TIMEOUT, OPTION_PARAMETERS, PlantOptions, PlantSimulator
+from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelParameters
+from elbow_motor_program.core.execution.plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, PlantOptions,
+                                                      PlantSimulator)
 from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_NAME, JOINT_STATES_TOPIC,
                                             PARAMETER_EVENTS_TOPIC, PARAMETERS_TOPIC, PLANT_NODE,

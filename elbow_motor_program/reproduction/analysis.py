@@ -1,5 +1,6 @@
 """The paper toolkit: features of a movement (pulses, bursts, phases), sweeps, parallel runners and
-the feasibility limit in t_f. The velocity-scaling measure lives in :mod:`elbow_motor_program.core.scaling`.
+the feasibility limit in t_f. The velocity-scaling measure lives in
+:mod:`elbow_motor_program.core.planning.scaling`.
 
 Parallel sweeps. :class:`ParallelRunner` keeps worker processes (default 2: both cores), each
 with its own planner per grid; a sweep is cut into one contiguous chunk per worker and every
@@ -18,10 +19,12 @@ import threading
 import numpy as np
 
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MAX_DURATION, MotorProgram, MotorProgramPlanner, MovementRequest
-from elbow_motor_program.core.scaling import (normalised_velocity, relative_rms, secant_limit, velocity,
-                                              velocity_difference)
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.ocp import MotorProgramPlanner
+from elbow_motor_program.core.planning.program import MotorProgram
+from elbow_motor_program.core.planning.request import MAX_DURATION, MovementRequest
+from elbow_motor_program.core.planning.scaling import (normalised_velocity, relative_rms, secant_limit,
+                                                       velocity, velocity_difference)
 
 #: Sweepable names besides the MovementRequest fields and the ModelParameters fields.
 SWEEP_ALIASES = ("amplitude", "ri_gain")

@@ -3,7 +3,7 @@
 Eq. (15) fixes X(0) and X(t_f) without stating the postures' co-activation, and eqs. (16)-(17)
 normalise against "the fastest movement with P_h = 1" without saying how close to the
 feasibility limit it is. Each :class:`Variant` is one choice (c_rest, the boundary co-activation
-of :class:`~elbow_motor_program.core.planner.MovementRequest`, the reference duration); for each
+of :class:`~elbow_motor_program.core.planning.ocp.MovementRequest`, the reference duration); for each
 :func:`study_variant` measures what decides how well the paper is reproduced (a
 :class:`VariantResult`), and :func:`score` counts the paper's statements it meets.
 """
@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MovementRequest
-from elbow_motor_program.core.scaling import REFERENCE, scaling_error
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.request import MovementRequest
+from elbow_motor_program.core.planning.scaling import REFERENCE, scaling_error
 from elbow_motor_program.reproduction import analysis
 
 D = math.radians

@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from elbow_motor_program.core import scaling
-from elbow_motor_program.core.scaling import REFERENCE, scaling_error
+from elbow_motor_program.core.planning import scaling
+from elbow_motor_program.core.planning.scaling import REFERENCE, scaling_error
 from elbow_motor_program.reproduction import analysis
 
 CONFIRMED, PARTLY, NOT_CONFIRMED = "confirmed", "partly confirmed", "not confirmed"

@@ -3,8 +3,8 @@ in the paper's panel layouts (matplotlib Figures through :mod:`elbow_motor_progr
 
 import math
 
-from elbow_motor_program.core import scaling
-from elbow_motor_program.core.scaling import scaling_error
+from elbow_motor_program.core.planning import scaling
+from elbow_motor_program.core.planning.scaling import scaling_error
 from elbow_motor_program.reproduction.claims import FIG5_SHOWN
 
 def _curves(axis, programs, labels, draw):

@@ -16,9 +16,9 @@ import math
 from pathlib import Path
 import time
 
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MovementRequest
-from elbow_motor_program.core.scaling import (REFERENCE, reference_movement, scaled_duration,
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.request import MovementRequest
+from elbow_motor_program.core.planning.scaling import (REFERENCE, reference_movement, scaled_duration,
                                               scaled_pulse_height)
 from elbow_motor_program.reproduction import boundary
 from elbow_motor_program.reproduction.analysis import ParallelRunner, plan_varied, shortest_duration

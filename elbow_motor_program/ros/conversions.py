@@ -11,7 +11,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from elbow_motor_program_interfaces.msg import ImpedanceTrajectory
 from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 
-from elbow_motor_program.core.model import STATE_NAMES
+from elbow_motor_program.core.model.dynamics import STATE_NAMES
 
 
 def matrix_to_multiarray(matrix, labels=("signal", "sample")):

@@ -1,6 +1,6 @@
 """The ``~/execute`` action (elbow_motor_program_interfaces/action/ExecuteMovement) of the
 ``motor_program`` node: execution from the measured state with feedback, cancel and optional
-closed-loop replanning. The decisions are the core's (:mod:`elbow_motor_program.core.closed_loop`);
+closed-loop replanning. The decisions are the core's (:mod:`elbow_motor_program.core.execution.closed_loop`);
 this module only converts messages and keeps time on the plant's clock.
 
 * Measurements: ``joint_states`` (theta, theta_dot, the plant clock from their stamps),
@@ -33,7 +33,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from elbow_motor_program.core import names
-from elbow_motor_program.core.closed_loop import (
+from elbow_motor_program.core.execution.closed_loop import (
     PHASES,
     ClosedLoopExecutor,
     ClosedLoopSettings,

@@ -3,7 +3,7 @@
 Names are node-relative (a namespace moves them; defaults in the root namespace):
 
 * subscribes ``motor_program/program`` (MotorProgram, reliable, transient local): each program
-  is converted whole (:mod:`elbow_motor_program.core.stimulation`: drives u_f, u_e of the
+  is converted whole (:mod:`elbow_motor_program.core.outputs.stimulation`: drives u_f, u_e of the
   planned movement, re-derived from its commands by the model from its ``initial_state``, or
   from rest when that is empty, through the inverse recruitment curves) and run from its
   ``header.stamp`` (zero: on arrival; a program converted after its t = 0 starts late, never in
@@ -20,7 +20,7 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
   exactly on time with a lead above the transport delay; a stop then takes effect from the
   first pulse not yet sent);
 * ``drive_design`` chooses how a program's drives become pulses
-  (:data:`~elbow_motor_program.core.stimulation.DRIVE_DESIGNS`, default ``matched``);
+  (:data:`~elbow_motor_program.core.outputs.stimulation.DRIVE_DESIGNS`, default ``matched``);
 * service ``~/stop`` (std_srvs/Trigger): stop or cancel, ramps every channel to zero within
   ``ramp_down_time``.
 
@@ -43,7 +43,7 @@ from std_srvs.srv import Trigger
 from elbow_motor_program.core import names
 from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.stimulation import (
+from elbow_motor_program.core.outputs.stimulation import (
     CHANNEL_UNITS,
     DRIVE_DESIGNS,
     OPTION_RANGES,

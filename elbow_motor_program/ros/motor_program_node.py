@@ -25,7 +25,7 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
   "Service introspection", has the measured reason).
 
 A request with ``duration = 0`` has its duration chosen by velocity scaling (Sect. 4.4,
-:func:`elbow_motor_program.core.planning.plan`); the response's ``duration`` is the one chosen.
+:func:`elbow_motor_program.core.planning.service.plan`); the response's ``duration`` is the one chosen.
 The reference is planned and the warm-start solver built at start-up. Solves run in a callback
 group of their own on a MultiThreadedExecutor, so parameter services stay responsive; solves
 are serialised, concurrent callers are answered in turn, unless ``solver_pool`` > 0: then each
@@ -34,7 +34,7 @@ concurrent requests are solved in parallel. Planners are cached per (grid, solve
 core's bounded LRU cache; the warm start is the last successful program.
 
 Program library (parameter ``library``, an HDF5 file of ``elbow-motor-program library build``,
-:mod:`elbow_motor_program.core.library`): loaded at start; a file that is missing, truncated, of
+:mod:`elbow_motor_program.core.planning.library`): loaded at start; a file that is missing, truncated, of
 another model version, other parameters or another grid is refused with a sentence in the log
 and the node serves cold solves. A request matching an entry is answered from it, shifted (and
 mirrored), re-verified, without a solve; any other request is solved warm-started from the
@@ -63,14 +63,16 @@ from elbow_motor_program_interfaces.srv import PlanMovement
 
 from elbow_motor_program.core import names
 from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInputError, check_range
-from elbow_motor_program.core.library import ProgramLibrary
-from elbow_motor_program.core.parameters import PARAMETER_SPECS
-from elbow_motor_program.core.planner import (MAX_INTERVALS, MIN_INTERVALS, MotorProgram,
-                                              MovementRequest, SOLVERS, SolverOptions)
-from elbow_motor_program.core.impedance import impedance_schedule
-from elbow_motor_program.core.planning import plan, planner_for
-from elbow_motor_program.core.scaling import warm_up
-from elbow_motor_program.core.trajectory import states_of, trajectory_points
+from elbow_motor_program.core.planning.library import ProgramLibrary
+from elbow_motor_program.core.model.parameters import PARAMETER_SPECS
+from elbow_motor_program.core.planning.ocp import MAX_INTERVALS, MIN_INTERVALS
+from elbow_motor_program.core.planning.options import SOLVERS, SolverOptions
+from elbow_motor_program.core.planning.program import MotorProgram
+from elbow_motor_program.core.planning.request import MovementRequest
+from elbow_motor_program.core.outputs.impedance import impedance_schedule
+from elbow_motor_program.core.planning.service import plan, planner_for
+from elbow_motor_program.core.planning.scaling import warm_up
+from elbow_motor_program.core.outputs.trajectory import states_of, trajectory_points
 from elbow_motor_program.ros.conversions import (impedance_message, joint_trajectory_message,
                                                  matrix_to_multiarray, program_message)
 from elbow_motor_program.ros.execute_action import ExecuteMovementServer

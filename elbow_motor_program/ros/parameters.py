@@ -3,7 +3,7 @@
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters
+from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelParameters
 
 
 def float_descriptor(description, unit, low, high):

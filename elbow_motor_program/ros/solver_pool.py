@@ -3,7 +3,7 @@
 Measured (benchmarks/bench_service.py, README "Speed"): a CasADi solve releases the GIL but
 takes it back again and again, so two planners on two threads ran only 1.1-1.3 x faster than
 one after the other; the pool is of processes, one planner cache each
-(:func:`elbow_motor_program.core.planning.planner_for`), spawned (not forked: the node has DDS
+(:func:`elbow_motor_program.core.planning.service.planner_for`), spawned (not forked: the node has DDS
 and executor threads) and warmed up at start (default grid, reference movement).
 """
 
@@ -12,8 +12,8 @@ import multiprocessing
 import os
 
 from elbow_motor_program.core.errors import ElbowMotorProgramError
-from elbow_motor_program.core.planning import plan, planner_for
-from elbow_motor_program.core.scaling import warm_up
+from elbow_motor_program.core.planning.service import plan, planner_for
+from elbow_motor_program.core.planning.scaling import warm_up
 
 
 def _warm(intervals, options, params):
@@ -43,7 +43,7 @@ class SolverPool:
             future.result()
 
     def plan(self, movement, params, intervals, options, warm_start=None):
-        """:func:`elbow_motor_program.core.planning.plan` in a worker, on its planner cache."""
+        """:func:`elbow_motor_program.core.planning.service.plan` in a worker, on its planner cache."""
         return self._executor.submit(_plan, movement, params, intervals, options, warm_start).result()
 
     def close(self):

@@ -10,7 +10,7 @@ Subscriptions:
   already past (a late program starts late, never in its middle: no jump); afterwards the final
   posture holds (beta = Pf, N = c_rest). Refused whole, with the reason in the log and on
   ``~/status`` (the current command holds): a program for another joint, a malformed one, one
-  outside the safety envelope (:func:`elbow_motor_program.core.plant.check_envelope`: beta beyond
+  outside the safety envelope (:func:`elbow_motor_program.core.execution.plant.check_envelope`: beta beyond
   the joint range widened by (10), N outside [0, 1], a beta rate beyond ``max_beta_rate``), one
   whose start posture beta[0] is more than ``program_start_tolerance`` (5 deg) from the joint
   angle (the topic is transient local: a restarted plant receives the last program again,
@@ -61,7 +61,7 @@ the simulation by exactly that time instead (deterministic, faster or slower tha
 Malformed messages are rejected, counted (:attr:`SpinalPlantNode.rejected_messages`) and
 logged with a throttled warning; the node keeps running.
 
-Rest-posture stability (:mod:`elbow_motor_program.core.stability`): the margin of the holding
+Rest-posture stability (:mod:`elbow_motor_program.core.model.stability`): the margin of the holding
 posture is computed at start and on every model-parameter change, logged, and reported in
 ``/diagnostics`` (``rest_growth_rate``, ``rest_damping_ratio``, ``rest_r_limit``, ...). Parameters
 whose rest posture is unstable (e.g. r_f = r_e = 3, c_rest = 0.2) are refused with a reason naming
@@ -84,12 +84,12 @@ from elbow_motor_program.core import names
 from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.errors import InvalidInputError, check_range
 from elbow_motor_program.core.names import STATE_LAYOUT
-from elbow_motor_program.core.parameters import PARAMETER_SPECS
-from elbow_motor_program.core.plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, OPTION_RANGES,
+from elbow_motor_program.core.model.parameters import PARAMETER_SPECS
+from elbow_motor_program.core.execution.plant import (COMMAND_TIMEOUT, OPTION_PARAMETERS, OPTION_RANGES,
                                             PlantOptions, PlantSimulator)
 from elbow_motor_program.ros.conversions import time_message
-from elbow_motor_program.core.stability import rest_stability
-from elbow_motor_program.core.stimulation import load_calibration
+from elbow_motor_program.core.model.stability import rest_stability
+from elbow_motor_program.core.outputs.stimulation import load_calibration
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
                                                 float_descriptor, model_parameters_of)

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.plant import validate_commands
+from elbow_motor_program.core.execution.plant import validate_commands
 
 #: Longest RK4 sub-step when a program is continued between its samples [s].
 MAX_SUBSTEP = 0.001
@@ -159,7 +159,7 @@ def trajectory_points(commands, states, params, spacing=None):
 def program_from_dict(data):
     """(commands 3 x K, states 6 x K, ModelParameters) of a program's ``to_dict()`` (the CLI's
     program.json); raises InvalidInputError naming a missing or malformed field."""
-    from elbow_motor_program.core.parameters import ModelParameters
+    from elbow_motor_program.core.model.parameters import ModelParameters
     if not isinstance(data, dict):
         raise InvalidInputError("program is not a JSON object (a program.json of 'plan' is "
                                 "required)")

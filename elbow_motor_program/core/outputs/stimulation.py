@@ -43,9 +43,9 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.trajectory import program_states, sample_states
+from elbow_motor_program.core.outputs.trajectory import program_states, sample_states
 
 MUSCLES = ("flexor", "extensor")
 MODULATIONS = ("pulse_width", "current")

@@ -38,8 +38,9 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MotorProgram, MovementRequest
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.program import MotorProgram
+from elbow_motor_program.core.planning.request import MovementRequest
 
 #: The reference movement of eqs. (16)-(17): Fig. 2, 36 deg at P_h = 1 in 0.22 s.
 REFERENCE = MovementRequest(p0=math.radians(80.0), pf=math.radians(116.0), p_h=1.0, duration=0.22)

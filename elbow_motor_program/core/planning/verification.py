@@ -20,8 +20,8 @@ import casadi
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from elbow_motor_program.core import model
-from elbow_motor_program.core.parameters import ModelParameters, symbolic_parameters
+from elbow_motor_program.core.model import dynamics as model
+from elbow_motor_program.core.model.parameters import ModelParameters, symbolic_parameters
 
 
 @dataclass

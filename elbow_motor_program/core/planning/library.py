@@ -35,12 +35,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import (MovementRequest, SolverOptions, SolverReport,
-                                              program_from_decision)
-from elbow_motor_program.core.scaling import reference_movement, scaling_error
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.ocp import program_from_decision
+from elbow_motor_program.core.planning.options import SolverOptions, SolverReport
+from elbow_motor_program.core.planning.request import MovementRequest
+from elbow_motor_program.core.planning.scaling import reference_movement, scaling_error
 
 FORMAT = "elbow_motor_program.library"
 FORMAT_VERSION = 1

@@ -1,6 +1,6 @@
 """Compute a program library with Dask: one task per entry (amplitude, P_h, duration), a cold
 solve with verification at the centre of the joint range, written to the HDF5 file as it
-arrives (see :mod:`elbow_motor_program.core.library` for the layout).
+arrives (see :mod:`elbow_motor_program.core.planning.library` for the layout).
 
 Resumable: the file is created with every dataset at its final size and ``done`` false, then
 opened in HDF5's single-writer/multiple-reader mode (SWMR), in which the file on disk stays
@@ -20,11 +20,12 @@ import time
 import h5py
 import numpy as np
 
-from elbow_motor_program.core import library as lib
+from elbow_motor_program.core.planning import library as lib
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import (MAX_DURATION, MovementRequest, MotorProgramPlanner,
-                                              SolverOptions)
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.ocp import MotorProgramPlanner
+from elbow_motor_program.core.planning.options import SolverOptions
+from elbow_motor_program.core.planning.request import MAX_DURATION, MovementRequest
 
 #: Seconds between two progress lines on stderr.
 PROGRESS_PERIOD = 1.0

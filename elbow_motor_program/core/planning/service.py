@@ -1,17 +1,18 @@
 """The one planning entry point, shared by the service node and the CLI.
 
-``plan(request)`` plans a :class:`~elbow_motor_program.core.planner.MovementRequest`; a request
+``plan(request)`` plans a :class:`~elbow_motor_program.core.planning.ocp.MovementRequest`; a request
 whose ``duration`` is None has it chosen by velocity scaling (Sect. 4.4,
-:func:`~elbow_motor_program.core.scaling.scaled_duration`). Planners are built once per
+:func:`~elbow_motor_program.core.planning.scaling.scaled_duration`). Planners are built once per
 (grid, solver options) and kept in a bounded LRU cache (:func:`planner_for`).
 """
 
 import dataclasses
 import functools
 
-from elbow_motor_program.core.parameters import ModelParameters
-from elbow_motor_program.core.planner import MotorProgramPlanner, SolverOptions
-from elbow_motor_program.core.scaling import scaled_duration
+from elbow_motor_program.core.model.parameters import ModelParameters
+from elbow_motor_program.core.planning.ocp import MotorProgramPlanner
+from elbow_motor_program.core.planning.options import SolverOptions
+from elbow_motor_program.core.planning.scaling import scaled_duration
 
 DEFAULT_INTERVALS = 100
 #: Planners (NLP and solvers) kept per process, least recently used first out.
@@ -25,7 +26,7 @@ def planner_for(intervals=DEFAULT_INTERVALS, options=SolverOptions()):
 
 
 def plan(request, params=ModelParameters(), planner=None, warm_start=None):
-    """A :class:`~elbow_motor_program.core.planner.MotorProgram` for ``request`` (never raises on
+    """A :class:`~elbow_motor_program.core.planning.ocp.MotorProgram` for ``request`` (never raises on
     a failed solve, only InvalidInputError on bad input). ``duration = None``: chosen by velocity
     scaling, the program's message says so. ``planner``: default :func:`planner_for` ()."""
     planner = planner or planner_for()

@@ -2,7 +2,7 @@
 
 Every function here uses only arithmetic, so it accepts floats, numpy arrays or CasADi
 ``SX``/``MX`` expressions, and a parameter object that is either a
-:class:`~elbow_motor_program.core.parameters.ModelParameters` or anything with the same attribute
+:class:`~elbow_motor_program.core.model.parameters.ModelParameters` or anything with the same attribute
 names holding symbols (the planner passes CasADi symbols so that one NLP serves every parameter
 set). The planner, the plant simulator and the analysis code all call these functions.
 

@@ -22,9 +22,9 @@ import casadi
 import numpy as np
 from scipy.optimize import brentq
 
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError
-from elbow_motor_program.core.parameters import PARAMETER_SPECS, ModelParameters, symbolic_parameters
+from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelParameters, symbolic_parameters
 
 #: Indices of the dynamic states in the model's state [theta, theta_dot, beta, a_f, a_e, c].
 DYNAMIC_STATES = (0, 1, 3, 4, 5)

@@ -38,9 +38,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.planner import MAX_DURATION, MovementRequest, check_initial_state
+from elbow_motor_program.core.planning.request import MAX_DURATION, MovementRequest, check_initial_state
 
 #: Default goal tolerance [rad]: the planner's own verdict on reaching Pf (0.5 deg).
 DEFAULT_TOLERANCE = math.radians(0.5)
@@ -434,15 +434,15 @@ class ClosedLoopExecutor:
 
 def simulate(goal, params, plant_params, planner, settings=ClosedLoopSettings(), theta0=None,
              push=None, latency=0.04, sample_period=0.005, extra_time=0.0):
-    """Run one goal against :class:`~elbow_motor_program.core.plant.PlantSimulator` with
+    """Run one goal against :class:`~elbow_motor_program.core.execution.plant.PlantSimulator` with
     ``plant_params`` (the loop plans with ``params``), from rest at ``theta0``: measurements
     every ``sample_period``, each plan taking ``latency`` seconds of plant time (the plant runs
     on meanwhile), ``push`` = (torque [N*m], delay after the first program's start [s],
     duration [s]). Runs ``extra_time`` beyond the goal's end. Returns a dict: outcome, t,
     theta (every sample), first program and its start, events, late plans, and the ramps and
     holds sent as (start, predicted state)."""
-    from elbow_motor_program.core.planning import plan as plan_movement
-    from elbow_motor_program.core.plant import PlantSimulator
+    from elbow_motor_program.core.planning.service import plan as plan_movement
+    from elbow_motor_program.core.execution.plant import PlantSimulator
 
     goal = goal.validated(params)
     plant = PlantSimulator(plant_params, theta=goal.pf if theta0 is None else theta0)

@@ -53,9 +53,9 @@ import math
 import casadi
 import numpy as np
 
-from elbow_motor_program.core import model
+from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.parameters import ModelParameters, symbolic_parameters
+from elbow_motor_program.core.model.parameters import ModelParameters, symbolic_parameters
 
 _KNOT_TOLERANCE = 1e-9  # s: command samples closer than this to a step boundary fall on it
 

@@ -14,7 +14,7 @@ Asking that the planned movement theta_p(t) be a solution gives
 so on the plan the spring and damper terms cancel against tau_ff and the joint receives exactly
 the planned net torque I theta_p_ddot; a deviation e = theta - theta_p meets
 I e_ddot = -k e - b e_dot: the planned stiffness and damping. theta_p_ddot comes from the model
-(:mod:`elbow_motor_program.core.trajectory`), not from differences.
+(:mod:`elbow_motor_program.core.outputs.trajectory`), not from differences.
 """
 
 from dataclasses import dataclass
@@ -47,7 +47,7 @@ class ImpedanceSchedule:
 
 
 def impedance_schedule(points, params):
-    """The schedule of :class:`~elbow_motor_program.core.trajectory.TrajectoryPoints`."""
+    """The schedule of :class:`~elbow_motor_program.core.outputs.trajectory.TrajectoryPoints`."""
     stiffness = np.asarray(points.sigma, dtype=float)
     damping = params.viscosity_ratio * stiffness
     feedforward = (params.inertia * points.theta_ddot - stiffness * (points.beta - points.theta)

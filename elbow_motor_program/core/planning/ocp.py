@@ -1,0 +1,326 @@
+"""The minimal-effort optimal control problem of Sect. 3, solved by direct transcription.
+
+Transcription: multiple shooting on a uniform grid of ``intervals`` intervals, one classical RK4
+step per interval (:func:`elbow_motor_program.core.model.dynamics.rk4_step`), controls [beta_dot, N] held
+constant on each interval, so beta is linear between samples and N holds N[k] on [t_k, t_k+1),
+which is how the plant and every controller execute a program. The cost (1) is integrated with the
+same RK4 weights. Constraint (10) is imposed at every grid node, (9) and (11) as variable bounds,
+the boundary conditions (15) by fixing the first and last node states.
+
+Boundary co-activation. Eq. (15) fixes X(0) and X(t_f), but the paper states neither posture's
+co-activation. ``MovementRequest.coactivation_ends`` chooses (:data:`COACTIVATION_ENDS`):
+``"rest"`` (default) fixes both ends at rest with c = c_rest; ``"free_equal"`` leaves the
+co-activation free in [0, P_h] but equal at both ends, each end still a rest posture
+(theta_dot = 0, beta = theta, a_f = a_e = c / 2). The second has an NLP of its own (five more
+linear equalities, appended after those of the first), built on first use.
+
+The NLP is built once per number of intervals (:class:`MotorProgramPlanner`). Every model
+parameter, the duration t_f and the objective scale are NLP parameters; P0, Pf and P_h enter as
+bounds passed at solve time. A solve therefore never rebuilds symbolics, whatever the request or
+the parameters.
+
+Stage-wise layout (what Fatrop's structure detection needs; IPOPT does not mind): the decision
+vector is x_0, u_0, x_1, u_1, ..., x_N and the constraints, stage by stage, the dynamics defect
+x_k+1 - F(x_k, u_k) then the path constraint (10) on x_k, and (10) on x_N last.
+:attr:`MotorProgram.decision` holds that vector (:func:`split_decision` unpacks it).
+
+Solvers (``SolverOptions.solver``): "ipopt" (default) or "fatrop" (CasADi's structure-exploiting
+interior-point OCP solver). Measured (``benchmarks/bench_planner.py``, Fig. 2, cold and warm):
+Fatrop's solve takes about 0.5-0.65 x IPOPT's cold and about the same warm (same J). IPOPT stays
+the default because with Fatrop five reproduction claims flipped (tests/test_reproduction.py,
+tests/test_analysis.py): on the P_h = 0.3 movements Fatrop settles in a neighbouring local
+optimum (J +0.035 %, an excitation pulse moved), and it has no restoration phase, no wall-time
+limit and no bound-relaxation switch (J < 0 on a 3 s movement). A failed Fatrop solve is
+repeated with IPOPT (``SolverOptions.fallback``).
+"""
+
+import math
+import time
+
+import casadi
+import numpy as np
+
+from elbow_motor_program.core.errors import InvalidInputError, check_range
+from elbow_motor_program.core.model import dynamics as model
+from elbow_motor_program.core.model.parameters import ModelParameters, symbolic_parameters
+from elbow_motor_program.core.planning.compiled import cache_path, compile_solver
+from elbow_motor_program.core.planning.options import SOLVER_NAMES, SolverOptions, SolverReport
+from elbow_motor_program.core.planning.program import MotorProgram, describe_active_bounds, judge
+from elbow_motor_program.core.planning.verification import Verification, resimulate, warm_up_verification
+
+MIN_INTERVALS = 10
+MAX_INTERVALS = 2000
+
+class MotorProgramPlanner:
+    """Builds the NLP once for a grid of ``intervals`` intervals and solves requests on it.
+
+    >>> planner = MotorProgramPlanner()
+    >>> program = planner.plan(MovementRequest(math.radians(80), math.radians(116), 1.0, 0.25))
+    >>> program.success
+    True
+    """
+
+    def __init__(self, intervals=100, options=SolverOptions()):
+        self.intervals = int(check_range("intervals", intervals, MIN_INTERVALS, MAX_INTERVALS))
+        self.options = options
+        start = time.perf_counter()
+        with model.BUILD_LOCK:
+            self._nlps = {"rest": self._build_nlp(self.intervals)}
+        self._solvers = {}
+        self.compiled_solvers = set()  # keys of the solvers on compiled NLP functions
+        self._solver(False)
+        warm_up_verification(self.intervals)
+        self.build_time = time.perf_counter() - start
+
+    @staticmethod
+    def _build_nlp(n, free_ends=False):
+        stages = casadi.SX.sym("w", 8, n)  # column k: [x_k; u_k]
+        last = casadi.SX.sym("x_N", 6)
+        duration = casadi.SX.sym("t_f")
+        scale = casadi.SX.sym("objective_scale")
+        parameter_vector = casadi.SX.sym("model", len(ModelParameters.names()))
+        p = symbolic_parameters(parameter_vector)
+        x, u = casadi.SX.sym("x1", 6), casadi.SX.sym("u1", 2)
+        h = casadi.SX.sym("h")
+        x_next, effort = model.rk4_step(x, u, h, p)
+        step = casadi.Function("rk4_step", [x, u, h, parameter_vector], [x_next, effort])
+        states = stages[:6, :]
+        next_states, efforts = step.map(n)(states, stages[6:, :], duration / n, parameter_vector)
+        defects = casadi.horzcat(states[:, 1:], last) - next_states
+        offsets = states[2, :] - states[0, :]
+        constraints = [casadi.vec(casadi.vertcat(defects, offsets)), last[2] - last[0]]
+        if free_ends:  # five linear equalities after the stage-wise ones (couple stages 0, N)
+            first = states[:, 0]
+            constraints.append(casadi.vertcat(first[5] - last[5], *(
+                end[i] - 0.5 * end[5] for end in (first, last) for i in (3, 4))))
+        return {
+            "x": casadi.vertcat(casadi.vec(stages), last),
+            "p": casadi.vertcat(duration, parameter_vector, scale),
+            "f": scale * casadi.sum2(efforts),
+            "g": casadi.vertcat(*constraints),
+        }
+
+    def _solver(self, warm, solver=None, ends="rest"):
+        solver_name = solver or self.options.solver
+        key = (solver_name, warm, ends)
+        if key in self._solvers:
+            return self._solvers[key]
+        with model.BUILD_LOCK:
+            return self._build_solver(key)
+
+    def _build_solver(self, key):
+        solver_name, warm, ends = key
+        if key not in self._solvers:
+            if ends not in self._nlps:
+                self._nlps[ends] = self._build_nlp(self.intervals, free_ends=ends == "free_equal")
+            nlp = self._nlps[ends]
+            name = f"motor_program_{solver_name}{'_warm' if warm else ''}"
+            if solver_name == "fatrop":
+                equality = ([True] * 6 + [False]) * self.intervals + [False]
+                options = {"structure_detection": "auto", "equality": equality, "expand": True,
+                           "fatrop": self.options.fatrop(warm), "print_time": False}
+            else:
+                options = {"ipopt": self.options.ipopt(warm), "print_time": False}
+            solver = casadi.nlpsol(name, solver_name, nlp, options)
+            compiled = self._compiled_path(solver_name, nlp)
+            if self.options.compiled is True and not compiled.exists():
+                compile_solver(solver, compiled)
+            if self.options.compiled and compiled.exists():
+                options.pop("expand", None)
+                for attempt in range(2):
+                    try:
+                        solver = casadi.nlpsol(name, solver_name, str(compiled), options)
+                        self.compiled_solvers.add(key)
+                        break
+                    except RuntimeError:  # a compiled file that does not load (a damaged cache entry)
+                        if self.options.compiled is not True or attempt:
+                            break  # "auto": the virtual machine's solver built above
+                        compile_solver(casadi.nlpsol(name, solver_name, nlp, options), compiled)
+            self._solvers[key] = solver
+        return self._solvers[key]
+
+    def _compiled_path(self, solver_name, nlp):
+        """Cache path of the compiled NLP functions (whether or not they exist yet)."""
+        return cache_path(self.options.cache_dir, solver_name, self.intervals, nlp)
+
+    @property
+    def evaluation(self):
+        """How the default solver's NLP functions are evaluated: "compiled" or "virtual machine"."""
+        return ("compiled" if (self.options.solver, False, "rest") in self.compiled_solvers
+                else "virtual machine")
+
+    def bounds(self, request, params):
+        """(lbx, ubx, lbg, ubg) of the stage-wise NLP for a validated ``request``."""
+        n = self.intervals
+        state_low = np.tile([[params.theta_min], [-np.inf], [-np.inf], [0.0], [0.0], [0.0]], n + 1)
+        state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
+        state_low[:, 0] = state_high[:, 0] = request.start_state(params)
+        state_low[:, -1] = state_high[:, -1] = model.rest_state(request.pf, params)
+        free_ends = request.coactivation_ends == "free_equal"
+        if free_ends:
+            # Rest postures at a co-activation the optimisation chooses (equal at both ends,
+            # tied to a_f and a_e by the extra equalities); a rest at c needs N = c <= P_h.
+            for node in (0, -1):
+                state_low[3:, node] = 0.0
+                state_high[3:, node] = [0.5 * request.p_h, 0.5 * request.p_h, request.p_h]
+        control_low = np.tile([[-np.inf], [0.0]], n)
+        control_high = np.tile([[np.inf], [request.p_h]], n)
+        lbx = join_decision(state_low, control_low)
+        ubx = join_decision(state_high, control_high)
+        stage_low = np.append(np.zeros(6), params.beta_offset_min)
+        stage_high = np.append(np.zeros(6), params.beta_offset_max)
+        extra = np.zeros(5 if free_ends else 0)
+        lbg = np.concatenate([np.tile(stage_low, n), [params.beta_offset_min], extra])
+        ubg = np.concatenate([np.tile(stage_high, n), [params.beta_offset_max], extra])
+        return lbx, ubx, lbg, ubg
+
+    def plan(self, request, params=ModelParameters(), warm_start=None, verify=True):
+        """Solve the OCP for ``request``; returns a :class:`MotorProgram` (never raises on a
+        failed solve, only on invalid input). ``warm_start`` is a previous MotorProgram on the
+        same grid (primal and dual solution, whichever solver produced it). A converged program
+        is ``success`` if its independent re-simulation ends within 0.5 deg of Pf and never
+        deviates more than that from the plan; with ``verify=False`` (sweeps, benchmarks) the
+        re-simulation is skipped and success means the solver converged."""
+        request = request.validated(params)
+        n = self.intervals
+        lbx, ubx, lbg, ubg = self.bounds(request, params)
+        parameter_values = np.concatenate(
+            [[request.duration], params.as_vector(), [self.options.objective_scale]])
+
+        warm = warm_start is not None and warm_start.decision is not None
+        if warm and warm_start.intervals != n:
+            raise InvalidInputError(
+                f"warm start has {warm_start.intervals} intervals, the planner {n}")
+        arguments = {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": parameter_values}
+        if warm:
+            arguments["x0"] = warm_start.decision
+            if warm_start.multipliers is not None:
+                lam_x, lam_g = warm_start.multipliers
+                # From the other boundary choice: its extra multipliers are 0 / dropped.
+                arguments["lam_x0"] = lam_x
+                arguments["lam_g0"] = np.resize(np.append(lam_g, np.zeros(len(lbg))), len(lbg))
+        else:
+            arguments["x0"] = initial_guess(request, params, n)
+        ends = request.coactivation_ends
+        solver = self.options.solver
+        if ends != "rest" and solver == "fatrop":
+            if not self.options.fallback:
+                raise InvalidInputError(
+                    f"coactivation_ends = {ends!r} couples the first and the last stage, which "
+                    "Fatrop's stage structure cannot take: use solver = 'ipopt'")
+            solver = "ipopt"
+        outcome = self._run(solver, warm, arguments, ends)
+        if not outcome["converged"] and solver == "fatrop" and self.options.fallback:
+            spent = outcome["wall"]
+            outcome = self._run("ipopt", warm, arguments, ends)
+            outcome["wall"] += spent
+            outcome["fallback_from"] = "fatrop"
+        report = SolverReport(status=outcome["status"], converged=outcome["converged"],
+                              iterations=outcome["iterations"], wall_s=outcome["wall"],
+                              warm_started=warm, solver=outcome["solver"],
+                              fallback_from=outcome.get("fallback_from", ""))
+        program = _assemble(request, params, n, outcome["decision"], outcome["cost"], report, verify)
+        program.multipliers = outcome["multipliers"]
+        return program
+
+    def _run(self, name, warm, arguments, ends="rest"):
+        """One solve with solver ``name``; its result checked against the bounds and J >= 0."""
+        solver = self._solver(warm, name, ends)
+        start = time.perf_counter()
+        solution = solver(**arguments)
+        wall = time.perf_counter() - start
+        stats = solver.stats()
+        decision = np.asarray(solution["x"]).ravel()
+        converged = bool(stats["success"])
+        status = str(stats["return_status"])
+        if name == "fatrop":
+            status = "Solve_Succeeded" if converged else f"Fatrop_{status}"
+        cost = float(solution["f"]) / self.options.objective_scale
+        if converged:
+            decision, clipped = _clip_to_bounds(decision, arguments["lbx"], arguments["ubx"],
+                                                self.options.tolerance)
+            if not clipped:
+                converged, status = False, "Bounds_Violated"
+            elif cost < -self.options.tolerance:
+                # J >= 0 holds for every feasible state; a negative J means the solver drove the
+                # RK4 stage values of a_f, a_e below 0 (seen with Fatrop on a 3 s movement).
+                converged, status = False, "Negative_Cost"
+        return {"solver": name, "decision": decision, "cost": cost, "status": status,
+                "converged": converged, "iterations": int(stats["iter_count"]), "wall": wall,
+                "multipliers": (np.asarray(solution["lam_x"]).ravel(),
+                                np.asarray(solution["lam_g"]).ravel())}
+
+
+def precompile(intervals=100, solvers=("ipopt",), cache_dir=""):
+    """Compile and cache the NLP functions of ``solvers`` on ``intervals`` (what ``make build``
+    runs for the default grid); returns [(solver, compiled file path, seconds, "compiled" or
+    "cached")]."""
+    done = []
+    for solver_name in solvers:
+        start = time.perf_counter()
+        planner = MotorProgramPlanner(intervals, SolverOptions(solver=solver_name, compiled=False,
+                                                               cache_dir=cache_dir))
+        compiled = planner._compiled_path(solver_name, planner._nlps["rest"])
+        state = "cached" if compiled.exists() else "compiled"
+        if state == "compiled":
+            compile_solver(planner._solver(False), compiled)
+        done.append((solver_name, compiled, time.perf_counter() - start, state))
+    return done
+
+def join_decision(states, controls):
+    """The stage-wise decision vector from 6 x (N+1) states and 2 x N controls."""
+    return np.concatenate([np.vstack([states[:, :-1], controls]).ravel(order="F"), states[:, -1]])
+
+
+def split_decision(decision, n):
+    """(6 x (N+1) states, 2 x N controls) from the stage-wise decision vector."""
+    stages = np.asarray(decision)[:8 * n].reshape((8, n), order="F")
+    return np.hstack([stages[:6], np.asarray(decision)[8 * n:].reshape(6, 1)]), stages[6:]
+
+
+def _clip_to_bounds(decision, lbx, ubx, tolerance):
+    """The decision clipped to [lbx, ubx], and whether no bound was violated by more than
+    ``tolerance`` (a solver-tolerance violation is clipped; a larger one is not a solution)."""
+    violation = np.maximum(lbx - decision, decision - ubx)
+    return np.clip(decision, lbx, ubx), bool(np.all(violation <= tolerance))
+
+
+def initial_guess(request, params, n):
+    """A minimum-jerk movement with beta on theta and co-activation at rest (from a measured
+    initial state: the first node is that state, the rest as from rest at its theta)."""
+    s = np.linspace(0.0, 1.0, n + 1)
+    amplitude = request.pf - request.p0
+    theta = request.p0 + amplitude * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    theta_dot = amplitude * (30 * s**2 - 60 * s**3 + 30 * s**4) / request.duration
+    c = np.full(n + 1, params.c_rest)
+    states = np.vstack([theta, theta_dot, theta, 0.5 * c, 0.5 * c, c])
+    states[:, 0] = request.start_state(params)
+    controls = np.vstack([np.diff(theta) / (request.duration / n), np.full(n, params.c_rest)])
+    return join_decision(states, controls)
+
+
+def program_from_decision(request, params, n, decision, cost, report, verify=True):
+    """The :class:`MotorProgram` of a stage-wise decision vector (a solve's, or a program
+    library's entry), judged like a solve's result; re-simulated if ``verify`` and converged."""
+    return _assemble(request, params, n, np.asarray(decision, dtype=float), cost, report, verify)
+
+
+def _assemble(request, params, n, decision, cost, report, verify):
+    states, controls = split_decision(decision, n)
+    theta, theta_dot, beta, a_f, a_e, c = states
+    excitation = np.append(controls[1], controls[1, -1])
+    t = np.linspace(0.0, request.duration, n + 1)
+    signals = model.derived_signals(theta, beta, a_f, a_e, c, params)
+    program = MotorProgram(
+        request=request, parameters=params, t=t, beta=beta, N=excitation, theta=theta,
+        theta_dot=theta_dot, a_f=a_f, a_e=a_e, c=c, cost=cost, solver=report,
+        verification=None, success=False, message="", decision=decision, **signals)
+    report.active_bounds = describe_active_bounds(program)
+    if verify and report.converged:
+        program.verification = resimulate(program)
+    else:
+        reason = (f"not run ({SOLVER_NAMES[report.solver]} did not converge)" if verify
+                  else "not run (verify=False)")
+        program.verification = Verification(math.nan, math.nan, reason)
+    program.success, program.message = judge(program)
+    return program
