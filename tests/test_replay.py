@@ -348,24 +348,38 @@ def test_export_plot_takes_the_elbow_by_name(tmp_path, monkeypatch):
         export_plot(tmp_path / "no_elbow", tmp_path / "none.png")
 
 
+#: MotorProgram as an earlier release defined it (an initial_state, no program id, no full state).
+OLD_MOTOR_PROGRAM = """std_msgs/Header header
+string joint_name
+float64[] t
+float64[] beta
+float64[] n
+float64[] theta
+float64[] theta_dot
+float64[] initial_state
+float64 cost
+string model_hash
+"""
+
+
 def test_a_bag_of_an_older_definition_is_replayed_converted(ros_context, tmp_path):
-    """A MotorProgram recorded before ``initial_state`` existed: its CDR does not parse as the
+    """A MotorProgram recorded with an earlier definition: its CDR does not parse as the
     installed type, so the player decodes it with the recorded definition and converts it."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    from elbow_motor_program.recording.bag import message_definition
+    from elbow_motor_program.recording.bag import DEFINITION_SEPARATOR, message_definition
     type_name = "elbow_motor_program_interfaces/msg/MotorProgram"
-    old = "\n".join(line for line in message_definition(type_name).splitlines()
-                    if "initial_state" not in line and "empty: rest at beta[0]" not in line)
+    header = message_definition(type_name).split(DEFINITION_SEPARATOR, 1)[1]
+    old = OLD_MOTOR_PROGRAM + "\n" + DEFINITION_SEPARATOR + header
     store = get_typestore(Stores.EMPTY)
     store.register(get_types_from_msg(old, type_name))
     Old, Header, Time = (store.types[name] for name in (  # noqa: N806
         type_name, "std_msgs/msg/Header", "builtin_interfaces/msg/Time"))
-    assert "initial_state" not in Old.__dataclass_fields__
+    assert "program_id" not in Old.__dataclass_fields__
     recorded = Old(header=Header(stamp=Time(sec=3, nanosec=500), frame_id=""), joint_name="elbow",
                    t=np.array([0.0, 0.1]), beta=np.array([1.0, 1.2]), n=np.array([0.1, 0.1]),
-                   theta=np.array([1.0, 1.1]), theta_dot=np.array([0.0, 0.5]), cost=42.0,
-                   model_hash="abc")
+                   theta=np.array([1.0, 1.1]), theta_dot=np.array([0.0, 0.5]),
+                   initial_state=np.array([]), cost=42.0, model_hash="abc")
     writer = BagWriter(tmp_path / "old")
     channel = writer.add_topic("/motor_program/program", type_name, definition=old,
                                type_hash_string="", offered_qos=[qos_profile()])
@@ -382,4 +396,4 @@ def test_a_bag_of_an_older_definition_is_replayed_converted(ros_context, tmp_pat
     message = received[0]
     assert (message.header.stamp.sec, message.header.stamp.nanosec) == (3, 500)
     assert list(message.beta) == [1.0, 1.2] and list(message.theta_dot) == [0.0, 0.5]
-    assert message.cost == 42.0 and message.model_hash == "abc" and not len(message.initial_state)
+    assert message.cost == 42.0 and message.model_hash == "abc" and not len(message.a_f)

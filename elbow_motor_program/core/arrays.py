@@ -40,6 +40,26 @@ def program_commands(message):
                       np.asarray(message.n, dtype=float)])
 
 
+def program_states(message):
+    """The 6 x K planned states (theta, theta_dot, beta, a_f, a_e, c) a MotorProgram message
+    carries (live or decoded from a bag); raises InvalidInputError unless every state array has
+    the commands' length and finite values."""
+    count = len(message.t)
+    rows = [np.asarray(getattr(message, name), dtype=float)
+            for name in ("theta", "theta_dot", "beta", "a_f", "a_e", "c")]
+    short = [name for name, row in zip(("theta", "theta_dot", "beta", "a_f", "a_e", "c"), rows)
+             if row.size != count]
+    if short:
+        raise InvalidInputError(
+            f"program carries no full planned state ({', '.join(short)} "
+            f"{'has' if len(short) == 1 else 'have'} not the {count} samples of t); a program "
+            "for execution carries theta, theta_dot, beta, a_f, a_e and c at every sample")
+    states = np.vstack(rows)
+    if not np.isfinite(states).all():
+        raise InvalidInputError("program's planned state holds non-finite values")
+    return states
+
+
 def stamp_seconds(stamp):
     """A builtin_interfaces/Time (live or decoded) as seconds."""
     return stamp.sec + stamp.nanosec * 1e-9

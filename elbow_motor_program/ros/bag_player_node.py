@@ -5,7 +5,7 @@ offers what the recorded publishers offered (a transient-local topic such as
 ``/motor_program/program`` keeps its last message for late joiners); each message is published
 as its stored CDR payload when ``(log time - first log time) / rate`` has passed on the wall
 clock (absolute deadlines: no drift over long bags). A topic recorded with another definition of
-its type than the installed one (an older bag, e.g. MotorProgram before ``initial_state``) is
+its type than the installed one (an older bag, e.g. a MotorProgram of an earlier release) is
 decoded with the recorded definition and converted field by field (logged once per topic):
 its CDR would not parse as the installed type. :func:`main` runs the node with
 :func:`~elbow_motor_program.ros.main.run_node` like the other executables: the replay starts

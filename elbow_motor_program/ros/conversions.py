@@ -2,6 +2,7 @@
 messages back is ROS-free: :mod:`elbow_motor_program.core.arrays`)."""
 
 import array
+import uuid
 
 from builtin_interfaces.msg import Duration, Time
 import numpy as np
@@ -29,23 +30,34 @@ def matrix_to_multiarray(matrix, labels=("signal", "sample")):
     return message
 
 
-def program_message(program, joint_name, stamp_ns=0):
-    """A MotorProgram message of a core MotorProgram, t = 0 to be executed at ``stamp_ns``
-    (node clock, ns; 0 = on arrival)."""
-    message = commands_message(program.commands(), joint_name, stamp_ns)
-    message.theta = np.asarray(program.theta, dtype=float)
-    message.theta_dot = np.asarray(program.theta_dot, dtype=float)
-    message.initial_state = np.array([getattr(program, name)[0] for name in STATE_NAMES], dtype=float)
+def new_program_id():
+    """A unique program id (32 hex digits)."""
+    return uuid.uuid4().hex
+
+
+def program_message(program, joint_name, stamp_ns=0, program_id=None,
+                    purpose=MotorProgramMessage.MOVEMENT):
+    """A MotorProgram message of a core MotorProgram (its full planned state), t = 0 to be
+    executed at ``stamp_ns`` (plant clock, ns)."""
+    message = commands_message(program.commands(), joint_name, stamp_ns,
+                               np.vstack([getattr(program, name) for name in STATE_NAMES]),
+                               program_id, purpose)
     message.cost = float(program.cost)
     message.model_hash = program.parameters.digest()
     return message
 
 
-def commands_message(commands, joint_name, stamp_ns=0):
-    """A MotorProgram message of a 3 x K command array (rows t [s], beta [rad], N [-]), t = 0 at
-    ``stamp_ns`` (node clock, ns; 0 = on arrival): for controllers that make their own."""
+def commands_message(commands, joint_name, stamp_ns=0, states=None, program_id=None,
+                     purpose=MotorProgramMessage.MOVEMENT):
+    """A MotorProgram message of a 3 x K command array (rows t [s], beta [rad], N [-]) and the
+    6 x K states planned or predicted for it (None: none), t = 0 at ``stamp_ns`` (plant clock,
+    ns): for controllers that make their own."""
     t, beta, n = np.asarray(commands, dtype=float)
-    message = MotorProgramMessage(joint_name=joint_name, t=t, beta=beta, n=n)
+    message = MotorProgramMessage(joint_name=joint_name, t=t, beta=beta, n=n, purpose=purpose,
+                                  program_id=program_id or new_program_id())
+    if states is not None:
+        for name, row in zip(STATE_NAMES, np.asarray(states, dtype=float)):
+            setattr(message, name, row)
     message.header.stamp = time_message(stamp_ns)
     return message
 

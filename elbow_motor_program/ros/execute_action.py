@@ -23,10 +23,10 @@ import math
 import threading
 import time
 
-import numpy as np
 
 from elbow_motor_program_interfaces.action import ExecuteMovement
 from elbow_motor_program_interfaces.msg import GoalRejection, PlantStatus
+from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from sensor_msgs.msg import JointState
@@ -43,6 +43,7 @@ from elbow_motor_program.core.execution.closed_loop import (
 )
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.names import STATE_LAYOUT
+from elbow_motor_program.core.outputs.trajectory import program_states
 from elbow_motor_program.ros.conversions import commands_message, program_message, time_message
 from elbow_motor_program.ros.qos import STATUS_QOS
 
@@ -146,10 +147,11 @@ class ExecuteMovementServer:
         stamp_ns = self._origin_ns + round(start * 1e9)
         if program is not None:
             message = program_message(program, self.joint_name, stamp_ns)
-        else:  # a ramp or hold, from the state predicted at its start
-            message = commands_message(commands, self.joint_name, stamp_ns)
-            if state is not None:
-                message.initial_state = np.asarray(state, dtype=float)
+        else:  # a ramp or hold, with the states predicted from its start
+            states = (program_states(commands, self._parameters(), initial_state=state)
+                      if state is not None else None)
+            message = commands_message(commands, self.joint_name, stamp_ns, states,
+                                       purpose=MotorProgramMessage.HOLD)
         with self._condition:
             self._ours[stamp_ns] = start
             if len(self._ours) > 1000:

@@ -4,8 +4,8 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
 
 * subscribes ``motor_program/program`` (MotorProgram, reliable, transient local): each program
   is converted whole (:mod:`elbow_motor_program.core.outputs.stimulation`: drives u_f, u_e of the
-  planned movement, re-derived from its commands by the model from its ``initial_state``, or
-  from rest when that is empty, through the inverse recruitment curves) and run from its
+  planned movement, from the full planned state the message carries, through the inverse
+  recruitment curves) and run from its
   ``header.stamp`` (zero: on arrival; a program converted after its t = 0 starts late, never in
   its middle; one stamped after the next pulse of a running program, such as a closed-loop
   replan, is spliced in: the running one goes on until that instant); refused whole, with the reason
@@ -41,7 +41,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from elbow_motor_program.core import names
-from elbow_motor_program.core.arrays import program_commands
+from elbow_motor_program.core.arrays import program_commands, program_states
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.outputs.stimulation import (
     CHANNEL_UNITS,
@@ -50,8 +50,8 @@ from elbow_motor_program.core.outputs.stimulation import (
     StimulationOptions,
     Stimulator,
     calibration_to_dict,
-    convert_program,
     load_calibration,
+    stimulation_schedule,
     with_overrides,
 )
 from elbow_motor_program.ros.main import run_node
@@ -188,9 +188,10 @@ class FesStimulationNode(Node):
                                         f"stimulates {self.joint_name!r}")
             params = model_parameters_of(self)
             commands = program_commands(message)
-            schedule = convert_program(commands, params, list(message.initial_state),
-                                       self.calibration, self.options.frequency,
-                                       self.stimulator.values_before(start), self.drive_design)
+            schedule = stimulation_schedule(commands, program_states(message), params,
+                                            self.calibration, self.options.frequency,
+                                            self.stimulator.values_before(start),
+                                            design=self.drive_design)
             # staleness is judged at arrival; a program that is late (or converted after its
             # t = 0) starts late, never in its middle, as the plant does
             self.stimulator.load(schedule, start, now, earliest=self._now() + self.publish_lead)

@@ -181,6 +181,7 @@ class SpinalPlantNode(Node):
         self.parameter_mismatches = 0  # programs planned with other model parameters
         self.late_pulses = 0  # stimulation pulses that arrived after their stamp
         self._program_stamp = time_message(0)  # header.stamp of the last program accepted
+        self._program_id = ""  # and its id
         self._program_span = (math.nan, math.nan)  # its t = 0 and end, simulated [s]
         self._status_mode = None  # the mode last reported on ~/status
         self._last_tick_ns = None
@@ -421,13 +422,15 @@ class SpinalPlantNode(Node):
                 start = self.plant.t if start is None else start
                 self._program_span = (start, start + commands[0, -1])
                 self._program_stamp = stamp
+                self._program_id = message.program_id
                 self.programs_executed += 1
                 push = self._arm_push(start)
                 mismatch = message.model_hash and message.model_hash != self.plant.params.digest()
         except InvalidInputError as error:
             self.programs_refused += 1
             self._reject("program", error)
-            self._publish_status(f"program refused: {error}", stamp)
+            self._publish_status(f"program refused: {error}", stamp, PlantStatus.REFUSED,
+                                 message.program_id)
             return
         note = ""
         if mismatch:
@@ -440,7 +443,7 @@ class SpinalPlantNode(Node):
                 f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} "
                 f"deg from simulated t = {start:.4f} s.{note}{push}")
         self.get_logger().info(text)
-        self._publish_status(text)
+        self._publish_status(text, event=PlantStatus.ACCEPTED)
 
     def _arm_push(self, start):
         """With a push armed: schedule it relative to the program starting at ``start``."""
@@ -453,14 +456,16 @@ class SpinalPlantNode(Node):
         return (f" A push of {torque:g} N*m for {duration:g} s starts {delay:g} s after its "
                 f"t = 0.")
 
-    def _publish_status(self, text, program_stamp=None):
-        """Report the mode and the last program on ~/status."""
+    def _publish_status(self, text, program_stamp=None, event=PlantStatus.MODE, program_id=None):
+        """Report an event, the mode and the program concerned (default: the last accepted) on
+        ~/status."""
         start, end = self._program_span
         start_ns = self._stamp_ns(start) if math.isfinite(start) and self._origin_ns else 0
         mode = self.plant.mode
         self._status_mode = mode
         self._status_publisher.publish(PlantStatus(
-            header=self._joint_state.header, mode=STATUS_MODES[mode],
+            header=self._joint_state.header, event=event, mode=STATUS_MODES[mode],
+            program_id=self._program_id if program_id is None else program_id,
             program_stamp=self._program_stamp if program_stamp is None else program_stamp,
             start_stamp=time_message(start_ns), start_time=start, end_time=end,
             programs_executed=self.programs_executed, programs_refused=self.programs_refused,
@@ -516,11 +521,14 @@ class SpinalPlantNode(Node):
             self._published_t = state.t    # no duplicate sample (stamps strictly increase)
             self._publish(state)
             if state.mode != self._status_mode:
+                event = {"program": PlantStatus.STARTED,
+                         "hold": PlantStatus.ENDED if self._status_mode == "program"
+                         else PlantStatus.MODE}.get(state.mode, PlantStatus.MODE)
                 self._publish_status({"hold": "holding the posture", "program": "program started",
                                       "stream": "following streamed commands",
                                       "waiting": "program loaded, waiting for its start",
                                       "stimulated": "muscles driven by stimulation"}
-                                     [state.mode])
+                                     [state.mode], event=event)
 
     def _publish(self, state):
         seconds, nanoseconds = divmod(self._stamp_ns(state.t), 1_000_000_000)

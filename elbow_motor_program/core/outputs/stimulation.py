@@ -45,7 +45,7 @@ from scipy.optimize import lsq_linear
 
 from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.outputs.trajectory import program_states, sample_states
+from elbow_motor_program.core.outputs.trajectory import sample_states
 
 MUSCLES = ("flexor", "extensor")
 MODULATIONS = ("pulse_width", "current")
@@ -489,14 +489,6 @@ def stimulation_schedule(commands, states, params, calibration, frequency,
                 f"{end[MUSCLES.index(channel.muscle)]:.3f}; channel {channel.name!r} reaches at "
                 f"most {channel.max_drive:.3f}")
     return StimulationSchedule(times, drives, values, calibration, hold, design)
-
-
-def convert_program(commands, params, initial_state, calibration, frequency, previous, design):
-    """The StimulationSchedule of a program's commands, its states re-derived from
-    ``initial_state`` (empty: rest); raises InvalidInputError if it cannot be stimulated."""
-    states = program_states(commands, params, initial_state=initial_state)
-    return stimulation_schedule(commands, states, params, calibration, frequency, previous,
-                                design=design)
 
 
 # -- the stimulator's state machine --------------------------------------------------------------
