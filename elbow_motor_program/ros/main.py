@@ -1,6 +1,9 @@
 """The one way the executables run a node: ``--help``, and a stop on the first SIGINT or SIGTERM
 within STOP_GRACE whatever the node is doing.
 
+Before the context shuts down, a node's ``before_shutdown()`` runs (its last messages: the
+stimulation node's zero command), whatever ended the spin.
+
 Why not rclpy's own signal handling: rclpy's handler wakes the executors' wait sets through a
 guard condition from its own thread, while Python raises KeyboardInterrupt only when the main
 thread next runs Python code. An executor that sees the guard condition before the interrupt is
@@ -113,6 +116,7 @@ def _run(make_node, logger_name, argv, threads, stop):
         spinner.start()
         stop.wait()
         deadline = time.monotonic() + STOP_GRACE
+        _last_words(node, logger_name)
         context.try_shutdown()  # ends the spin and tells the node's own loops (context.ok())
         spinner.join(max(0.0, deadline - time.monotonic()))
         executor.shutdown(timeout_sec=max(0.0, deadline - time.monotonic()))
@@ -137,6 +141,21 @@ def _run(make_node, logger_name, argv, threads, stop):
             context.try_shutdown()
             context.destroy()
     return 0
+
+
+def _last_words(node, logger_name):
+    """A node's ``before_shutdown()`` (if it has one), in the main thread while its executor
+    still spins and its publishers still work: the last messages of every stop path (a signal,
+    a shutdown, an exception in a callback), such as the stimulation's zero command. It must
+    return within STOP_GRACE; an exception in it is logged, the stop goes on."""
+    hook = getattr(node, "before_shutdown", None)
+    if hook is None:
+        return
+    try:
+        hook()
+    except Exception as error:  # noqa: BLE001 - the stop must go on
+        rclpy.logging.get_logger(logger_name).error(
+            f"before_shutdown failed: {type(error).__name__}: {error}")
 
 
 def _spin(executor, stop, failure):
