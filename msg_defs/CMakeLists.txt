@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ImpedanceTrajectory.msg"
   "msg/StimulationCommand.msg"
   "msg/GoalRejection.msg"
+  "msg/ParameterEstimate.msg"
   "srv/PlanMovement.srv"
   "action/ExecuteMovement.action"
   DEPENDENCIES std_msgs builtin_interfaces action_msgs

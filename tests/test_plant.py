@@ -11,9 +11,9 @@ from elbow_motor_program import InvalidInputError
 from elbow_motor_program import ModelParameters
 from elbow_motor_program import MovementRequest
 from elbow_motor_program.core.model import dynamics as model
-from elbow_motor_program.core.execution.plant import (MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES, SIGNALS,
-                                                      beta_range, PlantOptions, PlantSimulator,
-                                                      execute_program)
+from elbow_motor_program.core.execution.commands import MAX_PROGRAM_DURATION, MAX_PROGRAM_SAMPLES
+from elbow_motor_program.core.execution.plant import (SIGNALS, PlantOptions, PlantSimulator,
+                                                      beta_range, execute_program)
 
 D = math.radians
 PARAMS = ModelParameters()

@@ -29,6 +29,8 @@ NAMES = {
     "joint_trajectory": (PLANNER_NODE, "~/joint_trajectory"),
     "impedance": (PLANNER_NODE, "~/impedance"),
     "heartbeat": (PLANNER_NODE, "~/heartbeat"),
+    "execute": (PLANNER_NODE, "~/execute"),
+    "execute_rejected": (PLANNER_NODE, "~/execute/rejected"),
     "stimulation_command": (STIMULATION_NODE, "~/command"),
     "stimulation_stop": (STIMULATION_NODE, "~/stop"),
     "joint_states": (PLANT_NODE, "joint_states"),
@@ -81,6 +83,8 @@ PLANNED_TOPIC = resolved("planned")
 JOINT_TRAJECTORY_TOPIC = resolved("joint_trajectory")
 IMPEDANCE_TOPIC = resolved("impedance")
 HEARTBEAT_TOPIC = resolved("heartbeat")
+EXECUTE_ACTION = resolved("execute")
+EXECUTE_REJECTED_TOPIC = resolved("execute_rejected")
 STIMULATION_TOPIC = resolved("stimulation_command")
 STIMULATION_STOP_SERVICE = resolved("stimulation_stop")
 JOINT_STATES_TOPIC = resolved("joint_states")

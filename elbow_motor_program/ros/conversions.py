@@ -2,6 +2,7 @@
 messages back is ROS-free: :mod:`elbow_motor_program.core.arrays`)."""
 
 import array
+import math
 import uuid
 
 from builtin_interfaces.msg import Duration, Time
@@ -13,6 +14,7 @@ from elbow_motor_program_interfaces.msg import ImpedanceTrajectory
 from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 
 from elbow_motor_program.core.model.dynamics import STATE_NAMES
+from elbow_motor_program.core.planning.program import MotorProgram
 
 
 def matrix_to_multiarray(matrix, labels=("signal", "sample")):
@@ -99,3 +101,21 @@ def impedance_message(schedule, joint_name, stamp, model_hash=""):
     message.header.stamp = stamp
     message.time_from_start = [duration_message(t) for t in schedule.time]
     return message
+
+
+def fill_response(response, program):
+    """Copy a core MotorProgram into a PlanMovement response."""
+    response.success = program.success
+    response.message = program.message
+    response.duration = program.request.duration
+    response.cost = float(program.cost)
+    response.commands = matrix_to_multiarray(program.commands())
+    response.prediction = matrix_to_multiarray(program.prediction())
+    response.prediction_names = list(MotorProgram.PREDICTION_NAMES)
+    response.solver_status = program.solver.status
+    response.iterations = program.solver.iterations
+    response.solve_time = program.solver.wall_s
+    response.final_error = math.radians(program.verification.final_error_deg)
+    response.max_deviation = math.radians(program.verification.max_deviation_deg)
+    response.active_bounds = list(program.solver.active_bounds)
+    return response

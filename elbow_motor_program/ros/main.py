@@ -24,11 +24,12 @@ import time
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from elbow_motor_program.core.errors import ElbowMotorProgramError
+from elbow_motor_program.core.errors import ElbowMotorProgramError, InvalidInputError
 
 #: How long a stop waits for running callbacks (a solve) before the process leaves them [s];
 #: the issue's requirement is a stop within 2 s of the signal.
@@ -45,8 +46,9 @@ def run_node(make_node, logger_name, args=None, threads=1, *, description=None,
              exit_process=False):
     """Initialise a Context, create the node with ``make_node(context=...)`` and spin it until SIGINT, SIGTERM
     or a shutdown of the context (by the node itself, or an error in a callback); then destroy
-    it and shut down. Returns the exit code: 0, 1 if the node could not be created or stopped
-    on an ElbowMotorProgramError (logged as fatal), 2 for bad command-line arguments.
+    it and shut down. Returns the exit code: 0; 1 if the node stopped on an
+    ElbowMotorProgramError (logged as fatal); 2 for bad command-line arguments, a parameter file
+    rcl cannot read or a parameter refused at start (one sentence, no traceback).
 
     ``description`` (an executable's): parse the non-ROS arguments, so ``--help`` prints usage
     and returns 0 instead of starting a node. ``exit_process`` (an executable's): end the
@@ -97,7 +99,11 @@ class _StopRequest:
 
 def _run(make_node, logger_name, argv, threads, stop):
     context = rclpy.context.Context()
-    rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as error:  # e.g. a --params-file that is missing or not a parameter file
+        _fatal(logger_name, f"cannot start: {_first_line(error)}")
+        return 2
     context.on_shutdown(stop.event.set)
     node = executor = None
     failure = []
@@ -106,6 +112,9 @@ def _run(make_node, logger_name, argv, threads, stop):
             node = make_node(context=context)
         except KeyboardInterrupt:  # signalled while the node was being created
             return 0
+        except (InvalidInputError, ParameterException) as error:  # a bad parameter at start
+            _fatal(logger_name, f"cannot start: {error}")
+            return 2
         finally:
             stop.creating = False
         executor = (MultiThreadedExecutor(num_threads=threads, context=context) if threads > 1
@@ -141,6 +150,17 @@ def _run(make_node, logger_name, argv, threads, stop):
             context.try_shutdown()
             context.destroy()
     return 0
+
+
+def _first_line(error):
+    """rcl's errors carry a backtrace of C file names after the first line: the sentence."""
+    text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return text.split(", at /")[0].split(", at ")[0]
+
+
+def _fatal(logger_name, sentence):
+    """One sentence on stderr (the logger's format), no traceback."""
+    rclpy.logging.get_logger(logger_name).fatal(sentence)
 
 
 def _last_words(node, logger_name):

@@ -69,10 +69,12 @@ r, c_rest and the limit (at start: the node does not start), unless ``allow_unst
 true: then they run, with an error in the log and diagnostics at level ERROR.
 """
 
+import collections
 import math
 import threading
 
 from rclpy.node import Node
+from rclpy.time import Time
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
@@ -136,6 +138,12 @@ NODE_PARAMETERS = {
     "max_beta_rate": (PlantOptions.max_beta_rate, *OPTION_RANGES["max_beta_rate"],
                       "largest |d beta/dt| of a program or between streamed commands; "
                       "faster ones are refused whole", False),
+    "max_start_delay": (0.05, "s", 0.0, 1.0,
+                        "a program whose t = 0 lies further in the past at its arrival is stale "
+                        "and refused (a late joiner never executes an old program); a later one "
+                        "starts late, at its arrival", False),
+    "max_start_lead": (2.0, "s", 0.0, 60.0,
+                       "a program whose t = 0 lies further ahead at its arrival is refused", False),
 }
 #: PlantStatus.mode of each simulator mode.
 STATUS_MODES = {"hold": PlantStatus.HOLDING, "waiting": PlantStatus.WAITING,
@@ -182,8 +190,11 @@ class SpinalPlantNode(Node):
         self.late_pulses = 0  # stimulation pulses that arrived after their stamp
         self._program_stamp = time_message(0)  # header.stamp of the last program accepted
         self._program_id = ""  # and its id
+        self._running = None  # the CommandProgram running (for STARTED / ENDED / STOPPED)
+        self.late_programs = 0  # programs that arrived after their stamp (within the delay)
+        self._quiet = collections.deque(maxlen=1000)  # ids of hold updates: no events
         self._program_span = (math.nan, math.nan)  # its t = 0 and end, simulated [s]
-        self._status_mode = None  # the mode last reported on ~/status
+        self._status_mode = None  # the mode at the last tick
         self._last_tick_ns = None
         self._reported_timeouts = 0
         self._published_t = None  # simulated time of the last published sample
@@ -405,25 +416,48 @@ class SpinalPlantNode(Node):
         self.clock_lag = (now_ns - self._origin_ns) * 1e-9 - self.plant.t
 
     def _on_program(self, message):
+        """Execute a program from its stamp (t = 0 on the plant clock), or refuse it whole with
+        a sentence on ~/status: another joint, malformed, outside the envelope, from another
+        posture, without a stamp, stale (its t = 0 more than max_start_delay past) or too far
+        ahead (max_start_lead). A hold update of the closed loop (purpose HOLD) is reported
+        only if refused (there are a hundred a second)."""
         stamp = message.header.stamp
+        hold = message.purpose == MotorProgram.HOLD
         try:
             if message.joint_name and message.joint_name != self.joint_name:
                 raise InvalidInputError(
                     f"program is for joint {message.joint_name!r}; this plant simulates "
                     f"{self.joint_name!r}")
             commands = program_commands(message)
+            stamp_ns = Time.from_msg(stamp).nanoseconds
+            if stamp_ns == 0:
+                raise InvalidInputError(
+                    "program has no start stamp (header.stamp zero): a program for execution "
+                    "carries the plant-clock instant of its t = 0 (the joint_states stamps)")
             with self._lock:
                 self.follow_clock()
-                stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-                start = None
-                if stamp_ns and self._origin_ns is not None:
-                    start = max((stamp_ns - self._origin_ns) * 1e-9, self.plant.t)
-                self.plant.load_program(commands, start_time=start)
-                start = self.plant.t if start is None else start
+                now = self.plant.t
+                start = (stamp_ns - self._stamp_ns(0.0)) * 1e-9
+                delay, limit = now - start, self._value("max_start_delay")
+                if delay > limit:
+                    raise InvalidInputError(
+                        f"program is stale: its t = 0 was {delay:.3f} s ago at its arrival, beyond "
+                        f"max_start_delay = {limit:g} s (an old program, e.g. one a late joiner "
+                        "received); not executed")
+                if -delay > self._value("max_start_lead"):
+                    raise InvalidInputError(
+                        f"program starts {-delay:.3f} s ahead, beyond max_start_lead = "
+                        f"{self._value('max_start_lead'):g} s; not executed")
+                start = max(start, now)  # a little late: from its arrival, never its middle
+                self.plant.load_program(commands, start_time=start, program_id=message.program_id)
+                if hold:
+                    self._quiet.append(message.program_id)
                 self._program_span = (start, start + commands[0, -1])
                 self._program_stamp = stamp
                 self._program_id = message.program_id
                 self.programs_executed += 1
+                if delay > 0.0:
+                    self.late_programs += 1
                 push = self._arm_push(start)
                 mismatch = message.model_hash and message.model_hash != self.plant.params.digest()
         except InvalidInputError as error:
@@ -433,15 +467,18 @@ class SpinalPlantNode(Node):
                                  message.program_id)
             return
         note = ""
-        if mismatch:
+        if mismatch and not hold:
             self.parameter_mismatches += 1
             note = (" It was planned with other model parameters than this plant's (model_hash "
                     f"{message.model_hash} vs {self.plant.params.digest()}): the movement will "
                     "differ from its prediction.")
             self.get_logger().warning(note.strip())
+        if hold:
+            return
         text = (f"executing a program of {commands.shape[1]} samples over "
                 f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} "
-                f"deg from simulated t = {start:.4f} s.{note}{push}")
+                f"deg from simulated t = {start:.4f} s ({'late' if delay > 0 else 'ahead'} by "
+                f"{abs(delay) * 1000:.1f} ms at its arrival).{note}{push}")
         self.get_logger().info(text)
         self._publish_status(text, event=PlantStatus.ACCEPTED)
 
@@ -462,7 +499,6 @@ class SpinalPlantNode(Node):
         start, end = self._program_span
         start_ns = self._stamp_ns(start) if math.isfinite(start) and self._origin_ns else 0
         mode = self.plant.mode
-        self._status_mode = mode
         self._status_publisher.publish(PlantStatus(
             header=self._joint_state.header, event=event, mode=STATUS_MODES[mode],
             program_id=self._program_id if program_id is None else program_id,
@@ -520,15 +556,35 @@ class SpinalPlantNode(Node):
         if state.t != self._published_t:  # a tick right after a late one may integrate no step:
             self._published_t = state.t    # no duplicate sample (stamps strictly increase)
             self._publish(state)
-            if state.mode != self._status_mode:
-                event = {"program": PlantStatus.STARTED,
-                         "hold": PlantStatus.ENDED if self._status_mode == "program"
-                         else PlantStatus.MODE}.get(state.mode, PlantStatus.MODE)
-                self._publish_status({"hold": "holding the posture", "program": "program started",
+            self._report_programs(state.t)
+            previous, self._status_mode = self._status_mode, state.mode
+            # program starts and ends are events of their own (_report_programs)
+            if state.mode != previous and (state.mode in ("stream", "waiting", "stimulated")
+                                           or previous == "stream"):
+                self._publish_status({"hold": "holding the posture",
                                       "stream": "following streamed commands",
                                       "waiting": "program loaded, waiting for its start",
                                       "stimulated": "muscles driven by stimulation"}
-                                     [state.mode], event=event)
+                                     [state.mode])
+
+    def _report_programs(self, t):
+        """STARTED, ENDED and STOPPED events of the programs, by id (not for hold updates,
+        whose ids the closed loop keeps)."""
+        program = self.plant.schedule.program_at(t)
+        running = program if program is not None and program.mode == "program" and \
+            t < program.end else None
+        previous = self._running
+        if running is previous:
+            return
+        self._running = running
+        if previous is not None and previous.program_id not in self._quiet:
+            ended = t >= previous.end - 1e-9
+            self._publish_status(f"program {'ended' if ended else 'stopped: another took over'}",
+                                 event=PlantStatus.ENDED if ended else PlantStatus.STOPPED,
+                                 program_id=previous.program_id)
+        if running is not None and running.program_id not in self._quiet:
+            self._publish_status("program started", event=PlantStatus.STARTED,
+                                 program_id=running.program_id)
 
     def _publish(self, state):
         seconds, nanoseconds = divmod(self._stamp_ns(state.t), 1_000_000_000)
@@ -572,7 +628,7 @@ class SpinalPlantNode(Node):
                 "programs_executed": self.programs_executed,
                 "programs_refused": self.programs_refused,
                 "parameter_mismatches": self.parameter_mismatches,
-                "late_pulses": self.late_pulses}
+                "late_pulses": self.late_pulses, "late_programs": self.late_programs}
 
     def destroy_node(self):
         """Destroy the node, then log the counters (to the console: rosout is gone by then)."""

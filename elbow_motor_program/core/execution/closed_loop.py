@@ -1,50 +1,52 @@
-"""Closed-loop execution of a movement, ROS-free: deviation check, replanning from the measured
-state, splicing without a jump, integral action on the holding posture, cancel to a hold.
+"""Closed-loop execution of a movement, ROS-free: the logic of the ``~/execute`` action.
 
-Time is the plant's (seconds on its clock, e.g. from the joint-state stamps), never wall time,
-so the logic works against a plant that runs faster or slower than real time.
+Time is the plant's (seconds on its clock, the joint-state stamps), never wall time, so the
+logic works against a plant that runs faster or slower than real time.
 
-What the plant executes is known exactly (:class:`CommandTrack`: the programs sent and when
-their t = 0 executes; after the last one the plant holds beta = last beta, N = c_rest). A new
-program is stamped to start ``lead`` seconds ahead, at ts; its start state is the measured state
-propagated to ts with the nominal model under the commands in force (:func:`predict`), so its
-beta[0] is exactly the command at ts: the splice has no step in beta. The lead adapts to the
-measured planning time (in plant time); a plan that comes back too late for its splice is
-dropped (and counted), never started late.
+What the loop knows of the limb is a :class:`~elbow_motor_program.core.execution.tracker.LimbTracker`:
+the commands sent (a mirror of the plant's schedule), the observed state (theta, theta_dot
+measured; activations and co-activation from eqs. (5)-(7) under the commands) and the estimate
+of the mismatch (strengths, inertia, viscosity, external torque). Every program the loop hands
+over starts at a splice instant ahead of the measurement, planned from the state predicted for
+that instant, so its beta[0] is the command in force there: no step.
 
-The measured state: theta, theta_dot from the joint states; c from the plant's state; the
-activations a_f = K_f / kappa_f and a_e = K_e / kappa_e from the measured muscle stiffnesses and
-the planner's (nominal) kappa, i.e. the activations with which the nominal model produces the
-stiffnesses and torque the plant shows (with a 30 % weaker flexor a_f is estimated 30 % low,
-which is what predicts its torque right); beta is the command in force (the plant publishes the
-command after the clamp of (10), which differs from it only when (10) saturates).
+* The movement: planned from the observed state to Pf (the first program, lead adapted to the
+  measured planning time); with ``replan``, replanned from the predicted state on the estimated
+  model when theta leaves the plan by ``deviation_threshold`` or the estimated model predicts the
+  running program to miss Pf by ``predicted_error_threshold`` (at most one per
+  ``min_replan_interval``), on ``replan_intervals`` intervals (fast: a small grid, warm-started).
+* The stop (cancel, preemption by a stop, any stop path): a planned stop, from the state
+  predicted at the splice to rest, minimal effort, the final posture free within the joint range
+  and theta(t) kept within ``stop_overshoot`` past where the movement would have been at the
+  splice wherever the limb can keep it (a soft window: at peak velocity the model's activation
+  lags (5), (7) need more), on ``stop_intervals`` intervals. If the plan is not ready before its
+  splice, a damped hold at the predicted posture takes over at once (logged).
+* The hold, after every movement and stop: the damped hold law of
+  :mod:`~elbow_motor_program.core.execution.hold` (damping always; integral action and the
+  estimated equilibrium with ``replan``), sent as short ramps (never a step) every
+  ``hold_update_period``.
 
-Replanning (``replan`` set): when |theta - theta_planned| exceeds ``deviation_threshold`` within
-the first plan's window, at most once per ``min_replan_interval`` and ``max_replans`` times, the
-movement is replanned from the measured state to the same Pf over the remaining time (at least
-``min_window``). A steady mismatch (a weaker flexor) leaves a static offset under beta = Pf that
-no replan with the nominal model removes; after the movement the loop therefore holds with
-integral action and damping on the equilibrium command, beta_hold = Pf + integral_gain * integral
-(Pf - theta) dt - damping_gain * theta_dot,
-sent as short ramps (never a step), bounded by ``max_hold_offset`` (anti-windup).
-
-Cancel: a ramp of ``cancel_ramp`` seconds from the command at ts (beta and N) to a hold at the
-joint angle predicted for ts (beta = theta, N = c_rest), beta smooth (smoothstep), N in 1 ms
-steps: no step in beta or N.
+A goal ends (an :class:`Outcome`) when the limb is still within tolerance of Pf (reached), when
+it is at rest after a stop (cancelled, stopped), or after ``max_hold_time`` past the movement's
+end.
 """
 
+from dataclasses import dataclass, field, replace
 import math
-from dataclasses import dataclass, replace
 
 import numpy as np
 
-from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
+from elbow_motor_program.core.execution.commands import CommandProgram
+from elbow_motor_program.core.execution.hold import HoldGains, HoldLaw
+from elbow_motor_program.core.model import dynamics
 from elbow_motor_program.core.planning.request import MAX_DURATION, MovementRequest, check_initial_state
 
 #: Default goal tolerance [rad]: the planner's own verdict on reaching Pf (0.5 deg).
 DEFAULT_TOLERANCE = math.radians(0.5)
-PHASES = ("planning", "executing", "replanning", "holding")
+PHASES = ("planning", "executing", "replanning", "holding", "stopping")
+#: What a program handed to the plant is (MotorProgram.msg's purpose constants).
+PURPOSES = ("movement", "replan", "stop", "hold")
 
 
 @dataclass(frozen=True)
@@ -53,43 +55,55 @@ class ClosedLoopSettings:
 
     Attributes:
         deviation_threshold: |theta - theta_planned| that triggers a replan [rad] (2 deg).
-        min_replan_interval: rate limit: plant time between two replans [s].
+        predicted_error_threshold: |theta(end) - Pf| predicted by the estimated model for the
+            running program that triggers a replan [rad] (1 deg); confirm_prediction: only
+            when two successive estimates predict it.
+        min_replan_interval: plant time between two replans at least [s].
         max_replans: replans per goal at most.
         min_window: shortest duration of a replanned movement [s].
-        lead: initial splice lead [s]; adapted to the measured planning time (x lead_factor).
-        min_lead, max_lead: bounds of the adapted lead [s].
-        lead_factor: lead = this times the planning time last measured, in plant time.
-        integral_gain: rate of the integral term of beta_hold per rad of error [1/s].
-        damping_gain: beta_hold = Pf + integral - damping_gain * theta_dot [s]: the rest
-            posture of the model rings (damping ratio 0.06 at 1.7 Hz, docs/plant.md), a pure
-            integrator on it oscillates; this term damps it.
-        hold_update_period: period of the hold updates [s].
-        max_hold_offset: largest |beta_hold - Pf| the integrator may reach [rad].
-        settle_window: time within tolerance (and below settle_velocity) that ends a goal [s].
+        lead: splice lead of replans, stops and preempting plans [s].
+        start_lead: lead of a program planned from rest, after its plan is ready [s].
+        replan_intervals, stop_intervals: grids of replans and stops (precompiled by
+            ``make build``); windows longer than ``small_grid_limit`` use the default grid.
+        small_grid_limit: longest window planned on the small grids [s].
+        stop_duration: duration of a planned stop [s].
+        stop_overshoot: how far past where the movement would have been at the splice the
+            stop may go [rad] (a soft bound); stop_backlash: and back [rad].
+        hold: the hold law's gains (core.execution.hold).
+        hold_update_period: period of the hold's ramps [s].
+        settle_window: time within tolerance and still that ends a goal [s].
         settle_velocity: |theta_dot| below which the joint counts as still [rad/s].
+        rest_velocity, rest_window: a stop ends when |theta_dot| stays below rest_velocity
+            for rest_window [s].
+        dormant_after: the hold stops sending once the limb has been still this long [s]; it
+            wakes when |theta_dot| exceeds rest_velocity.
         max_hold_time: after the movement's end a goal ends within this time at the latest [s].
-        cancel_ramp: duration of the ramp to a hold on cancel [s].
-        ramp_step: sample spacing of the hold and cancel ramps [s] (1 ms: N changes in 1 ms
-            steps, no jump).
-        prediction_step: RK4 step of the nominal prediction to the splice time [s].
+        ramp_step: sample spacing of the hold ramps [s] (N changes in these steps, no jump).
+        prediction_step: the plant's integration step, the predictions' grid [s].
     """
 
     deviation_threshold: float = math.radians(2.0)
+    predicted_error_threshold: float = math.radians(1.0)
+    confirm_prediction: bool = False
     min_replan_interval: float = 0.05
     max_replans: int = 20
     min_window: float = 0.2
-    lead: float = 0.05
-    min_lead: float = 0.01
-    max_lead: float = 0.5
-    lead_factor: float = 2.0
-    integral_gain: float = 3.0
-    damping_gain: float = 0.07
+    lead: float = 0.04
+    start_lead: float = 0.02
+    replan_intervals: int = 40
+    stop_intervals: int = 40
+    small_grid_limit: float = 0.4
+    stop_duration: float = 0.35
+    stop_overshoot: float = math.radians(5.0)
+    stop_backlash: float = math.radians(2.0)
+    hold: HoldGains = field(default_factory=HoldGains)
     hold_update_period: float = 0.01
-    max_hold_offset: float = 0.3
     settle_window: float = 0.2
     settle_velocity: float = 0.02
+    rest_velocity: float = 0.05
+    rest_window: float = 0.1
+    dormant_after: float = 1.0
     max_hold_time: float = 3.0
-    cancel_ramp: float = 0.1
     ramp_step: float = 0.001
     prediction_step: float = 0.001
 
@@ -116,76 +130,33 @@ class Goal:
                        replan=bool(self.replan), tolerance=tolerance or DEFAULT_TOLERANCE)
 
 
-def measured_state(theta, theta_dot, beta, stiffness_f, stiffness_e, c, params):
-    """The planner state (theta, theta_dot, beta, a_f, a_e, c) of a measurement: a_i = K_i /
-    kappa_i with the planner's (nominal) kappa (see the module docstring)."""
-    return np.array([theta, theta_dot, beta, stiffness_f / params.kappa_f,
-                     stiffness_e / params.kappa_e, c], dtype=float)
+@dataclass
+class Report:
+    """What the loop is doing now (the action's feedback)."""
+
+    phase: str
+    elapsed: float
+    theta: float
+    planned_theta: float
+    error: float
+    replans: int
+    event: str
+    estimate: object = None
 
 
-class CommandTrack:
-    """The commands the plant executes, on the plant clock: programs (start [s], 3 x K) and the
-    hold after the last one (beta = last beta, N = c_rest), as the plant executes them."""
+@dataclass
+class Outcome:
+    """How a goal ended (the action's result): ``status`` "succeeded", "aborted" or
+    "canceled"; ``final_theta`` where the limb is [rad]."""
 
-    def __init__(self, beta, n, c_rest):
-        self._programs = []
-        self._before = (float(beta), float(n))
-        self.c_rest = float(c_rest)
-
-    def add(self, start, commands):
-        """A program whose t = 0 executes at ``start``; it replaces what was to come after."""
-        commands = np.asarray(commands, dtype=float)
-        self._before = self.command_at(start)
-        # what started after it is superseded; what ended a second before is history
-        self._programs = [(a, c) for a, c in self._programs
-                          if a < start and a + c[0, -1] > start - 1.0]
-        self._programs.append((float(start), commands))
-
-    def moved(self, old_start, new_start):
-        """The plant started the program of ``old_start`` at ``new_start`` (it came late)."""
-        self._programs = [(new_start if a == old_start else a, c) for a, c in self._programs]
-
-    def command_at(self, t):
-        """(beta, N) in force just after ``t``."""
-        program = None
-        for start, commands in self._programs:
-            if start <= t + 1e-12:
-                program = (start, commands)
-        if program is None:
-            return self._before
-        start, (times, beta, n) = program[0], program[1]
-        s = t - start
-        if s >= times[-1]:
-            return float(beta[-1]), self.c_rest
-        k = max(int(np.searchsorted(times, s, side="right")) - 1, 0)
-        slope = (beta[k + 1] - beta[k]) / (times[k + 1] - times[k])
-        return float(beta[k] + slope * (s - times[k])), float(n[k])
-
-    @property
-    def end(self):
-        """Plant time at which the last program ends (-inf: none)."""
-        if not self._programs:
-            return -math.inf
-        start, commands = self._programs[-1]
-        return start + float(commands[0, -1])
-
-
-def predict(state, t0, t1, track, params, step=0.001):
-    """The state at ``t1`` of the nominal model from ``state`` at ``t0`` under the commands of
-    ``track`` (RK4, constraint (10) clamped as the plant does; beta is the command)."""
-    x = np.array(state, dtype=float)
-    x[2] = track.command_at(t0)[0]
-    t = t0
-    while t < t1 - 1e-12:
-        h = min(step, t1 - t)
-        beta_start, n = track.command_at(t)
-        beta_end = track.command_at(t + h - 1e-9)[0]
-        x[2] = beta_start
-        x, _ = model.rk4_step(x, np.array([(beta_end - beta_start) / h, n]), h, params,
-                              clamp_offset=True)
-        t += h
-    x[2] = track.command_at(t1)[0]
-    return x
+    success: bool
+    final_error: float
+    replans: int
+    cost: float
+    message: str
+    status: str = "aborted"
+    final_theta: float = math.nan
+    estimate: object = None
 
 
 def ramp_commands(beta0, beta1, n0, n1, duration, step):
@@ -199,290 +170,454 @@ def ramp_commands(beta0, beta1, n0, n1, duration, step):
     return np.vstack([t, beta, n])
 
 
-@dataclass
-class Report:
-    """What the loop is doing now (the action's feedback)."""
-
-    phase: str
-    elapsed: float
-    theta: float
-    planned_theta: float
-    error: float
-    replans: int
-    event: str
-
-
-@dataclass
-class Outcome:
-    """How a goal ended (the action's result)."""
-
-    success: bool
-    final_error: float
-    replans: int
-    cost: float
-    message: str
+def program_states(program):
+    """6 x K planned states of a core MotorProgram (planner order)."""
+    return np.vstack([program.theta, program.theta_dot, program.beta, program.a_f, program.a_e,
+                      program.c])
 
 
 class ClosedLoopExecutor:
-    """One goal's execution against a plant. The driver calls :meth:`start` once, then
-    :meth:`update` on each measurement until it returns an :class:`Outcome` (or :meth:`cancel`).
+    """One goal's execution. The driver feeds every measurement to ``tracker``
+    (:meth:`LimbTracker.measure`) and then calls :meth:`update`; :meth:`start` once first.
 
-    ``plan(request) -> MotorProgram`` plans; ``now() -> float`` is the plant time now (after a
-    plan: how long it took); ``send(start, commands, program, state)`` hands a program to the
-    plant, t = 0 at plant time ``start`` (``program``: the MotorProgram, or None for a ramp or hold
-    of commands, whose ``state`` is the state predicted at ``start``); ``log(sentence)`` reports
-    events.
-    """
+    ``plan(request, params, intervals) -> MotorProgram`` plans (through the planning service);
+    ``now() -> float`` is the plant time now (after a plan: how long it took);
+    ``send(program, states, purpose, motor_program)`` hands a
+    :class:`~elbow_motor_program.core.execution.commands.CommandProgram` to the plant with its
+    6 x K planned or predicted states, ``purpose`` one of :data:`PURPOSES`, ``motor_program``
+    the core MotorProgram it came from (None for a hold); ``log(sentence)`` reports events."""
 
-    def __init__(self, goal, params, track, plan, now, send, settings=ClosedLoopSettings(),
-                 log=None, lead=None):
-        self.goal, self.params, self.track, self.settings = goal, params, track, settings
+    def __init__(self, goal, tracker, plan, now, send, settings=ClosedLoopSettings(), log=None,
+                 start_lead=None, new_id=None):
+        self.goal, self.tracker, self.settings = goal, tracker, settings
+        self.params = tracker.nominal
         self._plan, self._now, self._send = plan, now, send
         self._log = log or (lambda sentence: None)
-        self.lead = settings.lead if lead is None else lead
+        self._new_id = new_id or (lambda: "")
+        self.first_lead = 0.1 if start_lead is None else start_lead
         self.replans = 0
         self.late_plans = 0
         self.events = []
         self.cost = math.nan
         self.phase = "planning"
-        self._program = None  # the latest plan: (start, MotorProgram)
+        self._movement = None  # (start, MotorProgram) of the latest plan
         self._end = math.nan  # plant time of the (latest planned) movement's end
         self._deadline = math.nan  # the first plan's end: no replans after it
         self._last_replan = -math.inf
+        self._last_prediction_check = -math.inf
+        self._estimates_seen = 0
+        self._predicted_miss = 0.0
+        self._hold = None  # HoldLaw
         self._last_hold = -math.inf
-        self._beta_hold = goal.pf
-        self._integral = 0.0
         self._settled_since = None
+        self._stop = None  # (reason, status) once stopping
+        self._stop_reference = math.nan
         self._event = ""
-        self.history = []  # (t, theta) measured, for figures
+        self.plan_latencies = []  # plant time from a measurement to a replan's or stop's plan [s]
+        self.sent = {}  # program id -> purpose
+        self.outcome = None
+        self._still_since = None  # the hold's dormancy
 
-    # -- planning and splicing -----------------------------------------------------------------
+    # -- helpers -------------------------------------------------------------------------------
     def _event_log(self, sentence):
         self._event = sentence
         self.events.append(sentence)
         self._log(sentence)
 
-    def _spliced_plan(self, t, x_measured, duration, attempts=3):
-        """Plan from the state predicted at t + lead, hand it over stamped for then; returns the
-        program, or None (infeasible or always too late)."""
+    def _hand_over(self, start, commands, states, purpose, program=None):
+        command_program = CommandProgram.of(start, commands, self._new_id())
+        self.tracker.sent(command_program)
+        self.sent[command_program.program_id] = purpose
+        self._send(command_program, states, purpose, program)
+        return command_program
+
+    def _grid(self, window):
+        return (self.settings.replan_intervals if window <= self.settings.small_grid_limit
+                else 100)
+
+    def _planned(self, request, intervals):
+        """The plan, and its latency in plant time; None if the request is invalid."""
+        try:
+            return self._plan(request, self.tracker.planning_params() if self.goal.replan
+                              else self.params, intervals)
+        except InvalidInputError as error:
+            self._event_log(f"no plan: {error}")
+            return None
+
+    # -- the first plan ------------------------------------------------------------------------
+    def start(self, t):
+        """Plan from the observed state and hand the program over; an Outcome if impossible."""
+        duration = self.goal.duration
+        _, x = self.tracker.state
+        if duration is None:
+            scaled = self._planned(MovementRequest(float(x[0]), self.goal.pf, self.goal.p_h,
+                                                   None), 100)
+            if scaled is None or not scaled.success:
+                return self._finish(False, x[0], "no duration by velocity scaling: "
+                                    + (scaled.message if scaled else self._event))
+            duration = scaled.request.duration
         base = t
-        for _ in range(attempts):
-            splice = base + self.lead
-            x = predict(x_measured, t, splice, self.track, self.params,
-                        self.settings.prediction_step)
+        for _ in range(3):
+            splice = base + self.first_lead
+            x = self.tracker.predict(splice)
             try:
                 check_initial_state(x, self.params)
             except InvalidInputError as error:
-                self._event_log(f"no plan from t = {splice:.3f} s: predicted state invalid ({error})")
-                return None
-            request = MovementRequest.from_state(x, self.goal.pf, self.goal.p_h, duration)
-            program = self._plan(request)
+                return self._finish(False, x[0], f"no program: predicted state invalid ({error})")
+            program = self._planned(MovementRequest.from_state(x, self.goal.pf, self.goal.p_h,
+                                                               duration), 100)
+            if program is None:
+                return self._finish(False, x[0], f"no program could be planned: {self._event}")
             now = self._now()
-            used = now - base
-            self.lead = min(max(self.settings.lead_factor * used, self.settings.min_lead),
-                            self.settings.max_lead)
+            self.first_lead = min(max(2.0 * (now - base), self.settings.start_lead), 0.5)
             if not program.success:
-                self._event_log(f"plan from t = {splice:.3f} s failed: {program.message}")
-                return None
-            if now > splice - 0.25 * self.settings.min_lead:
+                return self._finish(False, x[0], f"no program could be planned: {program.message}")
+            if now > splice - 0.25 * self.settings.start_lead:
                 self.late_plans += 1
-                self._event_log(f"plan for t = {splice:.3f} s took {used:.3f} s of plant time, "
-                                f"too late for its splice: dropped, lead now {self.lead:.3f} s")
+                self._event_log(f"the first plan for t = {splice:.3f} s took {now - base:.3f} s "
+                                f"of plant time, too late for its splice: planned again")
                 base = now
                 continue
-            commands = program.commands()
-            self.track.add(splice, commands)
-            self._send(splice, commands, program)
-            self._program = (splice, program)
-            return program
-        return None
-
-    def start(self, t, x_measured):
-        """Plan from the measured state and hand the program over; an Outcome if impossible."""
-        duration = self.goal.duration
-        if duration is None:
-            scaled = self._plan(MovementRequest(float(x_measured[0]), self.goal.pf, self.goal.p_h,
-                                                None))
-            if not scaled.success:
-                return self._finish(False, x_measured[0], f"no duration by velocity scaling: "
-                                    f"{scaled.message}")
-            duration = scaled.request.duration
-        program = self._spliced_plan(t, x_measured, duration)
-        if program is None:
-            return self._finish(False, x_measured[0], "no program could be planned: "
-                                + (self.events[-1] if self.events else "unknown reason"))
-        self.cost = program.cost
-        self._end = self._program[0] + program.request.duration
-        self._deadline = self._end  # replans only within the movement's window
-        self.phase = "executing"
-        self._event_log(f"planned {math.degrees(x_measured[0]):.1f} -> "
-                        f"{math.degrees(self.goal.pf):.1f} deg in {duration:.3f} s, J = "
-                        f"{program.cost:.4g}, starts at t = {self._program[0]:.3f} s")
-        return None
+            self._hand_over(splice, program.commands(), program_states(program), "movement",
+                            program)
+            self._movement = (splice, program)
+            self.cost = program.cost
+            self._end = self._deadline = splice + program.request.duration
+            self.phase = "executing"
+            self._event_log(f"planned {math.degrees(x[0]):.1f} -> {math.degrees(self.goal.pf):.1f} "
+                            f"deg in {duration:.3f} s, J = {program.cost:.4g}, starts at "
+                            f"t = {splice:.3f} s")
+            return None
+        return self._finish(False, x[0], "no program could be planned in time: " + self._event)
 
     def planned_theta(self, t):
-        """The latest plan's theta at plant time ``t`` (its start before, Pf after)."""
-        if self._program is None:
+        """The latest plan's theta at plant time ``t`` (its start before, its end after)."""
+        if self._movement is None:
             return math.nan
-        start, program = self._program
+        start, program = self._movement
         return float(np.interp(t - start, program.t, program.theta))
 
     # -- the loop ------------------------------------------------------------------------------
-    def update(self, t, x_measured):
-        """One measurement at plant time ``t``: replan, hold update, or finish (an Outcome)."""
-        theta, theta_dot = float(x_measured[0]), float(x_measured[1])
-        self.history.append((t, theta))
+    def update(self, t):
+        """The tracker holds a new measurement at plant time ``t``: replan, hold, or finish
+        (the Outcome, once); after the Outcome the hold goes on (until the next goal)."""
+        _, x = self.tracker.state
+        theta, theta_dot = float(x[0]), float(x[1])
         s = self.settings
-        if self.goal.replan and t < self._end and t < self._deadline:
-            error = theta - self.planned_theta(t)
-            if (abs(error) > s.deviation_threshold and t - self._last_replan >= s.min_replan_interval
-                    and self.replans < s.max_replans):
-                self._replan(t, x_measured, error)
-        elif t >= self._end:
-            self.phase = "holding"
-            if self.goal.replan and t - self._last_hold >= s.hold_update_period:
-                self._hold_update(t, x_measured)
-        return self._check_done(t, theta, theta_dot)
+        if self.outcome is None and self._stop is None and self.goal.replan \
+                and self.phase in ("executing", "replanning") and t < self._deadline:
+            self._check_replan(t, theta)
+        if t >= self._end:
+            if self.phase != "holding":
+                self._begin_hold(self._hold_target())
+            if self._awake(t, theta_dot) and t - self._last_hold >= s.hold_update_period - 1e-9:
+                self._hold_update(t, theta)
+        if self.outcome is not None:
+            return None
+        self.outcome = self._check_done(t, theta, theta_dot)
+        return self.outcome
 
-    def _replan(self, t, x_measured, error):
+    def _awake(self, t, theta_dot):
+        """Whether the hold sends: not once the limb has been still for dormant_after."""
+        s = self.settings
+        if abs(theta_dot) > s.rest_velocity:
+            self._still_since = None
+            return True
+        if abs(theta_dot) <= s.settle_velocity:
+            self._still_since = t if self._still_since is None else self._still_since
+        return self._still_since is None or t - self._still_since < s.dormant_after
+
+    def _check_replan(self, t, theta):
+        s = self.settings
+        if t - self._last_replan < s.min_replan_interval or self.replans >= s.max_replans:
+            return
+        error = theta - self.planned_theta(t)
+        if abs(error) > s.deviation_threshold:
+            self._replan(t, f"theta off the plan by {math.degrees(error):+.2f} deg")
+            return
+        count = self.tracker.estimate.samples
+        if count != self._estimates_seen and t - self._last_prediction_check >= s.min_replan_interval:
+            self._estimates_seen, self._last_prediction_check = count, t
+            end = self.tracker.predict(self._end)
+            miss = float(end[0]) - self.goal.pf
+            previous, self._predicted_miss = self._predicted_miss, miss
+            # with confirm_prediction two successive estimates must agree
+            confirmed = not s.confirm_prediction or (
+                previous * miss > 0 and abs(previous) > s.predicted_error_threshold)
+            if abs(miss) > s.predicted_error_threshold and confirmed:
+                self._predicted_miss = 0.0
+                self._replan(t, f"the estimated model predicts Pf missed by "
+                                f"{math.degrees(miss):+.2f} deg")
+
+    def _replan(self, t, why):
+        s = self.settings
         self.phase = "replanning"
         self._last_replan = t
-        s_min = self.settings.min_window
-        window = max(self._end - (t + self.lead), s_min)
-        program = self._spliced_plan(t, x_measured, min(window, MAX_DURATION))
-        if program is not None:
+        splice = t + s.lead
+        window = min(max(self._end - splice, s.min_window), MAX_DURATION)
+        x = self.tracker.predict(splice)
+        try:
+            check_initial_state(x, self.params)
+        except InvalidInputError as error:
+            self._event_log(f"no replan from t = {splice:.3f} s: predicted state invalid ({error})")
+            self.phase = "executing"
+            return
+        program = self._planned(MovementRequest.from_state(x, self.goal.pf, self.goal.p_h, window),
+                                self._grid(window))
+        now = self._now()
+        self.plan_latencies.append(now - t)
+        if program is None or not program.success:
+            self._event_log(f"replan from t = {splice:.3f} s failed: "
+                            f"{program.message if program else self._event}")
+        elif now > splice - 0.25 * s.start_lead:
+            self.late_plans += 1
+            self._event_log(f"replan for t = {splice:.3f} s took {now - t:.3f} s of plant time, "
+                            "too late for its splice: dropped")
+        else:
             self.replans += 1
-            self._end = self._program[0] + program.request.duration
-            self._event_log(
-                f"replan {self.replans} at t = {t:.3f} s: theta off the plan by "
-                f"{math.degrees(error):+.2f} deg; from the measured state to "
-                f"{math.degrees(self.goal.pf):.1f} deg in {program.request.duration:.3f} s"
-                f"{' (minimum window)' if window <= s_min else ''}, spliced at "
-                f"t = {self._program[0]:.3f} s")
+            self._hand_over(splice, program.commands(), program_states(program), "replan", program)
+            self._movement = (splice, program)
+            self._end = splice + program.request.duration
+            self._event_log(f"replan {self.replans} at t = {t:.3f} s: {why}; from the predicted "
+                            f"state to {math.degrees(self.goal.pf):.1f} deg in "
+                            f"{program.request.duration:.3f} s, spliced at t = {splice:.3f} s")
         self.phase = "executing"
 
-    def _hold_update(self, t, x_measured):
-        s = self.settings
-        theta, theta_dot = float(x_measured[0]), float(x_measured[1])
-        dt = min(t - self._last_hold, 2.0 * s.hold_update_period) if math.isfinite(
-            self._last_hold) else s.hold_update_period
-        self._last_hold = t
-        low, high = -s.max_hold_offset, s.max_hold_offset
-        # anti-windup of the controller's own state (not a clip of a command)
-        self._integral = min(max(self._integral + s.integral_gain * (self.goal.pf - theta) * dt,
-                                 low), high)
-        offset = self._integral - s.damping_gain * theta_dot
-        self._beta_hold = self.goal.pf + min(max(offset, low), high)
-        start = max(t + s.min_lead, self.track.end)
-        beta0, n0 = self.track.command_at(start)
-        commands = ramp_commands(beta0, self._beta_hold, n0, self.params.c_rest,
-                                 s.hold_update_period, s.ramp_step)
-        x = predict(x_measured, t, start, self.track, self.params, s.prediction_step)
-        self.track.add(start, commands)
-        self._send(start, commands, None, x)
-        self._event = (f"holding: beta_hold = {math.degrees(self._beta_hold):.2f} deg "
-                       f"({math.degrees(self._beta_hold - self.goal.pf):+.2f} deg from Pf)")
+    # -- the hold ------------------------------------------------------------------------------
+    def _hold_target(self):
+        """Pf of a movement; after a stop the posture it planned to rest at."""
+        if self._stop is not None and self._movement is not None:
+            return float(self._movement[1].theta[-1])
+        return self.goal.pf
 
+    def _begin_hold(self, pf, params=None):
+        params = params or (self.tracker.planning_params() if self.goal.replan else self.params)
+        beta_eq = pf + dynamics.rest_offset(params)
+        gains = self.settings.hold
+        if not self.goal.replan:  # open loop: damping only, the paper's equilibrium
+            gains = replace(gains, integral_gain=0.0)
+        self._hold = HoldLaw(pf, beta_eq, gains)
+        self.phase = "holding"
+
+    def _hold_update(self, t, theta):
+        s = self.settings
+        self._last_hold = t
+        start = max(t + s.start_lead, self.tracker.schedule.end)
+        middle = start + 0.5 * s.hold_update_period
+        velocity = float(self.tracker.predict(middle)[1])
+        beta = self._hold.command(t, theta, velocity)
+        beta0, n0 = self.tracker.schedule.command_at(start)
+        commands = ramp_commands(beta0, beta, n0, self.params.c_rest, s.hold_update_period,
+                                 s.ramp_step)
+        states = self._ramp_states(start, commands)
+        self._hand_over(start, commands, states, "hold")
+        self._event = (f"holding at {math.degrees(self._hold.pf):.2f} deg: beta = "
+                       f"{math.degrees(beta):.2f} deg")
+
+    def _ramp_states(self, start, commands):
+        """The states the model predicts along a ramp starting at ``start``."""
+        return self.tracker.predict_along(CommandProgram.of(start, commands))
+
+    # -- stops ---------------------------------------------------------------------------------
+    def stop(self, t, reason, status="canceled"):
+        """Plan a stop (cancel, preemption by a stop, any stop path); the goal then ends when
+        the limb is at rest (``status`` "canceled" or "aborted")."""
+        if self._stop is not None:
+            return
+        s = self.settings
+        self._stop = (reason, status)
+        self.phase = "stopping"
+        splice = t + s.lead
+        x = self.tracker.predict(splice)
+        moving = self._movement is not None and t < self._end
+        reference = self.planned_theta(splice) if moving else float(x[0])
+        self._stop_reference = reference
+        direction = math.copysign(1.0, x[1]) if abs(x[1]) > 1e-3 else (
+            math.copysign(1.0, self.goal.pf - reference) if moving else 1.0)
+        ahead, back = reference + direction * s.stop_overshoot, reference - direction * s.stop_backlash
+        p = self.params
+        request = MovementRequest.stop(
+            x, s.stop_duration, (p.theta_min, p.theta_max),
+            (min(ahead, back), max(ahead, back)), p_h=1.0)
+        try:
+            check_initial_state(x, p)
+            program = self._planned(request, s.stop_intervals)
+        except InvalidInputError as error:
+            program = None
+            self._event_log(f"no stop plan: predicted state invalid ({error})")
+        now = self._now()
+        self.plan_latencies.append(now - t)
+        if program is not None and program.success and now <= splice - 0.25 * s.start_lead:
+            self._hand_over(splice, program.commands(), program_states(program), "stop", program)
+            self._movement = (splice, program)
+            self._end = splice + program.request.duration
+            self._event_log(
+                f"{reason} at t = {t:.3f} s: planned stop from t = {splice:.3f} s to rest at "
+                f"{math.degrees(program.theta[-1]):.1f} deg in {program.request.duration:.2f} s "
+                f"(excursion to {math.degrees(max(program.theta, key=lambda v: direction * v)):.1f}"
+                f" deg; the movement would have been at {math.degrees(reference):.1f} deg)")
+            return
+        why = ("not ready in time" if program is not None and program.success
+               else f"failed ({program.message if program else self._event})")
+        self._event_log(f"{reason} at t = {t:.3f} s: the planned stop {why} after "
+                        f"{now - t:.3f} s of plant time: damped hold at the predicted posture "
+                        f"{math.degrees(x[0]):.1f} deg instead")
+        self._end = t
+        self._movement = None
+        self._begin_hold(float(x[0]))
+        self._last_hold = -math.inf
+        self._hold_update(t, float(self.tracker.state[1][0]))
+
+    # -- the end -------------------------------------------------------------------------------
     def _check_done(self, t, theta, theta_dot):
-        s, error = self.settings, abs(theta - self.goal.pf)
+        s = self.settings
         if t < self._end:
             return None
+        if self._stop is not None:
+            if abs(theta_dot) <= s.rest_velocity:
+                self._settled_since = t if self._settled_since is None else self._settled_since
+                if t - self._settled_since >= s.rest_window:
+                    reason, status = self._stop
+                    return self._finish(False, theta, f"{reason}: at rest at "
+                                        f"{math.degrees(theta):.2f} deg ("
+                                        f"{math.degrees(theta - self._stop_reference):+.2f} deg "
+                                        f"from where the movement would have been at the stop's "
+                                        f"splice)", status)
+            else:
+                self._settled_since = None
+            if t - self._end >= s.max_hold_time:
+                reason, status = self._stop
+                return self._finish(False, theta, f"{reason}: still moving {s.max_hold_time:g} s "
+                                    "after the stop", status)
+            return None
+        error = abs(theta - self.goal.pf)
         still = abs(theta_dot) <= s.settle_velocity and (error <= self.goal.tolerance
                                                          or not self.goal.replan)
         if still:
             self._settled_since = t if self._settled_since is None else self._settled_since
             if t - self._settled_since >= s.settle_window:
                 reached = error <= self.goal.tolerance
-                return self._finish(reached, theta, "reached" if reached else "settled")
+                return self._finish(reached, theta, "reached" if reached else "settled",
+                                    "succeeded" if reached else "aborted")
         else:
             self._settled_since = None
         if t - self._end >= s.max_hold_time:
-            return self._finish(error <= self.goal.tolerance, theta,
-                                f"still moving or off target after {s.max_hold_time:g} s")
+            reached = error <= self.goal.tolerance
+            return self._finish(reached, theta, f"still moving or off target after "
+                                f"{s.max_hold_time:g} s", "succeeded" if reached else "aborted")
+        return None
 
-    def _finish(self, success, theta, how):
+    def _finish(self, success, theta, how, status="aborted"):
         error = abs(float(theta) - self.goal.pf)
         message = (f"{how}: {math.degrees(error):.3f} deg from Pf = "
                    f"{math.degrees(self.goal.pf):.1f} deg (tolerance "
                    f"{math.degrees(self.goal.tolerance):.2f} deg), {self.replans} replans"
                    f"{f', {self.late_plans} late plans dropped' if self.late_plans else ''}")
-        return Outcome(bool(success), error, self.replans, float(self.cost), message)
+        return Outcome(bool(success), error, self.replans, float(self.cost), message, status,
+                       float(theta), self.tracker.estimate)
 
-    def report(self, t, theta):
+    def report(self, t):
         """The feedback now."""
-        planned = self.planned_theta(t) if t < self._end else self.goal.pf
-        start = self._program[0] if self._program else t
+        theta = self.tracker.state[1][0]
+        planned = self.planned_theta(t) if t < self._end else self._hold_target()
+        start = self._movement[0] if self._movement else t
         return Report(self.phase, t - start, float(theta), planned, float(theta) - planned,
-                      self.replans, self._event)
+                      self.replans, self._event, self.tracker.estimate)
 
-    def cancel(self, t, x_measured):
-        """Hand over a ramp to a hold at the joint angle predicted for the splice (no step in
-        beta or N); returns the plant time at which the hold is reached."""
-        s = self.settings
-        start = t + max(self.lead, s.min_lead)
-        x = predict(x_measured, t, start, self.track, self.params, s.prediction_step)
-        beta0, n0 = self.track.command_at(start)
-        commands = ramp_commands(beta0, float(x[0]), n0, self.params.c_rest, s.cancel_ramp,
-                                 s.ramp_step)
-        self.track.add(start, commands)
-        self._send(start, commands, None, x)
-        self.phase = "holding"
-        self._event_log(f"cancelled at t = {t:.3f} s: ramp to a hold at "
-                        f"{math.degrees(x[0]):.1f} deg from t = {start:.3f} s")
-        return start + s.cancel_ramp
+    def plant_refused(self, program_id, reason):
+        """The plant refused a program this goal sent: it never ran."""
+        purpose = self.sent.get(program_id)
+        if purpose is None:
+            return None
+        self.tracker.withdraw(program_id)
+        self._event_log(f"the plant refused a {purpose} program: {reason}")
+        if purpose in ("movement", "stop"):
+            _, x = self.tracker.state
+            return self._finish(False, x[0], f"the plant refused the {purpose}: {reason}")
+        return None
 
 
-def simulate(goal, params, plant_params, planner, settings=ClosedLoopSettings(), theta0=None,
-             push=None, latency=0.04, sample_period=0.005, extra_time=0.0):
-    """Run one goal against :class:`~elbow_motor_program.core.execution.plant.PlantSimulator` with
-    ``plant_params`` (the loop plans with ``params``), from rest at ``theta0``: measurements
-    every ``sample_period``, each plan taking ``latency`` seconds of plant time (the plant runs
-    on meanwhile), ``push`` = (torque [N*m], delay after the first program's start [s],
-    duration [s]). Runs ``extra_time`` beyond the goal's end. Returns a dict: outcome, t,
-    theta (every sample), first program and its start, events, late plans, and the ramps and
-    holds sent as (start, predicted state)."""
-    from elbow_motor_program.core.planning.service import plan as plan_movement
-    from elbow_motor_program.core.execution.plant import PlantSimulator
+class Supervisor:
+    """One limb under the loop: the :class:`LimbTracker`, the goal running (a
+    :class:`ClosedLoopExecutor`) and, after it, its hold (until the next goal, or until a
+    program the loop did not send takes over). One thread drives it: measurements in order
+    (:meth:`measure`), goals (:meth:`begin`), stops (:meth:`stop`), the plant's refusals.
 
-    goal = goal.validated(params)
-    plant = PlantSimulator(plant_params, theta=goal.pf if theta0 is None else theta0)
-    state = plant.state
-    track = CommandTrack(state.beta_command, state.N, params.c_rest)
-    first, ramps = {}, []
+    ``plan``, ``now``, ``send``, ``log``, ``new_id``: as for :class:`ClosedLoopExecutor`."""
 
-    def plan(request):
-        program = plan_movement(request, params, planner=planner)
-        plant.advance_to(plant.t + latency)
-        return program
+    def __init__(self, params, plan, now, send, settings=ClosedLoopSettings(), log=None,
+                 new_id=None, step=0.001, estimate=True):
+        from elbow_motor_program.core.execution.tracker import LimbTracker
+        self.params, self.settings = params, settings
+        self._plan, self._now, self._send, self._log, self._new_id = plan, now, send, log, new_id
+        self._step, self._estimate = step, estimate
+        self.tracker = LimbTracker(params, step, estimate)
+        self.executor = None
+        self._first_lead = None
 
-    def send(start, commands, program, state=None):
-        if program is None:
-            ramps.append((start, state))
-        if program is not None and not first:
-            first.update(start=start, program=program)
-            if push is not None:
-                plant.add_push(push[0], start + push[1], push[2])
-        plant.load_program(commands, start_time=max(start, plant.t))
+    def measure(self, t, theta, theta_dot, torque=None, beta=None, c=None):
+        """A measurement; returns the running goal's Outcome when it ends (else None)."""
+        if not self.tracker.started:
+            self.tracker.start(t, theta, theta_dot, beta, c)
+        self.tracker.measure(t, theta, theta_dot, torque)
+        if self.executor is None:
+            return None
+        return self.executor.update(t)
 
-    def measure():
-        s = plant.state
-        beta = track.command_at(s.t)[0]
-        return s.t, measured_state(s.theta, s.theta_dot, beta, s.K_f, s.K_e, s.c, params)
+    def begin(self, goal, t):
+        """Start ``goal`` (a validated :class:`Goal`); returns (the Outcome of the goal it
+        preempted or None, the new goal's Outcome if it could not start or None)."""
+        preempted = None
+        old = self.executor
+        if old is not None and old.outcome is None:
+            _, x = self.tracker.state
+            preempted = old._finish(False, x[0], "preempted by a newer goal")
+            old.outcome = preempted
+        self.executor = ClosedLoopExecutor(goal, self.tracker, self._plan, self._now, self._send,
+                                           self.settings, self._log, self._first_lead,
+                                           self._new_id)
+        outcome = self.executor.start(t)
+        self._first_lead = self.executor.first_lead
+        if outcome is not None:
+            self.executor.outcome = outcome
+        return preempted, outcome
 
-    executor = ClosedLoopExecutor(goal, params, track, plan, lambda: plant.t, send, settings)
-    times, thetas = [], []
-    outcome = executor.start(*measure())
-    while outcome is None:
-        plant.advance_to(plant.t + sample_period)
-        t, x = measure()
-        times.append(t)
-        thetas.append(x[0])
-        outcome = executor.update(t, x)
-    end = plant.t
-    while plant.t < end + extra_time - 1e-9:
-        plant.advance_to(plant.t + sample_period)
-        times.append(plant.t)
-        thetas.append(plant.state.theta)
-    return {"outcome": outcome, "t": np.array(times), "theta": np.array(thetas),
-            "program": first.get("program"), "start": first.get("start", math.nan),
-            "events": executor.events, "late_plans": executor.late_plans, "ramps": ramps}
+    @property
+    def running(self):
+        return self.executor is not None and self.executor.outcome is None
+
+    def stop(self, t, reason, status="canceled"):
+        """A planned stop of the running goal (see :meth:`ClosedLoopExecutor.stop`)."""
+        if self.running:
+            self.executor.stop(t, reason, status)
+
+    def refused(self, program_id, reason):
+        """The plant refused a program: the running goal's Outcome if that ends it."""
+        if self.executor is None:
+            return None
+        outcome = self.executor.plant_refused(program_id, reason)
+        if outcome is not None and self.executor.outcome is None:
+            self.executor.outcome = outcome
+            return outcome
+        return None
+
+    def taken_over(self, reason):
+        """A program the loop did not send runs: the goal ends, the hold stands down, the
+        mirror of the plant's commands is rebuilt from the next measurement."""
+        outcome = None
+        if self.running:
+            _, x = self.tracker.state
+            outcome = self.executor._finish(False, x[0], reason)
+            self.executor.outcome = outcome
+        self.executor = None
+        from elbow_motor_program.core.execution.tracker import LimbTracker
+        estimate_fit = self.tracker.fit
+        self.tracker = LimbTracker(self.params, self._step, self._estimate)
+        self.tracker.fit = estimate_fit  # what was learnt of the limb stays
+        return outcome
+
+    def owns(self, program_id):
+        return self.executor is not None and program_id in self.executor.sent
+
+    def report(self, t):
+        return self.executor.report(t) if self.executor is not None else None

@@ -46,18 +46,21 @@ watchdog timeout, then the holding posture). The holding posture is beta = the l
 N = c_rest. The core never imports rclpy.
 """
 
-from bisect import bisect_right, insort
+from bisect import insort
 from dataclasses import dataclass, fields
 import math
 
-import casadi
 import numpy as np
 
-from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.model.parameters import ModelParameters, symbolic_parameters
+from elbow_motor_program.core.execution.commands import (KNOT_TOLERANCE, MAX_PROGRAM_DURATION,
+                                                         CommandProgram, CommandSchedule,
+                                                         validate_commands)
+from elbow_motor_program.core.execution.integrator import (MUSCLE_SOURCES, Integrator,
+                                                           end_stop_torque, push_torque)
+from elbow_motor_program.core.model import dynamics as model
+from elbow_motor_program.core.model.parameters import ModelParameters
 
-_KNOT_TOLERANCE = 1e-9  # s: command samples closer than this to a step boundary fall on it
 
 
 #: (unit, low, high) of every :class:`PlantOptions` field: the one place the node takes its
@@ -76,9 +79,6 @@ OPTION_PARAMETERS = {"integration_step": "step", "end_stop_stiffness": "stop_sti
                      "max_beta_rate": "max_beta_rate"}
 #: Default watchdog on streamed commands [s]: the plant holds after this silence.
 COMMAND_TIMEOUT = 0.1
-#: Largest program accepted: samples, and seconds (of its span, and of the delay of its start).
-MAX_PROGRAM_SAMPLES = 100_000
-MAX_PROGRAM_DURATION = 60.0
 
 
 @dataclass(frozen=True)
@@ -145,87 +145,6 @@ class PlantState:
 SIGNALS = tuple(f.name for f in fields(PlantState) if f.name != "mode")
 
 
-class _Schedule:
-    """Commands over time: beta linear between the K knots, n[k] held on [t_k, t_k+1) (K - 1
-    values); the constant (beta, N) commands ``before`` the first knot and ``after`` the last
-    one, where N = None stands for the current c_rest. ``modes`` names the three spans (the
-    first one also until ``begins``, when the knots start with what was in force before a
-    program); with ``watchdog`` the last knot is a watchdog deadline."""
-
-    def __init__(self, times, beta, n, before, after, modes, watchdog=False, begins=None):
-        self.times, self.beta, self.n = ([float(v) for v in values] for values in (times, beta, n))
-        self.before, self.after, self.modes, self.watchdog = before, after, modes, watchdog
-        self.begins = self.times[0] if begins is None else float(begins)
-
-    def knots_inside(self, start, end):
-        """Knot times strictly inside (start, end), beyond the knot tolerance."""
-        times = self.times
-        return times[bisect_right(times, start + _KNOT_TOLERANCE):
-                     bisect_right(times, end - _KNOT_TOLERANCE)]
-
-    def piece(self, start, end):
-        """(beta just after start, beta just before end, N) on [start, end], which holds no
-        knot inside."""
-        middle = 0.5 * (start + end)
-        times = self.times
-        if middle < times[0]:
-            return self.before[0], self.before[0], self.before[1]
-        if middle >= times[-1]:
-            return self.after[0], self.after[0], self.after[1]
-        k = bisect_right(times, middle) - 1
-        slope = (self.beta[k + 1] - self.beta[k]) / (times[k + 1] - times[k])
-        return (self.beta[k] + slope * (start - times[k]),
-                self.beta[k] + slope * (end - times[k]), self.n[k])
-
-    def command_at(self, t):
-        """The (beta, N) command in force just after ``t``."""
-        beta, _, n = self.piece(t, t + 2.0 * _KNOT_TOLERANCE)
-        return beta, n
-
-    def mode_at(self, t):
-        if t < self.begins - _KNOT_TOLERANCE:
-            return self.modes[0]
-        if t >= self.times[-1] - _KNOT_TOLERANCE:
-            return self.modes[2]
-        return self.modes[1]
-
-    def deadline_in(self, start, end):
-        """Whether the watchdog deadline falls in the step [start, end)."""
-        return self.watchdog and start - _KNOT_TOLERANCE < self.times[-1] <= end - _KNOT_TOLERANCE
-
-
-def validate_commands(commands, max_samples=MAX_PROGRAM_SAMPLES, max_duration=MAX_PROGRAM_DURATION):
-    """(t, beta, N) float arrays of a 3 x K command array; raises InvalidInputError unless it
-    has 3 rows, 2 <= K <= ``max_samples`` finite samples, strictly increasing times, lasts at
-    most ``max_duration`` [s] (t[-1] - t[0]) and starts at most that late (t[0])."""
-    try:
-        array = np.asarray(commands, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidInputError("commands are not a numeric array") from None
-    if array.ndim != 2 or array.shape[0] != 3 or array.shape[1] < 2:
-        raise InvalidInputError(
-            f"commands have shape {array.shape}; 3 x K (rows t, beta, N) with K >= 2 is required")
-    if array.shape[1] > max_samples:
-        raise InvalidInputError(
-            f"commands have {array.shape[1]} samples; at most {max_samples} are accepted")
-    bad = np.flatnonzero(~np.isfinite(array).all(axis=0))
-    if bad.size:
-        raise InvalidInputError(f"commands hold non-finite values (first at sample {bad[0]})")
-    steps = np.diff(array[0])
-    if np.any(steps <= 0.0):
-        raise InvalidInputError(
-            f"command times must increase strictly (sample {int(np.argmax(steps <= 0.0)) + 1})")
-    span = array[0, -1] - array[0, 0]
-    if span > max_duration:
-        raise InvalidInputError(
-            f"commands last {span:.6g} s (t[-1] - t[0]); at most {max_duration:g} s are accepted")
-    if array[0, 0] > max_duration:
-        raise InvalidInputError(
-            f"commands start at t[0] = {array[0, 0]:.6g} s; at most {max_duration:g} s after "
-            f"their start time are accepted")
-    return array[0].copy(), array[1].copy(), array[2].copy()
-
-
 def beta_range(p):
     """The beta the plant accepts [rad]: the joint range (9) widened by the largest offset
     (10) allows, [theta_min - 1/(2 r_f), theta_max + 1/(2 r_e)]."""
@@ -259,42 +178,6 @@ def check_envelope(t, beta, n, p, max_beta_rate, what="program"):
                 f"beyond max_beta_rate = {max_beta_rate:g} rad/s")
 
 
-def end_stop_torque(theta, theta_dot, p, stiffness, damping):
-    """End-stop torque [N*m] (floats or CasADi symbols): a spring-damper beyond a joint limit
-    of constraint (9), pushing out of the stop only, never pulling."""
-    below, above = p.theta_min - theta, theta - p.theta_max
-    lower = casadi.fmax(stiffness * below - damping * theta_dot, 0.0) * (below > 0)
-    upper = casadi.fmin(-stiffness * above - damping * theta_dot, 0.0) * (above > 0)
-    return lower + upper
-
-
-def _build_step_function(stimulated=False):
-    """One CasADi function: the RK4 step of the model with end stops at every stage, inputs (x,
-    u, h, parameter vector, external torque, [stop stiffness, stop damping]), output the next
-    state. Spinal muscles: u = [beta_dot, N], constraint (10) clamped at every stage (x[2] =
-    beta is the command, never clamped). Stimulated muscles: u = the drives [u_f, u_e], no
-    spinal circuit."""
-    x, u = casadi.SX.sym("x", 6), casadi.SX.sym("u", 2)
-    h, torque = casadi.SX.sym("h"), casadi.SX.sym("external_torque")
-    vector = casadi.SX.sym("parameters", len(ModelParameters.names()))
-    stops = casadi.SX.sym("stops", 2)
-    p = symbolic_parameters(vector)
-
-    def stage_torque(stage):
-        return torque + end_stop_torque(stage[0], stage[1], p, stops[0], stops[1])
-
-    if stimulated:
-        x_next = model.stimulated_rk4_step(x, u, h, p, stage_torque)
-    else:
-        x_next, _ = model.rk4_step(x, u, h, p, stage_torque, clamp_offset=True)
-    return casadi.Function("plant_stimulated_step" if stimulated else "plant_step",
-                           [x, u, h, vector, torque, stops], [x_next],
-                           ["x", "u", "h", "parameters", "external_torque", "stops"], ["x_next"])
-
-
-#: Where the muscle inputs u_f, u_e come from: the spinal circuit of eq. (6) (beta, N), or
-#: electrical stimulation (:meth:`PlantSimulator.set_drives`, through the recruitment curves).
-MUSCLE_SOURCES = ("spinal", "stimulated")
 #: How far ahead of the simulated time drives may be set for a later instant [s], and how many
 #: may wait (a second of pulses at 1 kHz).
 MAX_DRIVE_LEAD = 1.0
@@ -316,17 +199,7 @@ class PlantSimulator:
             raise InvalidInputError(f"muscles = {muscles!r} is unknown; one of "
                                     f"{', '.join(MUSCLE_SOURCES)} is required")
         self.muscles = muscles
-        with model.BUILD_LOCK:
-            self._function = _build_step_function(stimulated=muscles == "stimulated")
-        buffer, self._evaluate = self._function.buffer()
-        self._x_in, self._u_in, self._h_in = np.zeros(6), np.zeros(2), np.zeros(1)
-        self._p_in, self._tau_in = np.zeros(len(ModelParameters.names())), np.zeros(1)
-        self._stops_in, self._x_out = np.zeros(2), np.zeros(6)
-        for index, array in enumerate((self._x_in, self._u_in, self._h_in, self._p_in,
-                                       self._tau_in, self._stops_in)):
-            buffer.set_arg(index, memoryview(array))
-        buffer.set_res(0, memoryview(self._x_out))
-        self._buffer = buffer  # the evaluator needs it alive
+        self._integrator = Integrator(params, muscles)
         self.rejected_commands = 0
         self.watchdog_timeouts = 0
         self._options = None
@@ -343,7 +216,9 @@ class PlantSimulator:
     def params(self, params):
         """New model parameters take effect from the next step."""
         self._params = params
-        self._p_in[:] = params.as_vector()
+        self._integrator.params = params
+        if getattr(self, "_schedule", None) is not None:
+            self._schedule.c_rest = params.c_rest
 
     @property
     def options(self):
@@ -355,7 +230,7 @@ class PlantSimulator:
         if self._options is not None:
             self._origin, self._steps = self.t, 0
         self._options = options
-        self._stops_in[:] = (options.stop_stiffness, options.stop_damping)
+        self._integrator.stops = (options.stop_stiffness, options.stop_damping)
 
     # -- state ---------------------------------------------------------------------------------
     def reset(self, theta, t=0.0):
@@ -366,9 +241,9 @@ class PlantSimulator:
         self._x = model.rest_state(theta, p)
         self._origin, self._steps = float(t), 0
         self._n_applied = p.c_rest
-        self._tau_in[0] = self._torque = 0.0
+        self._torque = 0.0
         self._pushes = []  # (start, end, torque) [s, s, N*m]
-        self._schedule = self._hold(theta)
+        self._schedule = CommandSchedule(self._x[2], None, p.c_rest)  # beta: the rest offset
         self._commanded_at = float(t)  # when the last streamed command was given
         # stimulated muscles: the drives held, and until when (then no stimulation: zero)
         self._drives, self._drives_until = np.array([0.5 * p.c_rest, 0.5 * p.c_rest]), math.inf
@@ -382,11 +257,15 @@ class PlantSimulator:
     @property
     def external_torque(self):
         """The external torque acting now [N*m]: the set torque plus any push in progress."""
-        return self._torque + self._push_torque(self.t, self.t + 2.0 * _KNOT_TOLERANCE)
+        return self._torque + self._push_torque(self.t, self.t + 2.0 * KNOT_TOLERANCE)
 
     def _push_torque(self, start, end):
-        middle = 0.5 * (start + end)
-        return sum(torque for a, b, torque in self._pushes if a <= middle < b)
+        return push_torque(self._pushes, start, end)
+
+    @property
+    def schedule(self):
+        """The :class:`~elbow_motor_program.core.execution.commands.CommandSchedule` executed."""
+        return self._schedule
 
     @property
     def mode(self):
@@ -414,9 +293,6 @@ class PlantSimulator:
             mode=self.mode)
 
     # -- inputs --------------------------------------------------------------------------------
-    def _hold(self, beta):
-        return _Schedule([self.t], [beta], [], (beta, None), (beta, None), ("hold",) * 3)
-
     def _reject(self, message):
         self.rejected_commands += 1
         raise InvalidInputError(message + "; the last valid command holds")
@@ -425,7 +301,7 @@ class PlantSimulator:
     @property
     def drives(self):
         """The muscle inputs [u_f, u_e] in force (stimulated muscles)."""
-        if self.t >= self._drives_until - _KNOT_TOLERANCE:
+        if self.t >= self._drives_until - KNOT_TOLERANCE:
             return np.zeros(2)
         return self._drives.copy()
 
@@ -441,7 +317,7 @@ class PlantSimulator:
             self._reject(f"muscle drives (u_f = {drives[0]:.4g}, u_e = {drives[1]:.4g}) must lie "
                          f"in [0, 1]")
         timeout = math.inf if timeout is None else float(timeout)
-        if at is not None and at > self.t + _KNOT_TOLERANCE:
+        if at is not None and at > self.t + KNOT_TOLERANCE:
             if at > self.t + MAX_DRIVE_LEAD:
                 self._reject(f"muscle drives for t = {at:.4f} s lie {at - self.t:.3f} s ahead, "
                              f"beyond {MAX_DRIVE_LEAD:g} s")
@@ -451,18 +327,20 @@ class PlantSimulator:
             insort(self._queued, (float(at), drives, timeout), key=lambda item: item[0])
             return False
         self._drives, self._drives_until = drives, self.t + timeout
-        return at is not None and at < self.t - _KNOT_TOLERANCE
+        return at is not None and at < self.t - KNOT_TOLERANCE
 
-    def load_program(self, commands, start_time=None):
+    def load_program(self, commands, start_time=None, program_id=""):
         """Execute a 3 x K program (rows t [s], beta [rad], N [-]) with its times counted from
-        ``start_time`` [s] (default: now). Until then the current command holds; after its last
-        sample the final posture holds (beta = last beta, N = c_rest). Raises InvalidInputError
-        (and counts it) for a malformed program (:func:`validate_commands`), one outside the
-        envelope (:func:`check_envelope`) and one whose beta[0] is more than
-        ``options.program_start_tolerance`` from the beta command in force at its start: a stale
-        program, planned from another posture, would step the equilibrium (a replanned program
-        that continues the command is not stale). A program that starts later splices: what is
-        in force (a running program) goes on until its start."""
+        ``start_time`` [s] (default: now); returns the
+        :class:`~elbow_motor_program.core.execution.commands.CommandProgram` spliced in. Until
+        then the current command holds; after its last sample the final posture holds (beta =
+        last beta, N = c_rest). Raises InvalidInputError (and counts it) for a malformed program
+        (:func:`validate_commands`), one outside the envelope (:func:`check_envelope`) and one
+        whose beta[0] is more than ``options.program_start_tolerance`` from the beta command in
+        force at its start: a stale program, planned from another posture, would step the
+        equilibrium (a replanned program that continues the command is not stale). A program
+        that starts later splices: what is in force (a running program) goes on until its
+        start."""
         if self.muscles == "stimulated":
             self._reject("the muscles are stimulated (muscles = 'stimulated'): programs of beta, "
                          "N are not executed")
@@ -475,7 +353,7 @@ class PlantSimulator:
         if not math.isfinite(start):
             self._reject(f"start_time = {start_time} is not finite")
         tolerance = self._options.program_start_tolerance
-        spliced = self._schedule.command_at(start)[0]  # the beta command in force at its start
+        spliced = self._schedule.command_at(start + t[0])[0]  # the beta command in force then
         if abs(beta[0] - spliced) > tolerance:
             self._reject(
                 f"program starts at beta[0] = {math.degrees(beta[0]):.2f} deg, "
@@ -484,23 +362,8 @@ class PlantSimulator:
                 f"{math.degrees(float(self._x[0])):.2f} deg; program_start_tolerance = "
                 f"{math.degrees(tolerance):.2f} deg): it would step the equilibrium (planned from "
                 f"another posture), not executed")
-        self._schedule = self._spliced(start, start + t, beta, n[:-1])
-
-    def _spliced(self, start, times, beta, n):
-        """The schedule that follows the commands in force until ``start`` (a running program
-        goes on, knot by knot), then the new program's knots: beta never steps, whatever the
-        lead of a stamped program."""
-        old, now = self._schedule, self.t
-        head_times, head_beta, head_n = [], [], []
-        if start > now + _KNOT_TOLERANCE:
-            head_times = [now] + [k for k in old.times
-                                  if now + _KNOT_TOLERANCE < k < start - _KNOT_TOLERANCE]
-            head_beta = [old.command_at(k)[0] for k in head_times]
-            head_n = [self._params.c_rest if n_k is None else n_k  # a hold's N: c_rest
-                      for n_k in (old.command_at(k)[1] for k in head_times)]
-        return _Schedule([*head_times, *times], [*head_beta, *beta], [*head_n, *n],
-                         old.command_at(now), (float(beta[-1]), None),
-                         ("waiting", "program", "hold"), begins=times[0])
+        self._schedule.forget_before(self.t)
+        return self._schedule.splice(CommandProgram.of(start, np.vstack([t, beta, n]), program_id))
 
     def set_command(self, beta, n, timeout=None):
         """Stream one command (beta [rad], N [-]) from now on. With ``timeout`` [s] it is a
@@ -524,13 +387,11 @@ class PlantSimulator:
         except InvalidInputError as error:
             self._reject(str(error))
         self._commanded_at = self.t
-        if timeout is None:
-            self._schedule = _Schedule([self.t], [beta], [], (beta, n), (beta, n),
-                                       ("stream",) * 3)
-            return
-        timeout = check_range("timeout", timeout, 0.0, math.inf, unit="s", low_open=True)
-        self._schedule = _Schedule([self.t, self.t + timeout], [beta, beta], [n], (beta, n),
-                                   (beta, None), ("stream", "stream", "hold"), watchdog=True)
+        if timeout is not None:
+            timeout = check_range("timeout", timeout, 0.0, math.inf, unit="s", low_open=True)
+        self._schedule.forget_before(self.t)
+        self._schedule.splice(CommandProgram.stream(self.t, beta, n,
+                                                    math.inf if timeout is None else timeout))
 
     def set_external_torque(self, torque):
         """External torque on the joint [N*m], flexion positive, from the next step on."""
@@ -551,23 +412,17 @@ class PlantSimulator:
 
     # -- integration ---------------------------------------------------------------------------
     def step(self):
-        """Integrate one fixed step (split at command samples inside it)."""
+        """Integrate one fixed step (split at command samples and push edges inside it)."""
         start = self.t
         end = self._origin + (self._steps + 1) * self._options.step
         if self.muscles == "stimulated":
             self._step_stimulated(start, end)
             return
         schedule = self._schedule
-        knots = schedule.knots_inside(start, end)
-        if self._pushes:
-            edges = [edge for a, b, _ in self._pushes for edge in (a, b)
-                     if start + _KNOT_TOLERANCE < edge < end - _KNOT_TOLERANCE]
-            knots = sorted(set(knots) | set(edges))
         if schedule.deadline_in(start, end):
             self.watchdog_timeouts += 1
-        for a, b in zip([start, *knots], [*knots, end]):
-            self._tau_in[0] = self._torque + (self._push_torque(a, b) if self._pushes else 0.0)
-            self._integrate(a, b, *schedule.piece(a, b))
+        self._integrator.step(self._x, schedule, start, end, self._torque, self._pushes)
+        self._n_applied = schedule.piece(end - 2 * KNOT_TOLERANCE, end)[2]
         self._steps += 1
 
     def _step_stimulated(self, start, end):
@@ -575,38 +430,18 @@ class PlantSimulator:
         cut to zero at their timeout."""
         a = start
         while True:
-            while self._queued and self._queued[0][0] <= a + _KNOT_TOLERANCE:
+            while self._queued and self._queued[0][0] <= a + KNOT_TOLERANCE:
                 at, drives, timeout = self._queued.pop(0)
                 self._drives, self._drives_until = drives, at + timeout
             edges = [edge for edge in (self._drives_until, self._queued[0][0] if self._queued
-                                       else math.inf) if a + _KNOT_TOLERANCE < edge < end - _KNOT_TOLERANCE]
+                                       else math.inf) if a + KNOT_TOLERANCE < edge < end - KNOT_TOLERANCE]
             b = min(edges, default=end)
-            self._x_in[:] = self._x
-            self._u_in[:] = self._drives if a < self._drives_until - _KNOT_TOLERANCE else 0.0
-            self._h_in[0] = b - a
-            self._evaluate()
-            self._x[:] = self._x_out
+            drives = self._drives if a < self._drives_until - KNOT_TOLERANCE else (0.0, 0.0)
+            self._integrator.substep(self._x, b - a, drives, self._torque)
             if b >= end:
                 break
             a = b
         self._steps += 1
-
-    def _integrate(self, start, end, beta_start, beta_end, n):
-        """One RK4 (sub-)step from start to end with beta linear from beta_start to beta_end
-        (commands; constraint (10) is clamped inside the compiled step) and N held."""
-        x = self._x
-        n_applied = self._params.c_rest if n is None else n  # in [0, 1]: checked on arrival
-        duration = end - start
-        x_in = self._x_in
-        x_in[:] = x
-        x_in[2] = beta_start
-        self._u_in[0] = (beta_end - beta_start) / duration
-        self._u_in[1] = n_applied
-        self._h_in[0] = duration
-        self._evaluate()
-        x[:] = self._x_out
-        x[2] = beta_end  # exactly the command (RK4 of a constant rate, up to rounding)
-        self._n_applied = n_applied
 
     def advance_to(self, t):
         """Integrate whole fixed steps up to time ``t`` [s] (never past it); returns how many."""

@@ -17,6 +17,8 @@ import threading
 import casadi
 import numpy as np
 
+from elbow_motor_program.core.errors import InvalidInputError
+
 #: Held while CasADi functions or solvers are built from the model: building is not thread-safe
 #: (two threads building planners at once aborted the process: Dask workers on threads);
 #: evaluating and solving separate instances in parallel is.
@@ -159,10 +161,33 @@ def derived_signals(theta, beta, a_f, a_e, c, p, clamp_offset=False):
     }
 
 
+def rest_offset(p, c=None):
+    """beta - theta [rad] of the rest posture at co-activation ``c`` (default c_rest): where
+    the net torque of eqs. (2)-(6) vanishes with a_i = u_i, theta_dot = 0,
+    d = -((b_f - b_e) / c + (m_f kappa_f - m_e kappa_e) / 2) / (m_f kappa_f r_f + m_e kappa_e r_e).
+    0 for symmetric muscles with b_f = b_e (Table 1, the paper's case); otherwise the offset that
+    makes the posture an equilibrium (e.g. a weaker flexor needs beta ahead of theta). Raises
+    InvalidInputError if it violates constraint (10): no rest posture at that co-activation."""
+    c = p.c_rest if c is None else c
+    offset = -((p.b_f - p.b_e) / c + 0.5 * (p.m_f * p.kappa_f - p.m_e * p.kappa_e)) / (
+        p.m_f * p.kappa_f * p.r_f + p.m_e * p.kappa_e * p.r_e)
+    low, high = offset_bounds(p)
+    if not low <= offset <= high:
+        raise InvalidInputError(
+            f"no rest posture: holding needs beta - theta = {offset:.4g} rad, outside constraint "
+            f"(10) [{low:.4g}, {high:.4g}] rad (the muscles' imbalance or b_f - b_e = "
+            f"{p.b_f - p.b_e:g} N*m exceeds what c = {c:g} can hold)")
+    return offset
+
+
 def rest_state(theta, p):
-    """Posture at rest at ``theta`` (the boundary conditions (15) with the documented defaults):
-    theta_dot = 0, beta = theta, c = c_rest, a_f = a_e = c_rest / 2."""
-    return np.array([theta, 0.0, theta, 0.5 * p.c_rest, 0.5 * p.c_rest, p.c_rest])
+    """Posture at rest at ``theta`` (the boundary conditions (15)): theta_dot = 0, c = c_rest,
+    beta = theta + :func:`rest_offset`, a_i = u_i of eq. (6). With the paper's symmetric
+    muscles beta = theta and a_f = a_e = c_rest / 2."""
+    offset = rest_offset(p)
+    c = p.c_rest
+    return np.array([theta, 0.0, theta + offset, c * (0.5 + p.r_f * offset),
+                     c * (0.5 - p.r_e * offset), c])
 
 
 def static_joint_stiffness(c, p):

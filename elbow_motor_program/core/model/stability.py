@@ -125,7 +125,9 @@ def _equilibrium(vector, theta0):
     states from model.rest_state; raises InvalidInputError if none lies inside constraint (10)."""
     function = _residual_and_jacobian()
     p = SimpleNamespace(**dict(zip(_NAMES, (float(v) for v in vector))))  # may lie off-range
-    x = model.rest_state(theta0, p)
+    x = model.rest_state(theta0, p) if _has_rest(p) else np.array(
+        [theta0, 0.0, theta0, 0.5 * p.c_rest, 0.5 * p.c_rest, p.c_rest])
+    x[2] = theta0  # beta held at theta0; Newton finds where the joint rests
     index = list(DYNAMIC_STATES)
     for _ in range(_NEWTON_ITERATIONS):
         f, jacobian = (np.array(v) for v in function(x, vector))
@@ -144,6 +146,14 @@ def _equilibrium(vector, theta0):
             f"(10) [{low:.4g}, {high:.4g}] rad (b_f - b_e = {p.b_f - p.b_e:g} N*m exceeds what "
             f"c_rest = {p.c_rest:g} can hold)")
     return x
+
+
+def _has_rest(p):
+    try:
+        model.rest_offset(p)
+    except InvalidInputError:
+        return False
+    return True
 
 
 def _eigenvalues(vector, theta0):

@@ -18,7 +18,7 @@ import numpy as np
 
 from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.errors import InvalidInputError, check_range
-from elbow_motor_program.core.execution.plant import validate_commands
+from elbow_motor_program.core.execution.commands import validate_commands
 
 #: Longest RK4 sub-step when a program is continued between its samples [s].
 MAX_SUBSTEP = 0.001

@@ -50,6 +50,11 @@ from elbow_motor_program.core.planning.verification import Verification, resimul
 
 MIN_INTERVALS = 10
 MAX_INTERVALS = 2000
+#: A planned stop's weight on the slack of its soft excursion window [J per rad^2]: 1e5 makes
+#: a 0.01 rad (0.6 deg) excursion beyond the window cost as much as J = 10, the effort of a
+#: gentle stop, so the window is kept wherever the limb can keep it and left by as little as it
+#: must (at peak velocity the model cannot stop within a few degrees: eqs. (5), (7) lag).
+STOP_EXCURSION_WEIGHT = 1e5
 
 class MotorProgramPlanner:
     """Builds the NLP once for a grid of ``intervals`` intervals and solves requests on it.
@@ -73,7 +78,7 @@ class MotorProgramPlanner:
         self.build_time = time.perf_counter() - start
 
     @staticmethod
-    def _build_nlp(n, free_ends=False):
+    def _build_nlp(n, variant="rest"):
         stages = casadi.SX.sym("w", 8, n)  # column k: [x_k; u_k]
         last = casadi.SX.sym("x_N", 6)
         duration = casadi.SX.sym("t_f")
@@ -89,16 +94,23 @@ class MotorProgramPlanner:
         defects = casadi.horzcat(states[:, 1:], last) - next_states
         offsets = states[2, :] - states[0, :]
         constraints = [casadi.vec(casadi.vertcat(defects, offsets)), last[2] - last[0]]
-        if free_ends:  # five linear equalities after the stage-wise ones (couple stages 0, N)
+        decision, parameters, cost = (casadi.vertcat(casadi.vec(stages), last),
+                                      casadi.vertcat(duration, parameter_vector, scale),
+                                      casadi.sum2(efforts))
+        if variant == "free_equal":  # five linear equalities after the stage-wise ones
             first = states[:, 0]
             constraints.append(casadi.vertcat(first[5] - last[5], *(
                 end[i] - 0.5 * end[5] for end in (first, last) for i in (3, 4))))
-        return {
-            "x": casadi.vertcat(casadi.vec(stages), last),
-            "p": casadi.vertcat(duration, parameter_vector, scale),
-            "f": scale * casadi.sum2(efforts),
-            "g": casadi.vertcat(*constraints),
-        }
+        elif variant == "stop":
+            # a soft window on theta at nodes 1..N: theta_k - s_high <= high, theta_k + s_low >=
+            # low, with slacks s_low, s_high >= 0 (the last two decisions) weighed by w
+            slack, weight = casadi.SX.sym("s", 2), casadi.SX.sym("w")
+            thetas = casadi.horzcat(states[0, 1:], last[0]).T
+            constraints += [thetas - slack[1], thetas + slack[0]]
+            decision = casadi.vertcat(decision, slack)
+            parameters = casadi.vertcat(parameters, weight)
+            cost = cost + weight * casadi.sumsqr(slack)
+        return {"x": decision, "p": parameters, "f": scale * cost, "g": casadi.vertcat(*constraints)}
 
     def _solver(self, warm, solver=None, ends="rest"):
         solver_name = solver or self.options.solver
@@ -112,7 +124,7 @@ class MotorProgramPlanner:
         solver_name, warm, ends = key
         if key not in self._solvers:
             if ends not in self._nlps:
-                self._nlps[ends] = self._build_nlp(self.intervals, free_ends=ends == "free_equal")
+                self._nlps[ends] = self._build_nlp(self.intervals, ends)
             nlp = self._nlps[ends]
             name = f"motor_program_{solver_name}{'_warm' if warm else ''}"
             if solver_name == "fatrop":
@@ -156,6 +168,9 @@ class MotorProgramPlanner:
         state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
         state_low[:, 0] = state_high[:, 0] = request.start_state(params)
         state_low[:, -1] = state_high[:, -1] = model.rest_state(request.pf, params)
+        if request.final_window is not None:  # a stop: rest anywhere in the window
+            state_low[[0, 2], -1] = request.final_window[0], -np.inf
+            state_high[[0, 2], -1] = request.final_window[1], np.inf
         free_ends = request.coactivation_ends == "free_equal"
         if free_ends:
             # Rest postures at a co-activation the optimisation chooses (equal at both ends,
@@ -169,9 +184,18 @@ class MotorProgramPlanner:
         ubx = join_decision(state_high, control_high)
         stage_low = np.append(np.zeros(6), params.beta_offset_min)
         stage_high = np.append(np.zeros(6), params.beta_offset_max)
-        extra = np.zeros(5 if free_ends else 0)
-        lbg = np.concatenate([np.tile(stage_low, n), [params.beta_offset_min], extra])
-        ubg = np.concatenate([np.tile(stage_high, n), [params.beta_offset_max], extra])
+        extra_low = extra_high = np.zeros(5 if free_ends else 0)
+        # x_N's constraint (10); a stop's free final posture is at rest: beta - theta = the rest
+        # offset there (0 for symmetric muscles)
+        end = ((model.rest_offset(params),) * 2 if request.final_window is not None
+               else (params.beta_offset_min, params.beta_offset_max))
+        if request.excursion_window is not None:  # the stop's soft window and its slack >= 0
+            low, high = request.excursion_window
+            extra_low = np.concatenate([np.full(n, -np.inf), np.full(n, low)])
+            extra_high = np.concatenate([np.full(n, high), np.full(n, np.inf)])
+            lbx, ubx = np.append(lbx, [0.0, 0.0]), np.append(ubx, [np.inf, np.inf])
+        lbg = np.concatenate([np.tile(stage_low, n), [end[0]], extra_low])
+        ubg = np.concatenate([np.tile(stage_high, n), [end[1]], extra_high])
         return lbx, ubx, lbg, ubg
 
     def plan(self, request, params=ModelParameters(), warm_start=None, verify=True):
@@ -184,8 +208,10 @@ class MotorProgramPlanner:
         request = request.validated(params)
         n = self.intervals
         lbx, ubx, lbg, ubg = self.bounds(request, params)
+        ends = request.variant
         parameter_values = np.concatenate(
-            [[request.duration], params.as_vector(), [self.options.objective_scale]])
+            [[request.duration], params.as_vector(), [self.options.objective_scale]]
+            + ([[STOP_EXCURSION_WEIGHT]] if ends == "stop" else []))
 
         warm = warm_start is not None and warm_start.decision is not None
         if warm and warm_start.intervals != n:
@@ -193,20 +219,23 @@ class MotorProgramPlanner:
                 f"warm start has {warm_start.intervals} intervals, the planner {n}")
         arguments = {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": parameter_values}
         if warm:
-            arguments["x0"] = warm_start.decision
-            if warm_start.multipliers is not None:
+            arguments["x0"] = np.resize(warm_start.decision, len(lbx))  # a stop's slacks: 0
+            if ends == "stop" and len(warm_start.decision) != len(lbx):
+                arguments["x0"][-2:] = 0.0
+            if warm_start.multipliers is not None and len(warm_start.decision) == len(lbx):
                 lam_x, lam_g = warm_start.multipliers
                 # From the other boundary choice: its extra multipliers are 0 / dropped.
                 arguments["lam_x0"] = lam_x
                 arguments["lam_g0"] = np.resize(np.append(lam_g, np.zeros(len(lbg))), len(lbg))
         else:
             arguments["x0"] = initial_guess(request, params, n)
-        ends = request.coactivation_ends
+            if ends == "stop":
+                arguments["x0"] = np.append(arguments["x0"], [0.0, 0.0])
         solver = self.options.solver
         if ends != "rest" and solver == "fatrop":
             if not self.options.fallback:
                 raise InvalidInputError(
-                    f"coactivation_ends = {ends!r} couples the first and the last stage, which "
+                    f"the OCP variant {ends!r} couples stages beyond the stage structure, which "
                     "Fatrop's stage structure cannot take: use solver = 'ipopt'")
             solver = "ipopt"
         outcome = self._run(solver, warm, arguments, ends)
@@ -236,6 +265,8 @@ class MotorProgramPlanner:
         if name == "fatrop":
             status = "Solve_Succeeded" if converged else f"Fatrop_{status}"
         cost = float(solution["f"]) / self.options.objective_scale
+        if ends == "stop":  # J is the effort; the slack's penalty is reported as the excursion
+            cost -= STOP_EXCURSION_WEIGHT * float(np.sum(decision[-2:] ** 2))
         if converged:
             decision, clipped = _clip_to_bounds(decision, arguments["lbx"], arguments["ubx"],
                                                 self.options.tolerance)
@@ -275,7 +306,7 @@ def join_decision(states, controls):
 def split_decision(decision, n):
     """(6 x (N+1) states, 2 x N controls) from the stage-wise decision vector."""
     stages = np.asarray(decision)[:8 * n].reshape((8, n), order="F")
-    return np.hstack([stages[:6], np.asarray(decision)[8 * n:].reshape(6, 1)]), stages[6:]
+    return np.hstack([stages[:6], np.asarray(decision)[8 * n:8 * n + 6].reshape(6, 1)]), stages[6:]
 
 
 def _clip_to_bounds(decision, lbx, ubx, tolerance):

@@ -31,6 +31,12 @@ class MovementRequest:
         initial_state: None (rest at P0, the boundary conditions (15)) or a full measured
             state (theta, theta_dot, beta, a_f, a_e, c) in SI units to plan from; its theta
             must equal ``p0`` (:meth:`from_state` builds such a request).
+        final_window: None (the movement ends at rest at ``pf``) or (low, high) [rad]: the
+            final rest posture is free within this part of the joint range, the optimisation
+            chooses it (a planned stop: :meth:`stop`); ``pf`` must lie in it.
+        excursion_window: None, or (low, high) [rad]: a soft window on theta(t) over the whole
+            movement, left only by as little as the limb must (a stop's overshoot limit; its
+            slack is weighed by ``ocp.STOP_EXCURSION_WEIGHT``). Only with ``final_window``.
     """
 
     p0: float
@@ -39,12 +45,32 @@ class MovementRequest:
     duration: float = 0.25
     coactivation_ends: str = "rest"
     initial_state: tuple = None
+    final_window: tuple = None
+    excursion_window: tuple = None
 
     @classmethod
     def from_state(cls, state, pf, p_h=1.0, duration=0.25):
         """A request from the measured ``state`` (theta, theta_dot, beta, a_f, a_e, c)."""
         state = tuple(float(v) for v in np.ravel(state))
         return cls(state[0] if state else math.nan, pf, p_h, duration, initial_state=state)
+
+    @classmethod
+    def stop(cls, state, duration, final_window, excursion_window=None, p_h=1.0):
+        """A planned stop: from ``state`` to rest anywhere in ``final_window`` = (low, high)
+        [rad] within ``duration`` [s], minimal effort, theta(t) kept in the soft
+        ``excursion_window`` (pf, the window's reference, is the state's theta clipped to it)."""
+        state = tuple(float(v) for v in np.ravel(state))
+        low, high = (float(v) for v in final_window)
+        pf = min(max(state[0], low), high) if state else math.nan
+        return cls(state[0] if state else math.nan, pf, p_h, duration, initial_state=state,
+                   final_window=(low, high),
+                   excursion_window=None if excursion_window is None
+                   else tuple(float(v) for v in excursion_window))
+
+    @property
+    def variant(self):
+        """The OCP variant: "stop" (a soft excursion window), "free_equal" or "rest"."""
+        return "stop" if self.excursion_window is not None else self.coactivation_ends
 
     def start_state(self, params):
         """The state x(0) the movement starts from: the initial state, or rest at P0."""
@@ -79,7 +105,26 @@ class MovementRequest:
             raise InvalidInputError(
                 f"coactivation_ends = {self.coactivation_ends!r} chooses the start posture; a "
                 "request from a measured initial state starts from that state: give one or the other")
+        window = None
+        if self.final_window is not None:
+            window = tuple(_check_angle(f"final_window {side}", value, low, high) for side, value
+                           in zip(("low", "high"), self.final_window))
+            if not window[0] <= self.pf <= window[1]:
+                raise InvalidInputError(
+                    f"final_window [{window[0]:.4g}, {window[1]:.4g}] rad must hold pf = "
+                    f"{float(self.pf):.4g} rad")
+        excursion = self.excursion_window
+        if excursion is not None:
+            if window is None:
+                raise InvalidInputError("excursion_window is a stop's: it needs a final_window")
+            excursion = tuple(check_range(f"excursion_window {side}", value, -math.inf, math.inf,
+                                          unit="rad")
+                              for side, value in zip(("low", "high"), excursion))
+            if excursion[0] > excursion[1]:
+                raise InvalidInputError(f"excursion_window [{excursion[0]:.4g}, "
+                                        f"{excursion[1]:.4g}] rad is empty")
         return MovementRequest(
+            final_window=window, excursion_window=excursion,
             p0=_check_angle("p0", self.p0, low, high),
             pf=_check_angle("pf", self.pf, low, high),
             p_h=check_range("p_h", self.p_h, 0.0, 1.0, low_open=True),

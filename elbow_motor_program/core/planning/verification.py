@@ -155,8 +155,10 @@ def resimulate(program, method="dopri"):
     else:
         raise ValueError(f"method = {method!r} is not one of {', '.join(map(repr, METHODS))}")
     theta = states[0]
+    # a planned stop ends where it chose to in its window; a movement at Pf
+    target = program.theta[-1] if program.request.final_window is not None else program.request.pf
     return Verification(
-        final_error_deg=math.degrees(abs(theta[-1] - program.request.pf)),
+        final_error_deg=math.degrees(abs(theta[-1] - target)),
         max_deviation_deg=math.degrees(float(np.max(np.abs(theta - program.theta)))),
         method=description,
         theta=theta,

@@ -1,0 +1,110 @@
+"""The closed loop against the core plant, ROS-free and deterministic: the same loop code the
+``~/execute`` action runs (:mod:`~elbow_motor_program.core.execution.closed_loop`), the plant
+simulator with its own (possibly mismatched) parameters, measurements every ``sample_period``
+and each plan taking ``latency`` seconds of plant time (the plant runs on meanwhile)."""
+
+from dataclasses import dataclass, field
+import itertools
+import math
+
+import numpy as np
+
+from elbow_motor_program.core.errors import InvalidInputError
+from elbow_motor_program.core.execution.closed_loop import ClosedLoopExecutor, ClosedLoopSettings
+from elbow_motor_program.core.execution.plant import PlantSimulator
+from elbow_motor_program.core.execution.tracker import LimbTracker
+from elbow_motor_program.core.planning.service import plan as plan_movement
+
+#: Plant time a plan takes in the simulation [s]: about a warm solve on the small grid here.
+LATENCY = 0.02
+
+
+@dataclass
+class Run:
+    """One simulated goal: the outcome, theta(t) measured every sample (t from the plant's
+    start), the first program's start and plan, the loop's events, the programs sent (start,
+    purpose, program id) and the executor (for its lead, latencies, estimate)."""
+
+    outcome: object
+    t: np.ndarray
+    theta: np.ndarray
+    start: float
+    program: object
+    events: list
+    sent: list = field(default_factory=list)
+    executor: object = None
+    cancel_time: float = math.nan
+
+    def theta_at(self, t):
+        return float(np.interp(t, self.t, self.theta))
+
+    def window(self, a, b):
+        mask = (self.t >= a) & (self.t <= b)
+        return self.t[mask], self.theta[mask]
+
+
+def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=None, push=None,
+             torque=0.0, latency=LATENCY, sample_period=0.005, extra_time=1.5, cancel_after=None,
+             estimate=True, options=None):
+    """Run one goal against a :class:`PlantSimulator` with ``plant_params`` (the loop plans with
+    ``params``), from rest at ``theta0`` (default: Pf): ``push`` = (torque [N*m], delay after
+    the first program's start [s], duration [s]), ``torque`` a constant external torque from
+    the start, ``cancel_after`` [s after the first program's start]: a cancel then. Runs
+    ``extra_time`` beyond the planned end (the hold goes on after the goal's outcome)."""
+    from elbow_motor_program.core.planning.options import SolverOptions
+    options = options or SolverOptions()
+    goal = goal.validated(params)
+    plant = PlantSimulator(plant_params, theta=goal.pf if theta0 is None else theta0)
+    plant.set_external_torque(torque)
+    tracker = LimbTracker(params, plant.options.step, estimate=estimate)
+    state = plant.state
+    tracker.start(state.t, state.theta, state.theta_dot, state.beta_command, state.c)
+    first, sent = {}, []
+    ids = (f"{k:032x}" for k in itertools.count(1))
+
+    def plan(request, model, intervals):
+        program = plan_movement(request, model, intervals, options)
+        plant.advance_to(plant.t + latency)
+        return program
+
+    executor = None
+
+    def send(program, states, purpose, motor_program):
+        sent.append((program.start, purpose, program.program_id))
+        if purpose == "movement" and not first:
+            first.update(start=program.start, program=motor_program)
+            if push is not None:
+                plant.add_push(push[0], program.start + push[1], push[2])
+        commands = np.vstack([np.asarray(program.times), np.asarray(program.beta),
+                              np.append(program.n, program.n[-1])])
+        try:
+            plant.load_program(commands, start_time=max(program.start, plant.t),
+                               program_id=program.program_id)
+        except InvalidInputError as error:
+            executor.plant_refused(program.program_id, str(error))
+
+    def measure():
+        s = plant.state
+        tracker.measure(s.t, s.theta, s.theta_dot, s.torque)
+        return s.t
+
+    executor = ClosedLoopExecutor(goal, tracker, plan, lambda: plant.t, send, settings,
+                                  new_id=lambda: next(ids))
+    times, thetas = [plant.t], [plant.state.theta]
+    outcome = executor.start(measure())
+    cancel_at = math.nan
+    if outcome is None:
+        start = first.get("start", plant.t)
+        cancel_at = start + cancel_after if cancel_after is not None else math.nan
+        end = start + first["program"].request.duration + extra_time
+        while plant.t < end - 1e-9:
+            plant.advance_to(plant.t + sample_period)
+            t = measure()
+            times.append(t)
+            thetas.append(plant.state.theta)
+            if t >= cancel_at and executor._stop is None and executor.outcome is None:
+                executor.stop(t, "cancelled")
+            result = executor.update(t)
+            outcome = outcome or result
+    return Run(outcome, np.array(times), np.array(thetas), first.get("start", math.nan),
+               first.get("program"), executor.events, sent, executor, cancel_at)
