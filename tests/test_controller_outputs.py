@@ -209,7 +209,8 @@ def test_stimulation_safety_properties_over_random_programs(planner, calibration
     """Never above the limits, change per pulse bounded, and stop / stale program / watchdog
     ramp every channel to zero within ramp_down_time, for many random programs; programs that
     need more than the calibration allows are refused whole."""
-    options = StimulationOptions(ramp_down_time=0.5) if tight else StimulationOptions()
+    options = StimulationOptions(ramp_down_time=0.5, hold_after_end=0.5) if tight else \
+        StimulationOptions(hold_after_end=0.5)
     calibration = _tight(calibration) if tight else calibration
     programs, rng = _random_programs(planner, 25, seed=10)
     accepted = refused = 0
@@ -223,7 +224,7 @@ def test_stimulation_safety_properties_over_random_programs(planner, calibration
             assert "channel" in str(error) or "drive" in str(error)
             continue
         accepted += 1
-        stimulator = Stimulator(calibration, options)
+        stimulator = Stimulator(calibration, options, armed=True)
         stimulator.load(schedule, 0.0, 0.0)
         event = rng.choice(["stop", "stale", "watchdog", "end"])
         stop_at = rng.uniform(0.0, program.request.duration)
@@ -267,7 +268,7 @@ def _stimulated_run(program, calibration, duration, frequency=40.0, design="matc
     schedule = stimulation_schedule(program.commands(), states_of(program), p, calibration,
                                     frequency, design=design)
     plant = PlantSimulator(p, PlantOptions(), float(program.theta[0]), muscles="stimulated")
-    stimulator = Stimulator(calibration, StimulationOptions(frequency=frequency))
+    stimulator = Stimulator(calibration, StimulationOptions(frequency=frequency), armed=True)
     stimulator.load(schedule, 0.0, 0.0)
     theta = [plant.state.theta]
     while plant.t < duration - 1e-9:
@@ -367,7 +368,7 @@ def test_a_later_program_is_spliced_in_at_its_start(planner, fig2, calibration):
     back = planner.plan(MovementRequest(D(116), D(80), 1.0, 0.25))
     second = stimulation_schedule(back.commands(), states_of(back), back.parameters,
                                   calibration, options.frequency)
-    stimulator = Stimulator(calibration, options)
+    stimulator = Stimulator(calibration, options, armed=True)
     stimulator.load(schedule, 0.0, 0.0)
     pulses = _run(stimulator, 0.0, 0.3)
     stimulator.load(second, 0.51, 0.3)  # fig2 holds its final posture until then
@@ -389,7 +390,7 @@ def test_a_program_replacing_the_running_one_keeps_half_a_period_from_its_last_p
     options = StimulationOptions()
     schedule = stimulation_schedule(fig2.commands(), states_of(fig2), fig2.parameters,
                                     calibration, options.frequency)
-    stimulator = Stimulator(calibration, options)
+    stimulator = Stimulator(calibration, options, armed=True)
     stimulator.load(schedule, 0.0, 0.0)
     sent = _run(stimulator, 0.0, 0.1)  # the last pulse at 0.1 s
     stimulator.load(schedule, 0.101, 0.101)  # starts "now": 1 ms after that pulse
@@ -398,17 +399,17 @@ def test_a_program_replacing_the_running_one_keeps_half_a_period_from_its_last_p
 
 
 def test_splices_beyond_the_hold_or_interrupted_end_in_a_ramp(planner, fig2, calibration):
-    options = StimulationOptions()
+    options = StimulationOptions(hold_after_end=0.5)
     schedule = stimulation_schedule(fig2.commands(), states_of(fig2), fig2.parameters,
                                     calibration, options.frequency)
-    stimulator = Stimulator(calibration, options)
+    stimulator = Stimulator(calibration, options, armed=True)
     stimulator.load(schedule, 0.0, 0.0)
     _run(stimulator, 0.0, 0.3)
     with pytest.raises(InvalidInputError, match="after the running program's final posture ends"):
         stimulator.load(schedule, 5.0, 0.3)  # the hold would stretch to 5 s
     assert stimulator.state == "ramping"
     # a pending splice dropped by a stop: the ramp begins at once and nothing restarts
-    stimulator = Stimulator(calibration, options)
+    stimulator = Stimulator(calibration, options, armed=True)
     stimulator.load(schedule, 0.0, 0.0)
     _run(stimulator, 0.0, 0.1)
     stimulator.load(schedule, 0.4, 0.1)
