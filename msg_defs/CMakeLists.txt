@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlantStatus.msg"
   "msg/ImpedanceTrajectory.msg"
   "msg/StimulationCommand.msg"
+  "msg/StimulationStatus.msg"
   "msg/GoalRejection.msg"
   "srv/PlanMovement.srv"
   "action/ExecuteMovement.action"

@@ -49,6 +49,9 @@ PERIOD = 1.0 / StimulationOptions.frequency
 #: plus the plant's 1 ms step quantising pulse instants against its tick.
 PUBLISH_LEAD = 0.02
 LIVE_ROUND_TRIP_DEG = 0.5
+#: A finite hold in these tests (the default holds until told otherwise), so a program ends in
+#: its ramp to zero.
+HOLD = 0.5
 
 
 def _stamp_ns(stamp):
@@ -99,7 +102,8 @@ class Stimulation:
 
     def __init__(self, context, overrides=()):
         self.node = FesStimulationNode(context=context, parameter_overrides=[
-            Parameter("calibration_file", value=CALIBRATION), *overrides])
+            Parameter("calibration_file", value=CALIBRATION), Parameter("armed", value=True),
+            Parameter("hold_after_end", value=HOLD), *overrides])
         self.probe = rclpy.create_node("probe", context=context)
         self.commands, self.arrivals = [], []
         self.probe.create_subscription(StimulationCommand, STIMULATION_TOPIC, self._on_command, 100)
@@ -152,7 +156,7 @@ def test_stimulation_follows_a_program_at_40_hz_aligned_on_its_start(stimulation
     assert np.all(np.abs(np.diff(stamps) - PERIOD * 1e9) <= 1)  # k / frequency exactly
     states = [c.state for c in s.commands]
     assert states[:10] == [StimulationCommand.RUNNING] * 10
-    assert states.count(StimulationCommand.HOLDING) == round(0.5 / PERIOD)  # hold_after_end
+    assert states.count(StimulationCommand.HOLDING) == round(HOLD / PERIOD)  # hold_after_end
     calibration = load_calibration(CALIBRATION)
     for command in s.commands:
         assert list(command.channels) == ["biceps", "triceps"] and command.frequency == 40.0
@@ -200,8 +204,7 @@ def test_a_replan_is_spliced_in_without_a_gap(stimulation, planner):
 def test_stop_service_ramps_every_channel_to_zero(stimulation, fig2):
     s = stimulation
     s.ready(s.executor)
-    longer = program_message(fig2, "elbow")
-    s.program.publish(longer)
+    s.program.publish(program_message(fig2, "elbow", s.node.get_clock().now().nanoseconds))
     assert s.until(s.executor, lambda: len(s.commands) >= 3)
     response = call(s.executor, s.stop, Trigger.Request())
     assert response.success
@@ -228,7 +231,7 @@ def test_watchdog_ramps_down_when_upstream_falls_silent(stimulation, fig2):
     s = stimulation
     s.ready(s.executor)
     published_ns = s.probe.get_clock().now().nanoseconds  # the program is the last sign of life
-    s.program.publish(program_message(fig2, "elbow"))
+    s.program.publish(program_message(fig2, "elbow", published_ns))
     assert s.until(s.executor, lambda: _zeroed(s.commands), beat=False)
     ramp = [c for c in s.commands if c.state == StimulationCommand.RAMPING_DOWN]
     assert "watchdog" in ramp[0].message
@@ -242,7 +245,8 @@ def test_program_beyond_the_limits_is_refused_whole(ros_context, fig2):
                                         Parameter("calibration.biceps.max_step", value=140e-6)])
     with spinning(ros_context, harness.node, harness.probe, threads=1) as executor:
         harness.ready(executor)
-        harness.program.publish(program_message(fig2, "elbow"))
+        harness.program.publish(program_message(fig2, "elbow",
+                                                harness.node.get_clock().now().nanoseconds))
         assert harness.until(executor, lambda: harness.node.refusals)
         assert "biceps" in harness.node.refusals[0]
         spin_until(executor, lambda: harness.commands, timeout=0.3)
@@ -293,7 +297,8 @@ def test_plant_with_stimulated_muscles_follows_the_stimulation(ros_context, fig2
     with spinning(ros_context, harness.node, plant, harness.probe, threads=1) as executor:
         harness.ready(executor)
         assert spin_until(executor, lambda: harness.probe.count_subscribers(STIMULATION_TOPIC) >= 2)
-        harness.program.publish(program_message(fig2, "elbow"))
+        harness.program.publish(program_message(fig2, "elbow",
+                                                harness.node.get_clock().now().nanoseconds))
         assert harness.until(executor, lambda: len(harness.commands) >= 10 + round(0.3 / PERIOD))
     start = stamp_seconds(harness.commands[0].header.stamp)
     t = np.array([stamp_seconds(m.header.stamp) for m in joint_states]) - start

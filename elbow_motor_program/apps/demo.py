@@ -45,7 +45,9 @@ def start_chain(out, p0):
         "motor_program_server": [],
         "spinal_plant": ["-p", f"initial_position:={p0}"],
         "motor_program_recorder": ["-p", f"output_dir:={out / 'bags'}"],
-        "fes_stimulation": [],  # the installed example calibration
+        # the installed example calibration; armed, and the service's programs (stamped 0 until
+        # they carry their start) taken on arrival
+        "fes_stimulation": ["-p", "armed:=true", "-p", "accept_unstamped:=true"],
     }
     processes = {}
     for name in EXECUTABLES:

@@ -17,6 +17,7 @@ PLANNER_NODE = "motor_program"
 PLANT_NODE = "spinal_plant"
 RECORDER_NODE = "motor_program_recorder"
 STIMULATION_NODE = "fes_stimulation"
+DEVICE_NODE = "fes_device"
 JOINT_NAME = "elbow"  # the joint in joint_states
 
 #: key -> (owning node, name as that node declares it)
@@ -31,6 +32,11 @@ NAMES = {
     "heartbeat": (PLANNER_NODE, "~/heartbeat"),
     "stimulation_command": (STIMULATION_NODE, "~/command"),
     "stimulation_stop": (STIMULATION_NODE, "~/stop"),
+    "stimulation_status": (STIMULATION_NODE, "~/status"),
+    "stimulation_arm": (STIMULATION_NODE, "~/arm"),
+    "device_sent": (DEVICE_NODE, "~/sent"),
+    "device_status": (DEVICE_NODE, "~/status"),
+    "device_stop": (DEVICE_NODE, "~/stop"),
     "joint_states": (PLANT_NODE, "joint_states"),
     "plant_state": (PLANT_NODE, "~/state"),
     "plant_status": (PLANT_NODE, "~/status"),
@@ -83,6 +89,11 @@ IMPEDANCE_TOPIC = resolved("impedance")
 HEARTBEAT_TOPIC = resolved("heartbeat")
 STIMULATION_TOPIC = resolved("stimulation_command")
 STIMULATION_STOP_SERVICE = resolved("stimulation_stop")
+STIMULATION_STATUS_TOPIC = resolved("stimulation_status")
+STIMULATION_ARM_SERVICE = resolved("stimulation_arm")
+DEVICE_SENT_TOPIC = resolved("device_sent")
+DEVICE_STATUS_TOPIC = resolved("device_status")
+DEVICE_STOP_SERVICE = resolved("device_stop")
 JOINT_STATES_TOPIC = resolved("joint_states")
 STATE_TOPIC = resolved("plant_state")
 STATUS_TOPIC = resolved("plant_status")

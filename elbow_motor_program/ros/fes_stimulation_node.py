@@ -1,44 +1,51 @@
 """ROS 2 node ``fes_stimulation``: the program's muscle drives as stimulation pulses (FES).
 
+    fes_stimulation [--ros-args --params-file config/fes_stimulation.yaml -p calibration_file:=FILE]
+
 Names are node-relative (a namespace moves them; defaults in the root namespace):
 
 * subscribes ``motor_program/program`` (MotorProgram, reliable, transient local): each program
   is converted whole (:mod:`elbow_motor_program.core.outputs.stimulation`: drives u_f, u_e of the
   planned movement, from the full planned state the message carries, through the inverse
-  recruitment curves) and run from its
-  ``header.stamp`` (zero: on arrival; a program converted after its t = 0 starts late, never in
-  its middle; one stamped after the next pulse of a running program, such as a closed-loop
-  replan, is spliced in: the running one goes on until that instant); refused whole, with the reason
-  in the log and on ``~/command``'s ``message``, if a pulse would exceed a limit or a step bound,
-  if it is stale or for another joint;
+  recruitment curves) and run from its ``header.stamp`` on the node clock (required: a zero
+  stamp, one more than ``max_start_delay`` in the past and one more than ``max_start_ahead``
+  ahead are refused, so a late joiner never stimulates an old program; a program converted
+  after its t = 0 starts late, never in its middle; one stamped after the next pulse of a running
+  program, such as a closed-loop replan, is spliced in); refused whole, with the reason in the
+  log and on ``~/status``, if a pulse would exceed a limit or a step bound, if it is stale, for
+  another joint, or while not armed;
 * subscribes ``motor_program/heartbeat`` (std_msgs/Header): feeds the watchdog;
-* publishes ``~/command`` (elbow_motor_program_interfaces/msg/StimulationCommand) at
-  ``frequency`` while a program runs, holds or ramps down, each stamped with its pulse instant
-  (program start + k / frequency: a one-shot timer per pulse, set from its due instant) and sent
-  ``publish_lead`` before it (default 0: at the instant, for stimulators that fire on arrival;
-  a receiver that acts at the stamp, like spinal_plant with stimulated muscles, gets each pulse
-  exactly on time with a lead above the transport delay; a stop then takes effect from the
-  first pulse not yet sent);
-* ``drive_design`` chooses how a program's drives become pulses
-  (:data:`~elbow_motor_program.core.outputs.stimulation.DRIVE_DESIGNS`, default ``matched``);
+* service ``~/arm`` (std_srvs/SetBool): nothing is stimulated before ``data: true`` (or the
+  parameter ``armed``); ``data: false`` ramps every channel to zero and refuses programs;
 * service ``~/stop`` (std_srvs/Trigger): stop or cancel, ramps every channel to zero within
-  ``ramp_down_time``.
+  ``ramp_down_time``;
+* publishes ``~/command`` (StimulationCommand) at ``frequency`` while a program runs, holds or
+  ramps down, each stamped with its pulse instant (program start + k / frequency) and sent
+  ``publish_lead`` before it; after a movement the final posture's pulses (the model's hold,
+  co-contraction c_rest) go on until told otherwise (``hold_after_end`` = 0) or for
+  ``hold_after_end``; every stop path (``~/stop``, the watchdog, a stale, late or refused
+  program, disarming, SIGINT, SIGTERM, an exception) ends with an explicit zero command on every
+  channel, sent and logged (on a signal or an exception: the ramp as far as the stop's grace
+  allows, then the zero at once);
+* publishes ``~/status`` (StimulationStatus, reliable, transient local): ARMED, DISARMED,
+  STARTED, ENDED, STOPPED, REFUSED, OFF with the program's id and a sentence.
 
-The calibration comes from ``calibration_file`` (YAML, see config/fes_calibration.yaml; empty:
-the installed example) and the read-only parameters ``calibration.<channel>.<field>`` declared
-from it, which override it (``--ros-args -p calibration.biceps.max_pulse_width:=3e-4``). Invalid
-calibrations stop the node at start with a sentence naming the field. Runs on a
-SingleThreadedExecutor (a MultiThreadedExecutor delivered a fraction of a 200 Hz topic here,
-see the README's FES section for the measured period jitter).
+Parameters: :data:`PARAMETERS` (one table; the model parameters as every node has them) and the
+calibration from ``calibration_file`` (YAML, see config/fes_calibration.yaml; empty: the
+installed example) with read-only parameters ``calibration.<channel>.<field>`` that override it.
+Invalid calibrations stop the node at start with a sentence naming the field and its unit. Runs
+on a SingleThreadedExecutor (see the README's FES section for the measured period jitter).
 """
 
-from pathlib import Path
+import threading
+import time
 
-from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand
+
+from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand, StimulationStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Header
-from std_srvs.srv import Trigger
+from std_srvs.srv import SetBool, Trigger
 
 from elbow_motor_program.core import names
 from elbow_motor_program.core.arrays import program_commands, program_states
@@ -55,29 +62,55 @@ from elbow_motor_program.core.outputs.stimulation import (
     with_overrides,
 )
 from elbow_motor_program.ros.main import run_node
-from elbow_motor_program.ros.parameters import declare_model_parameters, float_descriptor, model_parameters_of
-from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.parameters import declare_model_parameters, model_parameters_of
+from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
+from elbow_motor_program.ros.stimulation_common import (
+    ParameterSpec,
+    declare_parameter_table,
+    example_calibration,
+    status_message,
+)
 
-#: Descriptions of the timing parameters (units and ranges from core.stimulation.OPTION_RANGES).
-OPTION_DESCRIPTIONS = {
+STATES = {"running": StimulationCommand.RUNNING, "holding": StimulationCommand.HOLDING,
+          "ramping": StimulationCommand.RAMPING_DOWN, "off": StimulationCommand.OFF}
+LATENESS_HISTORY = 100_000  # pulses kept for timing statistics
+MAX_PUBLISH_LEAD = 0.1  # s; further bounded by one pulse period
+#: How long the shutdown's ramp may take before the zero is sent at once [s] (run_node's stop
+#: grace is 1 s).
+SHUTDOWN_RAMP_LIMIT = 0.6
+
+_OPTION_DESCRIPTIONS = {
     "frequency": "stimulation pulse rate",
     "ramp_down_time": "every channel reaches zero within this time of a stop, a refusal, a stale "
                       "program or a watchdog timeout",
-    "hold_after_end": "the final posture's pulses continue this long after a program, then ramp",
+    "hold_after_end": "the final posture's pulses continue this long after a program, then ramp; "
+                      "0: until told otherwise (stop, next program, watchdog, disarm)",
     "watchdog_timeout": "ramp down after this silence of motor_program/heartbeat and programs",
     "max_start_delay": "a program whose t = 0 lies further in the past at arrival is stale",
+    "max_start_ahead": "a program whose t = 0 lies further ahead at arrival is refused",
     "max_lateness": "ramp down when a pulse is this late",
 }
-STATES = {"running": StimulationCommand.RUNNING, "holding": StimulationCommand.HOLDING,
-          "ramping": StimulationCommand.RAMPING_DOWN}
-LATENESS_HISTORY = 100_000  # pulses kept for timing statistics
-MAX_PUBLISH_LEAD = 0.1  # s; further bounded by one pulse period
-
-
-def example_calibration():
-    """Path of the installed example calibration (config/fes_calibration.yaml)."""
-    from ament_index_python.packages import get_package_share_directory
-    return Path(get_package_share_directory("elbow_motor_program")) / "config" / "fes_calibration.yaml"
+#: The node's parameters, one table (the model parameters come from core.model.parameters).
+PARAMETERS = (
+    ParameterSpec("joint_name", str, names.JOINT_NAME, "", None, None,
+                  "the joint stimulated; programs for other joints are refused"),
+    *(ParameterSpec(name, float, getattr(StimulationOptions, name), unit, low, high,
+                    _OPTION_DESCRIPTIONS[name]) for name, (unit, low, high) in OPTION_RANGES.items()),
+    ParameterSpec("drive_design", str, DRIVE_DESIGNS[0], "", None, None,
+                  "how pulse drives are chosen: 'matched' (period means corrected so that the "
+                  "model's stimulated muscles follow the planned movement) or 'period_mean'"),
+    ParameterSpec("publish_lead", float, 0.0, "s", 0.0, MAX_PUBLISH_LEAD,
+                  "send each pulse this long before its instant (its stamp): for receivers that "
+                  "act at the stamp, such as spinal_plant with stimulated muscles or fes_device; "
+                  "0: at the instant, for stimulators that fire on arrival"),
+    ParameterSpec("armed", bool, False, "", None, None,
+                  "start armed (otherwise nothing is stimulated before ~/arm with data: true)"),
+    ParameterSpec("calibration_file", str, "", "", None, None,
+                  "YAML calibration of the channels (empty: the installed example)"),
+    ParameterSpec("accept_unstamped", bool, False, "", None, None,
+                  "transition aid until every publisher stamps its programs: take a zero stamp "
+                  "as 'on arrival' instead of refusing it"),
+)
 
 
 class FesStimulationNode(Node):
@@ -86,35 +119,24 @@ class FesStimulationNode(Node):
     def __init__(self, **node_options):
         super().__init__("fes_stimulation", **node_options)
         declare_model_parameters(self)
-        self.joint_name = self.declare_parameter("joint_name", names.JOINT_NAME, ParameterDescriptor(
-            description="the joint stimulated; programs for other joints are refused",
-            read_only=True)).value
-        values = {}
-        for name, (unit, low, high) in OPTION_RANGES.items():
-            descriptor = float_descriptor(OPTION_DESCRIPTIONS[name], unit, low, high)
-            descriptor.read_only = True
-            values[name] = self.declare_parameter(
-                name, float(getattr(StimulationOptions, name)), descriptor).value
-        self.options = StimulationOptions(**values)
-        self.drive_design = self.declare_parameter("drive_design", DRIVE_DESIGNS[0], ParameterDescriptor(
-            description="how pulse drives are chosen: 'matched' (period means corrected so that "
-                        "the model's stimulated muscles follow the planned movement) or "
-                        "'period_mean'", read_only=True)).value
+        values = declare_parameter_table(self, PARAMETERS)
+        self.joint_name = values["joint_name"]
+        self.options = StimulationOptions(**{name: values[name] for name in OPTION_RANGES})
+        self.drive_design = values["drive_design"]
         if self.drive_design not in DRIVE_DESIGNS:
             raise InvalidInputError(f"drive_design = {self.drive_design!r} is not one of "
                                     f"{', '.join(map(repr, DRIVE_DESIGNS))}")
-        lead = float_descriptor("send each pulse this long before its instant (its stamp): for "
-                                "receivers that act at the stamp, such as spinal_plant with "
-                                "stimulated muscles; 0: at the instant, for stimulators that fire "
-                                "on arrival", "s", 0.0, MAX_PUBLISH_LEAD)
-        lead.read_only = True
-        self.publish_lead = self.declare_parameter("publish_lead", 0.0, lead).value
+        self.publish_lead = values["publish_lead"]
+        self._accept_unstamped = values["accept_unstamped"]
         if not 0.0 <= self.publish_lead < self.options.period:
             raise InvalidInputError(
                 f"publish_lead = {self.publish_lead:g} s must lie in [0, {self.options.period:g}) s "
                 f"(one pulse period at {self.options.frequency:g} Hz: one pulse in flight at most)")
         self.calibration = self._declare_calibration()
         self.stimulator = Stimulator(self.calibration, self.options)  # checks the ramp
+        self._lock = threading.RLock()  # the stimulator: executor callbacks and the shutdown
+        self._closing = False
+        self.statuses = []  # StimulationStatus sent (for tests)
         self.lateness = []  # s, actual - due, per pulse sent
         self.refusals = []  # sentences
         self._origin_ns = self.get_clock().now().nanoseconds  # t = 0 of the stimulator's clock
@@ -126,6 +148,9 @@ class FesStimulationNode(Node):
         self._command = StimulationCommand(channels=self.calibration.names,
                                            muscles=[c.muscle for c in self.calibration.channels],
                                            frequency=self.options.frequency)
+        self._status = self.create_publisher(StimulationStatus, declared("stimulation_status"),
+                                             STATUS_QOS)
+        self.create_service(SetBool, declared("stimulation_arm"), self._on_arm)
         self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
                                  PROGRAM_QOS)
         self.create_subscription(Header, names.relative("heartbeat"), self._on_heartbeat, 10)
@@ -135,13 +160,17 @@ class FesStimulationNode(Node):
             f"({', '.join(f'{c.name}: {c.muscle}' for c in self.calibration.channels)}), "
             f"{self.options.frequency:g} Hz, ramp to zero within {self.options.ramp_down_time:g} s, "
             f"commands on {self._publisher.topic_name}")
+        if values["armed"]:
+            with self._lock:
+                self.stimulator.arm(self._now())
+            self._report()
+        else:
+            self.get_logger().info("not armed: nothing is stimulated until ~/arm (data: true)")
 
     # -- calibration ----------------------------------------------------------------------------
     def _declare_calibration(self):
         """The file's calibration with the calibration.<channel>.<field> parameters applied."""
-        path = self.declare_parameter("calibration_file", "", ParameterDescriptor(
-            description="YAML calibration of the channels (empty: the installed example)",
-            read_only=True)).value
+        path = self.get_parameter("calibration_file").value
         if not path:
             path = example_calibration()
             self.get_logger().warning(f"no calibration_file given: using the example {path}; "
@@ -170,57 +199,101 @@ class FesStimulationNode(Node):
 
     # -- inputs ------------------------------------------------------------------------------------
     def _on_heartbeat(self, _message):
-        self.stimulator.feed(self._now())
+        with self._lock:
+            self.stimulator.feed(self._now())
 
     def _on_program(self, message):
         """Convert the program whole and load it (refused with a sentence if it cannot be
-        stimulated). The conversion runs on this node's executor: a long program arriving
-        while another is stimulated delays the next pulses by its conversion time (measured:
-        65-87 ms for a 1.5 s replan; a worker thread did worse for the GIL, a conversion
-        process cost a second of CPU at every start)."""
-        now = self._now()
-        stamp = message.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        start = now if stamp_ns == 0 else (stamp_ns - self._origin_ns) * 1e-9
-        try:
-            if message.joint_name and message.joint_name != self.joint_name:
-                raise InvalidInputError(f"program is for joint {message.joint_name!r}; this node "
-                                        f"stimulates {self.joint_name!r}")
-            params = model_parameters_of(self)
-            commands = program_commands(message)
-            schedule = stimulation_schedule(commands, program_states(message), params,
-                                            self.calibration, self.options.frequency,
-                                            self.stimulator.values_before(start),
-                                            design=self.drive_design)
-            # staleness is judged at arrival; a program that is late (or converted after its
-            # t = 0) starts late, never in its middle, as the plant does
-            self.stimulator.load(schedule, start, now, earliest=self._now() + self.publish_lead)
-        except InvalidInputError as error:
-            self._refuse(now, error)
-            return
-        if message.model_hash and message.model_hash != params.digest():
-            self.get_logger().warning(
-                f"program planned with other model parameters (model_hash {message.model_hash} vs "
-                f"{params.digest()}): its drives are derived with this node's parameters")
-        self.get_logger().info(
-            f"stimulating a program of {commands[0, -1]:.3f} s: {schedule.values.shape[1]} pulses "
-            f"from t = {max(start, now):.4f} s (requested start)")
-        self._align(self.stimulator.next_time())
+        stimulated). The conversion runs on this node's executor (with the CasADi design a
+        replan of the closed loop's size converts in a few ms; see the README)."""
+        with self._lock:
+            if self._closing:
+                return
+            now = self._now()
+            stamp = message.header.stamp
+            stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+            start = (stamp_ns - self._origin_ns) * 1e-9
+            program_id = message.program_id
+            refused = self.stimulator.refused
+            try:
+                if stamp_ns == 0 and self._accept_unstamped:
+                    start = now
+                elif stamp_ns == 0:
+                    raise InvalidInputError("program has no start stamp (header.stamp = 0): every "
+                                            "program for execution must say when its t = 0 is")
+                if message.joint_name and message.joint_name != self.joint_name:
+                    raise InvalidInputError(f"program is for joint {message.joint_name!r}; this "
+                                            f"node stimulates {self.joint_name!r}")
+                self.stimulator.check_start(start, now)
+                params = model_parameters_of(self)
+                commands = program_commands(message)
+                schedule = stimulation_schedule(commands, program_states(message), params,
+                                                self.calibration, self.options.frequency,
+                                                self.stimulator.values_before(start),
+                                                design=self.drive_design)
+                # staleness is judged at arrival; a program that is late (or converted after its
+                # t = 0) starts late, never in its middle, as the plant does
+                self.stimulator.load(schedule, start, now, earliest=self._now() + self.publish_lead,
+                                     program_id=program_id)
+            except InvalidInputError as error:
+                if self.stimulator.refused == refused:  # not refused by the stimulator itself
+                    self.stimulator.refuse(now, str(error), program_id)
+                self._refuse(error)
+                return
+            if message.model_hash and message.model_hash != params.digest():
+                self.get_logger().warning(
+                    f"program planned with other model parameters (model_hash "
+                    f"{message.model_hash} vs {params.digest()}): its drives are derived with "
+                    f"this node's parameters")
+            self.get_logger().info(
+                f"stimulating program {program_id or '(no id)'} of {commands[0, -1]:.3f} s: "
+                f"{schedule.values.shape[1]} pulses from t = {max(start, now):.4f} s")
+            self._align(self.stimulator.next_time())
+        self._report()
 
-    def _refuse(self, now, error):
+    def _refuse(self, error):
         self.refusals.append(str(error))
-        self.stimulator.stop(now, f"program refused: {error}")
-        self.get_logger().warning(f"program refused: {error}")
         self._align(self.stimulator.next_time())
+        self._report()
 
     def _on_stop(self, _request, response):
-        self.stimulator.stop(self._now(), "stop requested")
-        self._align(self.stimulator.next_time())
-        response.success = True
-        response.message = ("ramping every channel to zero within "
-                            f"{self.options.ramp_down_time:g} s" if self.stimulator.state != "idle"
-                            else "not stimulating")
+        with self._lock:
+            self.stimulator.stop(self._now(), "stop requested")
+            self._align(self.stimulator.next_time())
+            response.success = True
+            response.message = ("ramping every channel to zero within "
+                                f"{self.options.ramp_down_time:g} s"
+                                if self.stimulator.state != "idle" else "not stimulating")
+        self._report()
         return response
+
+    def _on_arm(self, request, response):
+        with self._lock:
+            if request.data:
+                self.stimulator.arm(self._now())
+                response.message = "armed: programs are stimulated from now on"
+            else:
+                self.stimulator.disarm(self._now(), "disarmed (~/arm data: false)")
+                self._align(self.stimulator.next_time())
+                response.message = "disarmed: every channel ramps to zero; programs are refused"
+            response.success = True
+        self._report()
+        return response
+
+    def _report(self):
+        """Publish and log the stimulator's events (StimulationStatus on ~/status)."""
+        with self._lock:
+            events = self.stimulator.take_events()
+            state, armed = self.stimulator.state, self.stimulator.armed
+        for event, program_id, text in events:
+            message = status_message(self, event, program_id, state, armed, text)
+            self.statuses.append(message)
+            self._status.publish(message)
+            line = f"{event}{' ' + program_id if program_id else ''}: {text}"
+            if event in ("refused", "stopped"):  # one severity per call site (rclpy)
+                self.get_logger().warning(line)
+            else:
+                self.get_logger().info(line)
 
     # -- pulses ------------------------------------------------------------------------------------
     def _align(self, due):
@@ -238,15 +311,23 @@ class FesStimulationNode(Node):
         self._pulse_timer = self.create_timer(delay, self._tick)
 
     def _tick(self):
-        now = self._now()
-        if self._pulse_timer is not None:
-            self.destroy_timer(self._pulse_timer)
-            self._pulse_timer = None
-        pulse = self.stimulator.pulse(now)
-        if pulse is None:
-            return
-        if len(self.lateness) < LATENESS_HISTORY:
-            self.lateness.append(now + self.publish_lead - pulse.time)
+        with self._lock:
+            if self._closing:
+                return
+            now = self._now()
+            if self._pulse_timer is not None:
+                self.destroy_timer(self._pulse_timer)
+                self._pulse_timer = None
+            pulse = self.stimulator.pulse(now)
+            if pulse is None:
+                return
+            if len(self.lateness) < LATENESS_HISTORY:
+                self.lateness.append(now + self.publish_lead - pulse.time)
+            self._send(pulse)
+            self._align(self.stimulator.next_time())
+        self._report()
+
+    def _send(self, pulse):
         command = self._command
         command.header.stamp.sec, command.header.stamp.nanosec = divmod(
             self._stamp_ns(pulse.time), 1_000_000_000)
@@ -255,15 +336,37 @@ class FesStimulationNode(Node):
         command.drive = list(pulse.drives)
         command.state = STATES[pulse.state]
         command.message = pulse.message
+        command.program_id = self.stimulator.program_id
         self._publisher.publish(command)
-        if self.stimulator.state == "idle":
-            self.get_logger().info(f"every channel at zero ({pulse.message})")
-        self._align(self.stimulator.next_time())
+
+    def before_shutdown(self):
+        """Every stop path of the process (SIGINT, SIGTERM, an exception in a callback): ramp
+        to zero as far as SHUTDOWN_RAMP_LIMIT allows, then the explicit zero on every channel,
+        sent and logged (run_node calls this while the publishers still work)."""
+        with self._lock:
+            self._closing = True
+            if self._pulse_timer is not None:
+                self.destroy_timer(self._pulse_timer)
+                self._pulse_timer = None
+            reason = "node shutting down"
+            deadline = self._now() + SHUTDOWN_RAMP_LIMIT
+            self.stimulator.stop(self._now(), reason)
+            while self.stimulator.state != "idle" and self.stimulator.next_time() <= deadline:
+                due = self.stimulator.next_time()
+                pause = due - self.publish_lead - self._now()
+                if pause > 0:
+                    time.sleep(pause)
+                self.stimulator.feed(self._now())
+                self._send(self.stimulator.pulse(self._now()))
+            self._send(self.stimulator.zero(self._now(), reason))
+            self.get_logger().info(f"every channel at zero: explicit zero command sent ({reason})")
+        self._report()
 
 
 def main(args=None):
     """Run until Ctrl-C or SIGTERM (single-threaded: the pulse timer keeps its period)."""
-    return run_node(FesStimulationNode, "fes_stimulation", args)
+    return run_node(FesStimulationNode, "fes_stimulation", args, description=__doc__,
+                    exit_process=args is None)
 
 
 if __name__ == "__main__":

@@ -342,7 +342,7 @@ class SpinalPlantNode(Node):
                                     f"is required")
         if muscles == "stimulated":
             if not path:
-                from elbow_motor_program.ros.fes_stimulation_node import example_calibration
+                from elbow_motor_program.ros.stimulation_common import example_calibration
                 path = example_calibration()
             self.calibration = load_calibration(path)
         return muscles

@@ -11,7 +11,9 @@ float64[] drive            # the muscle drive u_i [-] the pulse realises through
 float64 frequency          # pulse rate [Hz]
 uint8 state                # one of the constants below
 string message             # why, when ramping down (stop, stale program, watchdog, refusal)
+string program_id          # the program the pulse belongs to (empty: none)
 
 uint8 RUNNING = 0          # following a program
 uint8 HOLDING = 1          # the program ended: holding its last pulse for hold_after_end
 uint8 RAMPING_DOWN = 2     # ramping every channel to zero
+uint8 OFF = 3              # every channel at zero at once: the explicit zero of a shutdown
