@@ -16,9 +16,10 @@ ALLOWED = {
     "recording": {"core", "plotting"},
     "reproduction": {"core", "plotting"},
     "cluster": {"core"},  # work on Dask: the program-library build (format and look-up: core)
-    "ros": {"core", "recording"},
-    "apps": {"core", "cluster", "plotting", "recording", "reproduction", "ros"},
-    "testing": {"core", "ros"},
+    "devices": {"core"},  # the stimulation-device bridge and its emulator (science_mode_4)
+    "ros": {"core", "recording", "devices"},
+    "apps": {"core", "cluster", "plotting", "recording", "reproduction", "ros", "devices"},
+    "testing": {"core", "ros", "devices"},
     "": {"core"},  # the package's __init__ re-exports the planner API
 }
 #: Top-level packages that mean "ROS": forbidden in the ROS-free layers.
@@ -26,7 +27,7 @@ ROS_PACKAGES = {"rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "rcl_inte
                 "builtin_interfaces", "trajectory_msgs", "action_msgs", "ament_index_python",
                 "std_srvs", "launch", "launch_ros", "unique_identifier_msgs",
                 "elbow_motor_program_interfaces"}
-ROS_FREE = {"core", "cluster", "recording", "reproduction", "plotting"}
+ROS_FREE = {"core", "cluster", "recording", "reproduction", "plotting", "devices"}
 #: The core's rooms, in floor order: a room may import the rooms before it (and the top
 #: modules names, arrays, errors, which import no room).
 CORE_ROOMS = ("model", "planning", "execution", "outputs")
@@ -151,6 +152,6 @@ def test_the_scan_sees_a_room_imported_from_below(tmp_path):
 
 def test_every_subpackage_states_its_rules():
     for sub in ("core", *(f"core/{room}" for room in CORE_ROOMS), "cluster", "recording", "ros",
-                "reproduction", "apps"):
+                "reproduction", "apps", "devices"):
         doc = ast.get_docstring(ast.parse((PACKAGE / sub / "__init__.py").read_text()))
         assert doc and "May import" in doc, f"{sub}/__init__.py must say what it may import"

@@ -1,0 +1,7 @@
+"""Stimulation devices, ROS-free: the ScienceMode 4 bridge to a HASOMED P24/I24
+(:mod:`.science_mode`: the safety checks of every command, pulses and keep-alive on the wire,
+stops acknowledged, reconnection) and a device emulator on a pseudo-terminal that speaks the
+same protocol (:mod:`.emulator`), for tests and dry runs.
+
+May import: ``core`` (and the PyPI library ``science_mode_4`` with pyserial); never ROS.
+"""
