@@ -27,6 +27,8 @@ setup(
             'spinal_plant = elbow_motor_program.ros.spinal_plant_node:main',
             'motor_program_recorder = elbow_motor_program.ros.recorder_node:main',
             'fes_stimulation = elbow_motor_program.ros.fes_stimulation_node:main',
+            'fes_device = elbow_motor_program.ros.fes_device_node:main',
+            'fes_device_emulator = elbow_motor_program.devices.emulator:main',
             'elbow-motor-program = elbow_motor_program.apps.cli:main',
         ],
         # The fixtures for users' launch-free integration tests (elbow_motor_program/testing.py).

@@ -191,7 +191,7 @@ class ScienceModeBridge:
         acknowledged = True
         if self._serial is not None:
             try:
-                acknowledged = self._stop_device(reason, timeout)
+                acknowledged = self._stop_device(reason, timeout, force=True)
             except LinkLost as error:
                 acknowledged = False
                 self._event("device", f"device stop on {reason} not acknowledged: {error}")
@@ -464,12 +464,13 @@ class ScienceModeBridge:
             raise LinkLost(f"{packet.command.name} failed: {ack.result_error.name}")
         self._initialised, self._pattern = True, {}
 
-    def _stop_device(self, reason, timeout):
-        """The device's stop, acknowledged; every channel's last value back to zero."""
+    def _stop_device(self, reason, timeout, force=False):
+        """The device's stop, acknowledged; every channel's last value back to zero (sent only
+        when a layer is initialised, or always with ``force``: shutdown)."""
         with self._lock:
             self._queue.clear()
             self._last_values = {name: 0.0 for name in self.channel_map}
-        if not self._initialised and not self._stimulating:
+        if not (self._initialised or self._stimulating or force):
             return True
         packet = PacketLowLevelStop() if self.options.layer == "low_level" else PacketMidLevelStop()
         ack = self._request(packet, timeout)
