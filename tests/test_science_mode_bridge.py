@@ -169,7 +169,8 @@ def test_a_stop_on_every_stop_path(tmp_path, calibration):
     for name, action in paths.items():
         with P24Emulator(link=str(tmp_path / f"p24_{name.replace(' ', '_')}")) as emulator:
             bridge = _bridge(emulator, calibration)
-            _stop_after(emulator, bridge, lambda: action(bridge, emulator), matches[name])
+            _stop_after(emulator, bridge, lambda a=action, b=bridge, e=emulator: a(b, e),
+                        matches[name])
             bridge.shutdown()
     with P24Emulator(link=str(tmp_path / "p24_shutdown")) as emulator:  # shutdown
         bridge = _bridge(emulator, calibration)
