@@ -36,6 +36,8 @@ from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
 from ros_helpers import call
 
+from elbow_motor_program.testing import wait_for
+
 D = math.radians
 REPO = Path(__file__).resolve().parents[1]
 CALIBRATION = str(REPO / "config" / "fes_calibration.yaml")
@@ -132,6 +134,10 @@ def test_sigint_ends_fes_device_with_the_device_stop_acknowledged(tmp_path):
             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
         try:
             _wait_line(process, "ready:")
+            # the first keep-alive (0.5 s after connecting): the node is created and spinning
+            # (a signal during creation would skip before_shutdown)
+            assert wait_for(lambda: any(p[1] == "GET_STIM_STATUS" for p in emulator.packets[3:]),
+                            10.0)
             emulator_packets = len(emulator.packets)
             process.send_signal(signal.SIGINT)
             lines = _wait_line(process, "port closed")
