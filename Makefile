@@ -26,6 +26,8 @@ $(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(shell find msg_de
 	# the planner's NLP functions compiled for the default grid (kept in ~/.cache when unchanged);
 	# without them (no gcc) the planner evaluates on CasADi's virtual machine
 	$(RUN) python -m elbow_motor_program.apps.cli compile || echo "make: no compiled NLP functions (see above); the planner runs without them"
+	# and the closed loop's small grid: replans and planned stops (ClosedLoopSettings)
+	$(RUN) python -m elbow_motor_program.apps.cli compile --intervals 40 --variants rest stop || echo "make: no compiled NLP functions for the closed loop's grid"
 	touch $@
 
 venv: $(STAMP_VENV)

@@ -153,8 +153,8 @@ def test_compiled_evaluation_is_cached_and_gives_the_same_program(tmp_path, solv
 def test_precompile_fills_the_cache_once(tmp_path):
     first = precompile(MIN_GRID, ("ipopt",), cache_dir=str(tmp_path))
     second = precompile(MIN_GRID, ("ipopt",), cache_dir=str(tmp_path))
-    assert [entry[3] for entry in first + second] == ["compiled", "cached"]
-    assert first[0][1] == second[0][1] and first[0][1].exists()
+    assert [entry[4] for entry in first + second] == ["compiled", "cached"]
+    assert first[0][2] == second[0][2] and first[0][2].exists()
     with pytest.raises(InvalidInputError, match="compiled = 'yes' is not one of"):
         SolverOptions(compiled="yes")
 

@@ -646,14 +646,18 @@ def _add_compile(subparsers):
                         help=f"transcription intervals (default {DEFAULT_INTERVALS})")
     parser.add_argument("--solver", choices=SOLVERS, nargs="+", default=[SolverOptions.solver],
                         help=f"NLP solvers (default {SolverOptions.solver})")
+    parser.add_argument("--variants", nargs="+", default=["rest"],
+                        help="OCP variants: rest (movements), free_equal, stop (the closed loop's "
+                             "planned stops); default rest")
     parser.set_defaults(run=_run_compile)
 
 
 def _run_compile(args):
     from elbow_motor_program.core.planning.ocp import precompile
     intervals = int(check_range("--intervals", args.intervals, MIN_INTERVALS, MAX_INTERVALS))
-    for solver, library, seconds, state in precompile(intervals, tuple(args.solver)):
-        print(f"{solver} on {intervals} intervals: {state} in {seconds:.1f} s ({library})")
+    for solver, variant, library, seconds, state in precompile(
+            intervals, tuple(args.solver), variants=tuple(args.variants)):
+        print(f"{solver} {variant} on {intervals} intervals: {state} in {seconds:.1f} s ({library})")
     return 0
 
 

@@ -38,6 +38,11 @@ from elbow_motor_program.ros.measurements import PlantMeasurements
 
 #: Feedback this often while a goal runs [Hz of wall time].
 FEEDBACK_RATE = 30.0
+#: While no goal runs and the hold is dormant the loop looks at the latest measurement this
+#: often [s of wall time] (it wakes at once for a goal); while something runs, every
+#: LOOP_PERIOD (the plant publishes every 5 ms).
+IDLE_PERIOD = 0.02
+LOOP_PERIOD = 0.002
 #: A goal is aborted when no joint state arrived for this long [s of wall time].
 MEASUREMENT_TIMEOUT = 2.0
 PURPOSE = {"movement": MotorProgramMessage.MOVEMENT, "replan": MotorProgramMessage.REPLAN,
@@ -76,6 +81,8 @@ class ExecuteMovementServer:
         self._pending = []  # goal runs and stop requests for the loop
         self._run = None  # the goal running
         self._stopping = threading.Event()
+        self._wake = threading.Event()
+        self._backlog = []  # measurements taken while planning, not yet processed
         self._rejections = node.create_publisher(GoalRejection, names.declared("execute_rejected"),
                                                  10)
         group = ReentrantCallbackGroup()
@@ -91,12 +98,15 @@ class ExecuteMovementServer:
         return (stamp_ns - self._origin_ns) * 1e-9
 
     def _now(self):
-        """Plant time now: the latest joint-state stamp (it advances while the loop plans)."""
+        """Plant time now: the latest joint-state stamp (it advances while the loop plans: what
+        arrived meanwhile is taken into the backlog the loop processes next)."""
+        self._backlog.extend(self.measurements.take())
         stamp = self.measurements.plant_ns
         return self._seconds(stamp) if stamp is not None and self._origin_ns is not None else 0.0
 
     def plant_clock_ns(self):
-        """The plant clock now [ns] (the latest joint-state stamp), None before any."""
+        """The plant clock now [ns] (the latest joint-state stamp the loop took, at most
+        IDLE_PERIOD old), None before any."""
         return self.measurements.plant_ns
 
     # -- what the loop sends -------------------------------------------------------------------
@@ -140,8 +150,7 @@ class ExecuteMovementServer:
                                     request.replan, request.tolerance).validated(self._parameters()))
         with self._lock:
             self._pending.append(("goal", run))
-        with self.measurements.changed:
-            self.measurements.changed.notify_all()
+        self._wake.set()
         period = 1.0 / FEEDBACK_RATE
         while not run.done.wait(period):
             if handle.is_cancel_requested and not run.cancel_sent:
@@ -178,9 +187,15 @@ class ExecuteMovementServer:
             event=report.event, estimate=_estimate_message(report.estimate))
 
     # -- the loop ------------------------------------------------------------------------------
+    def _idle(self):
+        return self._supervisor is not None and self._supervisor.idle and self._run is None
+
     def _run_loop(self):
         while not self._stopping.is_set():
-            self.measurements.wait(0.05)
+            # a goal or a stop wakes the loop at once (_wake); measurements are taken, not
+            # called back: every LOOP_PERIOD while something runs, IDLE_PERIOD otherwise
+            self._wake.wait(IDLE_PERIOD if self._idle() else LOOP_PERIOD)
+            self._wake.clear()
             try:
                 self._step_loop()
             except Exception as error:  # noqa: BLE001 - the loop must go on; the goal ends
@@ -196,21 +211,28 @@ class ExecuteMovementServer:
                                           self._step)
 
     def _step_loop(self):
-        for kind, item in self.measurements.drain():
-            if kind == "joint":
+        items, self._backlog = self._backlog + self.measurements.take(latest_only=self._idle()), []
+        measured = False
+        for kind, item in items:
+            if kind == "skipped":
+                self._supervisor.skip()
+            elif kind == "joint":
                 stamp, theta, theta_dot, effort = item
                 self._ensure_supervisor(stamp)
                 self._last_seen = time.monotonic()
                 self._t = self._seconds(stamp)
                 known = self._supervisor.tracker.started
-                state = None if known else self.measurements.latest_state
-                outcome = self._supervisor.measure(
+                state = None if known else self.measurements.latest_state()
+                self._supervisor.observe(
                     self._t, theta, theta_dot, effort,
                     None if state is None else state["beta"], None if state is None else state["c"])
-                if outcome is not None:
-                    self._end_run(outcome)
+                measured = True
             elif kind == "status":
                 self._on_status(item)
+        if measured:
+            outcome = self._supervisor.decide()
+            if outcome is not None:
+                self._end_run(outcome)
         with self._lock:
             pending, self._pending = self._pending, []
         for kind, run in pending:
@@ -278,12 +300,12 @@ class ExecuteMovementServer:
         done = threading.Event()
         with self._lock:
             self._pending.append(("shutdown", done))
-        with self.measurements.changed:
-            self.measurements.changed.notify_all()
+        self._wake.set()
         done.wait(timeout)
 
     def close(self):
         self._stopping.set()
+        self._wake.set()
         self._loop.join(timeout=1.0)
         self.measurements.close()
 

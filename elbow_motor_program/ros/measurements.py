@@ -1,19 +1,19 @@
-"""The plant's measurements for the planner's closed loop, taken in by a node of their own.
+"""The plant's measurements for the planner's closed loop, taken when the loop wants them.
 
-Why a node of its own: the ``motor_program`` node's MultiThreadedExecutor rebuilds its wait set
-(service, action, parameter services, timers) for every message in Python; with the plant's
-two 200 Hz topics on it the idle server used a whole core (measured: 90-100 % with `ps`). Here
-the subscriptions sit on a hidden node (``_measurements`` in the planner's namespace) spun by a
-SingleThreadedExecutor in a thread of its own, and they are raw: a callback only queues the
-serialised bytes (and the stamp), decoded when the loop uses them.
+Why not callbacks: the ``motor_program`` node's MultiThreadedExecutor rebuilds its wait set
+(service, action, parameter services, timers) in Python for every message; with the plant's two
+200 Hz topics on it the idle server used a whole core (measured: 90-100 % with `ps`); on a
+SingleThreadedExecutor of their own they still cost 13 % at idle. Here the subscriptions sit on a
+hidden node (``_measurements`` in the planner's namespace) that no executor spins: DDS keeps
+the last messages (:data:`JOINT_DEPTH` joint states, the last plant state) and the loop takes
+them when it runs, raw (only what it uses is decoded).
 """
 
-import collections
 import threading
 
 from elbow_motor_program_interfaces.msg import PlantStatus
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -22,98 +22,87 @@ from elbow_motor_program.core import names
 from elbow_motor_program.core.names import STATE_LAYOUT
 from elbow_motor_program.ros.qos import STATUS_QOS
 
-#: Measurements kept while the loop is busy (a plan): 2 s of joint states at 200 Hz.
-QUEUE = 400
+#: Joint states DDS keeps between two takes: 1 s at 200 Hz (a plan takes 20-60 ms).
+JOINT_DEPTH = 200
 #: Offset of header.stamp in a serialised JointState (CDR encapsulation 4 bytes, then
 #: int32 sec, uint32 nanosec): the stamp is read without decoding the message.
 _STAMP = slice(4, 12)
 
 
-class PlantMeasurements:
-    """Joint states, the plant's state and its status reports, queued in arrival order.
+def _ignore(_message):
+    """The subscriptions' callback: never called (no executor spins the node)."""
 
-    ``changed`` is notified on every arrival; :meth:`drain` hands the queued items over
-    (("joint", JointState), ("status", PlantStatus)); :attr:`latest_state` is the plant's last
-    ``~/state`` as a {name: value} dict (decoded on demand); :attr:`plant_ns` the latest
-    joint-state stamp: the plant clock."""
+
+class PlantMeasurements:
+    """Joint states, the plant's state and its status reports of the plant in ``namespace``,
+    taken on demand (:meth:`take`); :attr:`plant_ns` is the latest joint-state stamp seen (the
+    plant clock), :meth:`latest_state` the plant's last ``~/state`` as {name: value}."""
 
     def __init__(self, context, namespace, joint_name):
         self.node = Node("_measurements", namespace=namespace or None, context=context)
         self.joint_name = joint_name
-        self.changed = threading.Condition()
-        self._queue = collections.deque(maxlen=QUEUE)
-        self._state_raw = None
         self.plant_ns = None
-        self.arrivals = 0
-        self.node.create_subscription(JointState, names.relative("joint_states"), self._on_joint,
-                                      10, raw=True)
-        self.node.create_subscription(Float64MultiArray, names.relative("plant_state"),
-                                      self._on_state, 10, raw=True)
-        self.node.create_subscription(PlantStatus, names.relative("plant_status"),
-                                      self._on_status, STATUS_QOS)
-        self._executor = SingleThreadedExecutor(context=context)
-        self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True, name="measurements")
-        self._thread.start()
+        self._lock = threading.Lock()
+        joint_qos = QoSProfile(depth=JOINT_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                               reliability=ReliabilityPolicy.RELIABLE)
+        self._joints = self.node.create_subscription(
+            JointState, names.relative("joint_states"), _ignore, joint_qos, raw=True)
+        self._state = self.node.create_subscription(
+            Float64MultiArray, names.relative("plant_state"), _ignore, 1, raw=True)
+        self._status = self.node.create_subscription(
+            PlantStatus, names.relative("plant_status"), _ignore, STATUS_QOS)
+        self._last_state = None
 
-    def _spin(self):
-        try:
-            self._executor.spin()
-        except (ExternalShutdownException, Exception):  # noqa: BLE001 - the context shut down
-            pass
+    @staticmethod
+    def _take(subscription):
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        return None if taken is None else taken[0]
 
-    def _on_joint(self, data):
-        seconds = int.from_bytes(data[_STAMP][:4], "little", signed=True)
-        nanoseconds = int.from_bytes(data[_STAMP][4:], "little")
-        with self.changed:
-            self.plant_ns = seconds * 1_000_000_000 + nanoseconds
-            self._queue.append(("joint", data))
-            self.arrivals += 1
-            self.changed.notify_all()
+    def take(self, latest_only=False):
+        """What arrived since the last take, statuses first: ("status", PlantStatus),
+        ("joint", (stamp ns, theta, theta_dot, effort)) for this joint; with ``latest_only``
+        only the last joint state is decoded, after ("skipped", n) if n others were dropped."""
+        with self._lock:
+            statuses, joints = [], []
+            while (status := self._take(self._status)) is not None:
+                statuses.append(status)
+            while (raw := self._take(self._joints)) is not None:
+                joints.append(raw)
+            if joints:
+                stamp = joints[-1][_STAMP]
+                self.plant_ns = (int.from_bytes(stamp[:4], "little", signed=True) * 1_000_000_000
+                                 + int.from_bytes(stamp[4:], "little"))
+        out = [("status", status) for status in statuses]
+        if latest_only and len(joints) > 1:
+            out.append(("skipped", len(joints) - 1))
+            joints = joints[-1:]
+        for raw in joints:
+            message = deserialize_message(raw, JointState)
+            if self.joint_name not in message.name:
+                continue
+            i = message.name.index(self.joint_name)
+            stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+            effort = message.effort[i] if len(message.effort) > i else None
+            out.append(("joint", (stamp, message.position[i], message.velocity[i], effort)))
+        return out
 
-    def _on_state(self, data):
-        self._state_raw = data
+    def clock_ns(self):
+        """The plant clock now [ns]: the latest joint-state stamp (None before any); takes
+        nothing the loop needs (only looks)."""
+        return self.plant_ns
 
-    def _on_status(self, message):
-        with self.changed:
-            self._queue.append(("status", message))
-            self.changed.notify_all()
-
-    @property
     def latest_state(self):
-        raw = self._state_raw
-        if raw is None:
+        """The plant's last ``~/state`` as {name: value} (None if none arrived)."""
+        with self._lock:
+            while (raw := self._take(self._state)) is not None:
+                self._last_state = raw
+        if self._last_state is None:
             return None
-        message = deserialize_message(raw, Float64MultiArray)
+        message = deserialize_message(self._last_state, Float64MultiArray)
         if len(message.data) != len(STATE_LAYOUT):
             return None
         return dict(zip(STATE_LAYOUT, message.data))
 
-    def wait(self, timeout):
-        """Wait up to ``timeout`` [s] for something new; whether there is."""
-        with self.changed:
-            return self.changed.wait_for(lambda: bool(self._queue), timeout)
-
-    def drain(self):
-        """The queued items, decoded: ("joint", (stamp ns, theta, theta_dot, effort)) for this
-        joint, ("status", PlantStatus)."""
-        with self.changed:
-            items = list(self._queue)
-            self._queue.clear()
-        out = []
-        for kind, item in items:
-            if kind == "joint":
-                message = deserialize_message(item, JointState)
-                if self.joint_name not in message.name:
-                    continue
-                i = message.name.index(self.joint_name)
-                stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
-                effort = message.effort[i] if len(message.effort) > i else None
-                out.append(("joint", (stamp, message.position[i], message.velocity[i], effort)))
-            else:
-                out.append((kind, item))
-        return out
-
     def close(self):
-        self._executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()

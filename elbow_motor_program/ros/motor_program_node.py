@@ -134,7 +134,14 @@ class MotorProgramNode(Node):
         self.execute_server = ExecuteMovementServer(  # ~/execute: ros/execute_action.py
             self, self._publish_for_execution, self._plan_for_loop,
             lambda: model_parameters_of(self), values["joint_name"])
-        # Build the default grid, its reference movement and warm-start solver up front.
+        # Build the default grid, its reference movement and warm-start solver, and the closed
+        # loop's grid (replans, planned stops) up front.
+        settings = self.execute_server.settings
+        for variant in ("rest", "stop"):
+            planner, lock = planner_entry(settings.replan_intervals, self._options())
+            with lock:
+                planner._solver(False, None, variant)
+                planner._solver(True, None, variant)
         try:
             planner, lock = planner_entry(values["intervals"], self._options())
             with lock:

@@ -61,7 +61,8 @@ class ClosedLoopSettings:
         min_replan_interval: plant time between two replans at least [s].
         max_replans: replans per goal at most.
         min_window: shortest duration of a replanned movement [s].
-        lead: splice lead of replans, stops and preempting plans [s].
+        lead: splice lead of replans and preempting plans [s]; stop_lead: of planned stops
+            (a cold solve: a little longer) [s].
         start_lead: lead of a program planned from rest, after its plan is ready [s].
         replan_intervals, stop_intervals: grids of replans and stops (precompiled by
             ``make build``); windows longer than ``small_grid_limit`` use the default grid.
@@ -89,6 +90,7 @@ class ClosedLoopSettings:
     max_replans: int = 20
     min_window: float = 0.2
     lead: float = 0.04
+    stop_lead: float = 0.06
     start_lead: float = 0.02
     replan_intervals: int = 40
     stop_intervals: int = 40
@@ -208,6 +210,7 @@ class ClosedLoopExecutor:
         self._estimates_seen = 0
         self._predicted_miss = 0.0
         self._hold = None  # HoldLaw
+        self._hold_until = math.inf  # holds start after the schedule's end, or from here
         self._last_hold = -math.inf
         self._settled_since = None
         self._stop = None  # (reason, status) once stopping
@@ -217,6 +220,7 @@ class ClosedLoopExecutor:
         self.sent = {}  # program id -> purpose
         self.outcome = None
         self._still_since = None  # the hold's dormancy
+        self._last_measurement = -math.inf
 
     # -- helpers -------------------------------------------------------------------------------
     def _event_log(self, sentence):
@@ -304,6 +308,7 @@ class ClosedLoopExecutor:
         _, x = self.tracker.state
         theta, theta_dot = float(x[0]), float(x[1])
         s = self.settings
+        self._last_measurement = t
         if self.outcome is None and self._stop is None and self.goal.replan \
                 and self.phase in ("executing", "replanning") and t < self._deadline:
             self._check_replan(t, theta)
@@ -316,6 +321,12 @@ class ClosedLoopExecutor:
             return None
         self.outcome = self._check_done(t, theta, theta_dot)
         return self.outcome
+
+    @property
+    def dormant(self):
+        """The hold has stopped sending (the limb has been still for dormant_after)."""
+        return (self.phase == "holding" and self._still_since is not None
+                and self._last_measurement - self._still_since >= self.settings.dormant_after)
 
     def _awake(self, t, theta_dot):
         """Whether the hold sends: not once the limb has been still for dormant_after."""
@@ -380,7 +391,8 @@ class ClosedLoopExecutor:
             self._end = splice + program.request.duration
             self._event_log(f"replan {self.replans} at t = {t:.3f} s: {why}; from the predicted "
                             f"state to {math.degrees(self.goal.pf):.1f} deg in "
-                            f"{program.request.duration:.3f} s, spliced at t = {splice:.3f} s")
+                            f"{program.request.duration:.3f} s, spliced at t = {splice:.3f} s "
+                            f"(planned in {1000 * (now - t):.1f} ms)")
         self.phase = "executing"
 
     # -- the hold ------------------------------------------------------------------------------
@@ -402,7 +414,8 @@ class ClosedLoopExecutor:
     def _hold_update(self, t, theta):
         s = self.settings
         self._last_hold = t
-        start = max(t + s.start_lead, self.tracker.schedule.end)
+        # after the program's end (a movement, a stop); after a fallback at once
+        start = max(t + s.start_lead, min(self.tracker.schedule.end, self._hold_until))
         middle = start + 0.5 * s.hold_update_period
         velocity = float(self.tracker.predict(middle)[1])
         beta = self._hold.command(t, theta, velocity)
@@ -427,7 +440,7 @@ class ClosedLoopExecutor:
         s = self.settings
         self._stop = (reason, status)
         self.phase = "stopping"
-        splice = t + s.lead
+        splice = t + s.stop_lead
         x = self.tracker.predict(splice)
         moving = self._movement is not None and t < self._end
         reference = self.planned_theta(splice) if moving else float(x[0])
@@ -452,7 +465,8 @@ class ClosedLoopExecutor:
             self._movement = (splice, program)
             self._end = splice + program.request.duration
             self._event_log(
-                f"{reason} at t = {t:.3f} s: planned stop from t = {splice:.3f} s to rest at "
+                f"{reason} at t = {t:.3f} s: planned stop (planned in {1000 * (now - t):.1f} ms) "
+                f"from t = {splice:.3f} s to rest at "
                 f"{math.degrees(program.theta[-1]):.1f} deg in {program.request.duration:.2f} s "
                 f"(excursion to {math.degrees(max(program.theta, key=lambda v: direction * v)):.1f}"
                 f" deg; the movement would have been at {math.degrees(reference):.1f} deg)")
@@ -464,6 +478,7 @@ class ClosedLoopExecutor:
                         f"{math.degrees(x[0]):.1f} deg instead")
         self._end = t
         self._movement = None
+        self._hold_until = t  # the hold supersedes the running program at once
         self._begin_hold(float(x[0]))
         self._last_hold = -math.inf
         self._hold_update(t, float(self.tracker.state[1][0]))
@@ -554,15 +569,41 @@ class Supervisor:
         self.tracker = LimbTracker(params, step, estimate)
         self.executor = None
         self._first_lead = None
+        self._resync = False
 
-    def measure(self, t, theta, theta_dot, torque=None, beta=None, c=None):
-        """A measurement; returns the running goal's Outcome when it ends (else None)."""
+    @property
+    def idle(self):
+        """No goal runs and the hold (if any) is dormant: measurements need not be processed
+        one by one (:meth:`measure` with ``idle_ok``)."""
+        executor = self.executor
+        return executor is None or (executor.outcome is not None and executor.dormant)
+
+    def observe(self, t, theta, theta_dot, torque=None, beta=None, c=None):
+        """A measurement into the tracker (no decision: see :meth:`decide`)."""
         if not self.tracker.started:
             self.tracker.start(t, theta, theta_dot, beta, c)
+        elif self._resync:
+            self.tracker.resync(t, theta, theta_dot)
+        self._resync = False
         self.tracker.measure(t, theta, theta_dot, torque)
-        if self.executor is None:
+
+    def decide(self):
+        """The loop's decision on the latest measurement (replan, hold, finish); the running
+        goal's Outcome when it ends. Measurements that queued up (during a plan) go to
+        :meth:`observe` one by one and are decided on once, at the latest."""
+        if self.executor is None or not self.tracker.started:
             return None
-        return self.executor.update(t)
+        return self.executor.update(self.tracker.state[0])
+
+    def measure(self, t, theta, theta_dot, torque=None, beta=None, c=None):
+        """:meth:`observe`, then :meth:`decide`."""
+        self.observe(t, theta, theta_dot, torque, beta, c)
+        return self.decide()
+
+    def skip(self):
+        """Measurements were skipped while idle: the next one resynchronises the observer (at
+        rest under the commands in force)."""
+        self._resync = True
 
     def begin(self, goal, t):
         """Start ``goal`` (a validated :class:`Goal`); returns (the Outcome of the goal it

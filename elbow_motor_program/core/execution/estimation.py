@@ -45,8 +45,11 @@ WALK_RELATIVE_STD = {"kappa_f": 0.02, "kappa_e": 0.02, "inertia": 0.01, "viscosi
 WALK_TORQUE_STD = 2.0
 #: Measurement noise assumed for the weights: theta [rad], theta_dot [rad/s], torque [N*m].
 NOISE = (1e-3, 2e-2, 0.1)
-#: Rollout step of the windows [s].
+#: Rollout step of the windows [s], and the rollout points of one window: one compiled
+#: function serves every window (shorter ones pad with zero-length steps; a longer one, after a
+#: gap in the measurements, is not used).
 ROLLOUT_STEP = 0.001
+WINDOW_STEPS = 64
 
 
 @dataclass(frozen=True)
@@ -161,9 +164,10 @@ class WindowFit:
     ``nominal``; ``use_torque`` weighs the measured torque (else inertia stays at its prior:
     its column is dropped, see the module docstring)."""
 
-    def __init__(self, nominal, use_torque=False):
+    def __init__(self, nominal, use_torque=False, walk=True):
         self.nominal = nominal
         self.use_torque = use_torque
+        self.walk = walk  # online: the parameters may drift (a push starts); offline: constant
         self.mean, self.std = prior(nominal)
         self.estimate = self.mean.copy()
         self._information = np.diag(1.0 / self.std ** 2)
@@ -175,10 +179,14 @@ class WindowFit:
         """Weighted residuals and Jacobian of one window at ``q``."""
         t = np.asarray(samples.t, dtype=float)
         fine, indices = _rollout_grid(t)
+        steps = np.diff(fine)
+        pad = WINDOW_STEPS - len(steps)
+        fine = np.append(fine, np.full(pad, fine[-1]))
+        steps = np.append(steps, np.zeros(pad))
         activations = np.vstack([np.interp(fine, t, samples.a_f), np.interp(fine, t, samples.a_e)])
         fixed = [self.nominal.m_f, self.nominal.m_e, self.nominal.b_f - self.nominal.b_e]
-        y, jacobian = _window_function(len(fine) - 1)(
-            [samples.theta[0], samples.theta_dot[0]], activations, q, fixed, np.diff(fine))
+        y, jacobian = _window_function(WINDOW_STEPS)(
+            [samples.theta[0], samples.theta_dot[0]], activations, q, fixed, steps)
         rows = (3 * indices[:, None] + np.arange(3)[None, :]).ravel()
         y, jacobian = np.asarray(y).ravel()[rows], np.asarray(jacobian)[rows]
         measured = np.column_stack([samples.theta, samples.theta_dot,
@@ -199,13 +207,18 @@ class WindowFit:
         self._information = np.linalg.inv(covariance)
         self._gradient = self._information @ self.estimate
 
+    @staticmethod
+    def fits(samples):
+        """Whether a window of these sample instants fits the rollout (no long gap)."""
+        return len(_rollout_grid(np.asarray(samples.t, dtype=float))[0]) - 1 <= WINDOW_STEPS
+
     def add(self, samples, iterations=1):
         """Add a window (at least two samples) and update the estimate by ``iterations``
         Gauss-Newton steps on everything added so far (older windows stay linearised where
         they were added, their information fading by the random walk)."""
-        if len(samples.t) < 2:
+        if len(samples.t) < 2 or not self.fits(samples):
             return self.estimate
-        if self._last_time is not None:
+        if self._last_time is not None and self.walk:
             self._walk(samples.t[-1] - self._last_time)
         self._last_time = float(samples.t[-1])
         information, gradient = self._information.copy(), self._gradient.copy()

@@ -83,6 +83,16 @@ class LimbTracker:
         if self.schedule is None:
             self.schedule = CommandSchedule(x[2], x[5], p.c_rest)
 
+    def resync(self, t, theta, theta_dot):
+        """After measurements were skipped (the limb idle): the observed state at rest under
+        the commands in force at ``t``, the estimator's buffer restarted."""
+        beta, n = self.schedule.command_at(t)
+        x = self._x
+        x[0], x[1], x[2], x[5] = theta, theta_dot, beta, n
+        x[3], x[4] = dynamics.muscle_inputs(theta, beta, n, self.nominal, clamp_offset=True)
+        self._t = float(t)
+        self._buffer = []
+
     def measure(self, t, theta, theta_dot, torque=None):
         """A measurement at plant time ``t``: propagate the observed state, set the measured
         theta and theta_dot, feed the estimator."""

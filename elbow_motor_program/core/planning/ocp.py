@@ -282,21 +282,33 @@ class MotorProgramPlanner:
                                 np.asarray(solution["lam_g"]).ravel())}
 
 
-def precompile(intervals=100, solvers=("ipopt",), cache_dir=""):
-    """Compile and cache the NLP functions of ``solvers`` on ``intervals`` (what ``make build``
-    runs for the default grid); returns [(solver, compiled file path, seconds, "compiled" or
-    "cached")]."""
+#: The OCP's variants (request.variant): a movement between rest postures, equal free end
+#: co-activations, a planned stop.
+VARIANTS = ("rest", "free_equal", "stop")
+
+
+def precompile(intervals=100, solvers=("ipopt",), cache_dir="", variants=("rest",)):
+    """Compile and cache the NLP functions of ``solvers`` and ``variants`` on ``intervals``
+    (what ``make build`` runs for the default grid and the closed loop's); returns [(solver,
+    variant, compiled file path, seconds, "compiled" or "cached")]."""
     done = []
     for solver_name in solvers:
-        start = time.perf_counter()
         planner = MotorProgramPlanner(intervals, SolverOptions(solver=solver_name, compiled=False,
                                                                cache_dir=cache_dir))
-        compiled = planner._compiled_path(solver_name, planner._nlps["rest"])
-        state = "cached" if compiled.exists() else "compiled"
-        if state == "compiled":
-            compile_solver(planner._solver(False), compiled)
-        done.append((solver_name, compiled, time.perf_counter() - start, state))
+        for variant in variants:
+            if variant not in VARIANTS:
+                raise InvalidInputError(f"variant {variant!r} is not one of {', '.join(VARIANTS)}")
+            start = time.perf_counter()
+            solver = planner._solver(False, solver_name, variant)
+            compiled = planner._compiled_path(solver_name, planner._nlps[variant])
+            state = "cached" if compiled.exists() else "compiled"
+            if state == "compiled":
+                compile_solver(solver, compiled)
+            done.append((solver_name, variant, compiled, time.perf_counter() - start, state))
     return done
+
+
+
 
 def join_decision(states, controls):
     """The stage-wise decision vector from 6 x (N+1) states and 2 x N controls."""
