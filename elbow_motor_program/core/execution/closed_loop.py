@@ -406,7 +406,9 @@ class ClosedLoopExecutor:
         params = params or (self.tracker.planning_params() if self.goal.replan else self.params)
         beta_eq = pf + dynamics.rest_offset(params)
         gains = self.settings.hold
-        if not self.goal.replan:  # open loop: damping only, the paper's equilibrium
+        if not self.goal.replan or self._stop is not None:
+            # open loop: damping only, the paper's equilibrium; after a stop: damping only
+            # too, the limb rests where the stop brought it (no creep towards a posture)
             gains = replace(gains, integral_gain=0.0)
         self._hold = HoldLaw(pf, beta_eq, gains)
         self.phase = "holding"

@@ -81,7 +81,9 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
             plant.load_program(commands, start_time=max(program.start, plant.t),
                                program_id=program.program_id)
         except InvalidInputError as error:
-            executor.plant_refused(program.program_id, str(error))
+            refused = executor.plant_refused(program.program_id, str(error))
+            if refused is not None and executor.outcome is None:
+                executor.outcome = refused
 
     def measure():
         s = plant.state
@@ -91,7 +93,7 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
     executor = ClosedLoopExecutor(goal, tracker, plan, lambda: plant.t, send, settings,
                                   new_id=lambda: next(ids))
     times, thetas = [plant.t], [plant.state.theta]
-    outcome = executor.start(measure())
+    outcome = executor.start(measure()) or executor.outcome
     cancel_at = math.nan
     if outcome is None:
         start = first.get("start", plant.t)
@@ -105,6 +107,6 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
             if t >= cancel_at and executor._stop is None and executor.outcome is None:
                 executor.stop(t, "cancelled")
             result = executor.update(t)
-            outcome = outcome or result
+            outcome = outcome or result or executor.outcome
     return Run(outcome, np.array(times), np.array(thetas), first.get("start", math.nan),
                first.get("program"), executor.events, sent, executor, cancel_at)

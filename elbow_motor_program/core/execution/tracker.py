@@ -18,12 +18,17 @@ arrived; predictions and plans then use the estimated model (and the estimated e
 import numpy as np
 
 from elbow_motor_program.core.execution.commands import CommandSchedule
-from elbow_motor_program.core.execution.estimation import Samples, WindowFit
+from elbow_motor_program.core.execution.estimation import ESTIMATED, Samples, WindowFit
 from elbow_motor_program.core.execution.integrator import Integrator
 from elbow_motor_program.core.model import dynamics
 
 #: Samples (measurements) per estimation window.
 WINDOW_SAMPLES = 5
+#: An estimate is used (for predictions and plans) only where it differs from the nominal
+#: model by more than this (relative; the torque: absolute, N*m) and by three standard
+#: deviations: on a limb like the model the loop plans with the model, not with its noise.
+RELEVANCE = {"kappa_f": 0.03, "kappa_e": 0.03, "inertia": 0.03, "viscosity_ratio": 0.1,
+             "external_torque": 0.1}
 
 
 class LimbTracker:
@@ -118,9 +123,15 @@ class LimbTracker:
         self.fit.add(Samples(*rows.T, torque=torque), iterations=2)
         self._buffer = self._buffer[-1:]  # the next window starts where this one ended
         result = self.fit.result()
-        self._estimated = result.params(self.nominal)
+        relevant = {}
+        for name, value, std in zip(ESTIMATED, result.values, result.std):
+            reference = 0.0 if name == "external_torque" else getattr(self.nominal, name)
+            threshold = RELEVANCE[name] * (1.0 if name == "external_torque" else reference)
+            if abs(value - reference) > max(threshold, 3.0 * std):
+                relevant[name] = value
+        self._torque = relevant.pop("external_torque", 0.0)
+        self._estimated = self.nominal.replace(**relevant) if relevant else self.nominal
         self._integrator.params = self._estimated
-        self._torque = result.external_torque
 
     @property
     def state(self):
