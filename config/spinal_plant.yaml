@@ -29,6 +29,8 @@ spinal_plant:
     command_timeout: 0.1        # watchdog on ~/descending_command [s]
     program_start_tolerance: 0.08726646259971647  # refuse a program whose beta[0] is farther than 5 deg from the joint [rad]
     max_beta_rate: 300.0        # refuse programs and streamed commands faster than this [rad/s]
+    max_start_delay: 0.05       # refuse a program whose t = 0 lies further in the past at its arrival [s]
+    max_start_lead: 2.0         # refuse a program whose t = 0 lies further ahead [s]
     push_torque: 0.0            # external push [N*m], flexion positive
     push_delay: 0.0             # the armed push starts this long after the next program's t = 0 [s]
     push_duration: 0.0          # > 0 arms one push of this duration [s]

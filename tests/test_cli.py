@@ -125,10 +125,11 @@ def test_malformed_param_is_an_argparse_error(capsys, argv, text):
 
 @pytest.mark.parametrize("content, text", [
     (None, "cannot read it: No such file or directory"),
-    ("motor_program:\n  ros__parameters:\n    m_f: [0.3\n", "not valid YAML at line 4"),
-    ("planner:\n  ros__parameters:\n    m_f: 0.3\n", "no 'motor_program:' or '/**:' section"),
-    ("motor_program:\n  m_f: 0.3\n", "section 'motor_program' has no 'ros__parameters:' mapping"),
-    ("/**:\n  ros__parameters:\n    kapa_f: 250\n", "'kapa_f' is not a model parameter"),
+    ("motor_program:\n  ros__parameters:\n    m_f: [0.3\n", "not a ROS 2 parameter file"),
+    ("planner:\n  ros__parameters:\n    m_f: 0.3\n", "no parameters for 'motor_program'"),
+    ("motor_program:\n  m_f: 0.3\n", "Cannot have a value before ros__parameters"),
+    ("/**:\n  ros__parameters:\n    kapa_f: 250\n",
+     "motor_program has no parameter 'kapa_f'; did you mean 'kappa_f'?"),
     ("/**:\n  ros__parameters:\n    m_f: true\n", "m_f = True is not a number"),
     ("/**:\n  ros__parameters:\n    m_f: 5.0\n", "m_f = 5 rad is outside the allowed range [0.01, 2] rad"),
     ("/**:\n  ros__parameters:\n    intervals: 3\n", ": intervals = 3 is outside the allowed range"),
@@ -190,18 +191,16 @@ def test_failed_program_figure_is_marked_and_dashed():
     assert json.dumps(failed.to_dict(), allow_nan=False)  # nothing non-finite left
 
 
-def test_every_setting_of_the_node_is_known_to_the_params_file_reader(ros_context):
-    """A --params-file written for the motor_program node plans: every parameter the node
-    declares is a model parameter, used by the CLI or ignored with a note."""
-    from elbow_motor_program.apps.cli import FILE_SETTINGS_IGNORED, FILE_SETTINGS_USED
-    from elbow_motor_program.core.model.parameters import PARAMETER_SPECS
-    from elbow_motor_program.ros.motor_program_node import MotorProgramNode
-    node = MotorProgramNode(context=ros_context)
-    try:
-        declared = set(node.list_parameters([], 0).names) - {
-            "use_sim_time", "start_type_description_service"}
-        ignored_defaults = {name: node.get_parameter(name).value for name in FILE_SETTINGS_IGNORED}
-    finally:
-        node.destroy_node()
-    assert declared - set(PARAMETER_SPECS) == set(FILE_SETTINGS_USED) | set(FILE_SETTINGS_IGNORED)
-    assert ignored_defaults == FILE_SETTINGS_IGNORED, "the notes compare with the node's defaults"
+def test_the_params_file_reader_knows_the_node_from_its_table(tmp_path, capsys):
+    """A --params-file written for the motor_program node plans: its parameters are the node's
+    table (SCHEMA), read as the node reads them (an integer for a float is the float); what the
+    CLI has no option for is reported as ignored where it differs from the node's default."""
+    params_file = _write(tmp_path / "params.yaml", (
+        "motor_program:\n  ros__parameters:\n    theta_max: 3\n    execute_lead: 0.2\n"
+        "    library: ''\n"))
+    assert main(["plan", "--params-file", params_file, "--out", str(tmp_path / "o"),
+                 "--no-plot"]) == 0
+    data = _strict_json((tmp_path / "o" / "program.json").read_text())
+    assert data["parameters"]["theta_max"] == 3.0
+    err = capsys.readouterr().err
+    assert "ignored execute_lead = 0.2" in err and "library" not in err

@@ -15,6 +15,7 @@ from elbow_motor_program import ModelParameters, MotorProgram
 from elbow_motor_program import MotorProgramPlanner
 from elbow_motor_program import MovementRequest
 from elbow_motor_program.core.planning.scaling import scaled_duration
+from elbow_motor_program.core.planning.service import planner_for
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.qos import PROGRAM_QOS
 from elbow_motor_program.core.arrays import program_commands
@@ -173,9 +174,9 @@ def test_not_executed_programs_are_not_sent_to_the_plant(server):
 
 def test_solver_parameters_rebuild_the_solver_only_when_changed(server):
     node, _, client, executor = server
-    planner = node._planner(100)
+    planner = planner_for(100, node._options())
     assert call(executor, client, plan_request()).success
-    assert node._planner(100) is planner, "same options: no rebuild"
+    assert planner_for(100, node._options()) is planner, "same options: no rebuild"
     assert node.set_parameters([Parameter("max_iterations", value=10)])[0].successful
     response = call(executor, client, plan_request())
     assert not response.success and response.solver_status == "Maximum_Iterations_Exceeded"
@@ -272,6 +273,7 @@ def test_service_introspection_publishes_the_calls_when_asked(ros_context):
 
 def test_unknown_service_introspection_state_is_refused(ros_context):
     from elbow_motor_program.core.errors import InvalidInputError
-    with pytest.raises(InvalidInputError, match="service_introspection = 'all' is not one of off"):
+    with pytest.raises(InvalidInputError,
+                       match="service_introspection = 'all' is not one of 'off', 'metadata'"):
         MotorProgramNode(context=ros_context, parameter_overrides=[
             Parameter("service_introspection", value="all")])

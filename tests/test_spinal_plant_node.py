@@ -7,6 +7,7 @@ import time
 
 import pytest
 import rclpy
+from rclpy.time import Time
 import yaml
 
 from rclpy.parameter import Parameter
@@ -57,6 +58,16 @@ class Harness:
     def state(self, name):
         return self.states[-1].data[STATE_LAYOUT.index(name)]
 
+    def plant_clock_ns(self):
+        assert self.spin_until(lambda: self.joint_states), "no joint states"
+        return Time.from_msg(self.joint_states[-1].header.stamp).nanoseconds
+
+    def stamped(self, commands, joint="elbow", lead=0.1, ago=None):
+        """A program for the plant starting ``lead`` [s of plant time] ahead of its clock (or
+        ``ago`` seconds in the past)."""
+        start = self.plant_clock_ns() + int(1e9 * (lead if ago is None else -ago))
+        return commands_message(commands, joint, start)
+
 
 @contextlib.contextmanager
 def running(context, overrides=FAST):
@@ -76,7 +87,7 @@ def harness(ros_context):
 def test_program_in_joint_states_out_final_angle_reached(harness, planner):
     program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
     harness.wait_for_plant_subscriptions()
-    harness.program.publish(commands_message(program.commands(), "elbow"))
+    harness.program.publish(harness.stamped(program.commands()))
     assert harness.spin_until(lambda: harness.plant.plant.mode == "program")
     start = harness.plant.plant.t
     assert harness.spin_until(lambda: harness.plant.plant.t > start + 0.5)
@@ -112,10 +123,10 @@ def test_watchdog_returns_to_holding_when_the_stream_stops(harness):
 def test_bad_messages_are_counted_and_the_node_stays_alive(harness):
     harness.wait_for_plant_subscriptions()
     uneven = MotorProgram(joint_name="elbow", t=[0.0, 0.1], beta=[D(80), D(81)], n=[0.1])
-    with_nan = commands_message([[0.0, 0.1], [D(80), math.nan], [0.1, 0.1]], "elbow")
-    backwards = commands_message([[0.1, 0.0], [D(80), D(81)], [0.1, 0.1]], "elbow")
-    other_joint = commands_message([[0.0, 0.1], [D(80), D(81)], [0.1, 0.1]], "shoulder")
-    over_excited = commands_message([[0.0, 0.1], [D(80), D(81)], [1.5, 0.1]], "elbow")
+    with_nan = harness.stamped([[0.0, 0.1], [D(80), math.nan], [0.1, 0.1]], "elbow")
+    backwards = harness.stamped([[0.1, 0.0], [D(80), D(81)], [0.1, 0.1]], "elbow")
+    other_joint = harness.stamped([[0.0, 0.1], [D(80), D(81)], [0.1, 0.1]], "shoulder")
+    over_excited = harness.stamped([[0.0, 0.1], [D(80), D(81)], [1.5, 0.1]], "elbow")
     for count, message in enumerate((uneven, with_nan, backwards, other_joint, over_excited),
                                     start=1):
         harness.program.publish(message)  # one at a time: the program QoS keeps only the last
@@ -213,27 +224,35 @@ def test_far_behind_the_clock_the_simulation_skips_ahead_without_integrating(ros
 
 
 def test_stale_program_is_refused_by_a_restarted_plant(ros_context, planner):
-    """The program topic is transient local: a plant (re)started at 116 deg gets the last
-    program, planned from 80 deg, and must not execute it."""
+    """The program topic is transient local: a plant (re)started later gets the last program,
+    and must not execute it: its start lies in the past (the plant says so); one planned from
+    80 deg with the joint at 116 deg is refused even when on time."""
     program = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25))
     overrides = FAST + [Parameter("initial_position", value=D(116))]
     with running(ros_context, overrides) as harness:
-        harness.program.publish(commands_message(program.commands(), "elbow"))
+        harness.program.publish(harness.stamped(program.commands(), ago=6.0))
         assert harness.spin_until(lambda: harness.plant.rejected_messages == 1)
+        assert harness.spin_until(lambda: harness.plant.programs_refused == 1)
+        harness.program.publish(commands_message(program.commands(), "elbow"))  # no stamp
+        assert harness.spin_until(lambda: harness.plant.programs_refused == 2)
+        harness.program.publish(harness.stamped(program.commands(), lead=5.0))  # too far ahead
+        assert harness.spin_until(lambda: harness.plant.programs_refused == 3)
+        harness.program.publish(harness.stamped(program.commands()))  # another posture
+        assert harness.spin_until(lambda: harness.plant.programs_refused == 4)
         start = harness.plant.plant.t
         assert harness.spin_until(lambda: harness.plant.plant.t > start + 0.3)
         assert harness.plant.plant.mode == "hold"
         assert all(abs(m.position[0] - D(116)) < 1e-6 for m in harness.joint_states)
         # a program too long is refused as well
-        harness.program.publish(commands_message([[0.0, 61.0], [D(116), D(117)], [0.1, 0.1]], "elbow"))
-        assert harness.spin_until(lambda: harness.plant.rejected_messages == 2)
+        harness.program.publish(harness.stamped([[0.0, 61.0], [D(116), D(117)], [0.1, 0.1]]))
+        assert harness.spin_until(lambda: harness.plant.programs_refused == 5)
         # with a wider tolerance the same program runs
         result = harness.plant.set_parameters([Parameter("program_start_tolerance",
                                                          value=D(40))])[0]
         assert result.successful and harness.plant.plant.options.program_start_tolerance == D(40)
-        harness.program.publish(commands_message(program.commands(), "elbow"))
+        harness.program.publish(harness.stamped(program.commands()))
         assert harness.spin_until(lambda: harness.plant.plant.mode == "program")
-        assert harness.plant.rejected_messages == 2
+        assert harness.plant.programs_refused == 5
 
 
 def test_yaml_lists_every_parameter_and_loads(ros_context):

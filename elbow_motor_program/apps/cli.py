@@ -22,11 +22,10 @@ import math
 from pathlib import Path
 import sys
 
-import yaml
 
 from elbow_motor_program.core.errors import (ElbowMotorProgramError, InvalidInputError, LogError,
                                              check_range)
-from elbow_motor_program.core.names import JOINT_NAME, PLANNER_NODE, UNITS
+from elbow_motor_program.core.names import PLANNER_NODE, UNITS
 from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelParameters
 from elbow_motor_program.core.planning.ocp import MAX_INTERVALS, MIN_INTERVALS
 from elbow_motor_program.core.planning.options import SOLVERS, SolverOptions
@@ -41,16 +40,9 @@ from elbow_motor_program.reproduction import reproduce as reproduction
 FIG2 = {"p0_deg": 80.0, "pf_deg": 116.0, "p_h": 1.0, "duration": 0.25}
 DEFAULT_INTERVALS = 100
 #: Settings of the motor_program node that a --params-file may hold besides the model
-#: parameters: the ones the CLI uses (with the flag that overrides them) and the ones it ignores.
+#: parameters and the CLI uses (with the flag that overrides them); the node's other settings
+#: are reported as ignored where they differ from their defaults (its parameter table).
 FILE_SETTINGS_USED = {"intervals": "--intervals", "solver": "--solver"}
-#: The node's other settings, with their defaults (a note names those that differ):
-#: tests/test_cli.py checks that every parameter the node declares is in one of the tables.
-FILE_SETTINGS_IGNORED = {"tolerance": SolverOptions.tolerance,
-                         "max_iterations": SolverOptions.max_iterations,
-                         "max_wall_time": SolverOptions.max_wall_time, "warm_start": False,
-                         "joint_name": JOINT_NAME, "service_introspection": "off",
-                         "execute_ack_timeout": 1.0, "trajectory_point_spacing": 0.0,
-                         "heartbeat_rate": 10.0, "solver_pool": 0, "library": ""}
 #: Messages between two progress lines of a long export (on stderr).
 PROGRESS_EVERY = 50_000
 
@@ -121,44 +113,53 @@ def _assignment(text):
 
 
 def _read_params_file(path):
-    """({name: value} of the model parameters, {setting: value} of the node's other settings) in
-    a ROS 2 parameter file; one-sentence InvalidInputError naming the file otherwise."""
+    """({name: value} of the model parameters, {setting: value} of the node's other settings) of
+    the motor_program node in a ROS 2 parameter file, read as the node reads it (rcl's parser,
+    through an rclpy node of that name that is never spun: sections ``/**``, ``motor_program``,
+    the node's winning), checked against the node's parameter table: a one-sentence
+    InvalidInputError naming the file otherwise (an unknown key with the nearest known name)."""
+    import difflib
+
+    import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    from elbow_motor_program.ros.motor_program_node import SCHEMA
     where = f"--params-file {path}"
+    if not Path(path).is_file():
+        raise InvalidInputError(f"{where}: cannot read it: No such file or directory")
+    context = rclpy.context.Context()
     try:
-        document = yaml.safe_load(Path(path).read_text())
-    except OSError as error:
-        raise InvalidInputError(f"{where}: cannot read it: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(error, "problem", None) or "malformed"
-        raise InvalidInputError(f"{where}: not valid YAML{at}: {problem}") from None
-    node = PLANNER_NODE.lstrip("/")
-    keys = ("/**", node, PLANNER_NODE)  # later sections override earlier ones
-    if not isinstance(document, dict) or not any(key in document for key in keys):
+        rclpy.init(context=context, args=["--ros-args", "--params-file", str(path)],
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as error:
+        first = str(error).strip().splitlines()[0].split(", at /")[0]
+        raise InvalidInputError(f"{where}: not a ROS 2 parameter file ({first})") from None
+    try:
+        node = Node(PLANNER_NODE, context=context, start_parameter_services=False,
+                    enable_rosout=False)
+        parameters = {name: p.value for name, p in node._parameter_overrides.items()}
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
+    if not parameters:
         raise InvalidInputError(
-            f"{where}: no '{node}:' or '/**:' section (a ROS 2 parameter file holds "
-            f"'{node}: {{ros__parameters: {{name: value}}}}')")
-    values = {}
-    for key in keys:
-        section = document.get(key)
-        if section is None:
-            continue
-        parameters = section.get("ros__parameters") if isinstance(section, dict) else None
-        if not isinstance(parameters, dict):
-            raise InvalidInputError(f"{where}: section '{key}' has no 'ros__parameters:' mapping")
-        values.update(parameters)
+            f"{where}: no parameters for '{PLANNER_NODE}' (a ROS 2 parameter file holds "
+            f"'{PLANNER_NODE}: {{ros__parameters: {{name: value}}}}' or '/**: ...')")
     model, settings = {}, {}
-    for name, value in values.items():
-        if name in PARAMETER_SPECS:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise InvalidInputError(f"{where}: {name} = {value!r} is not a number")
-            model[name] = value
-        elif name in FILE_SETTINGS_USED or name in FILE_SETTINGS_IGNORED:
-            settings[name] = value
-        else:
-            raise InvalidInputError(f"{where}: {_unknown_parameter(str(name))} (and the node's "
-                                    f"settings {', '.join([*FILE_SETTINGS_USED, *FILE_SETTINGS_IGNORED])})")
+    for name, value in parameters.items():
+        entry = SCHEMA.by_name.get(name)
+        if entry is None:
+            near = difflib.get_close_matches(name, SCHEMA.by_name, n=1)
+            raise InvalidInputError(
+                f"{where}: {PLANNER_NODE} has no parameter {name!r}"
+                + (f"; did you mean {near[0]!r}?" if near else ""))
+        try:
+            value = entry.check(value)
+        except InvalidInputError as error:
+            raise InvalidInputError(f"{where}: {error}") from None
+        (model if name in PARAMETER_SPECS else settings)[name] = value
     return model, settings
 
 
@@ -240,8 +241,11 @@ def _output_folder(path):
 
 def _run_plan(args):
     params, sources, settings = model_parameters(args)
-    ignored = [f"{name} = {settings[name]!r}" for name, value in FILE_SETTINGS_IGNORED.items()
-               if name in settings and settings[name] != value]
+    ignored = []
+    if settings:
+        from elbow_motor_program.ros.motor_program_node import SCHEMA
+        ignored = [f"{name} = {value!r}" for name, value in settings.items()
+                   if name not in FILE_SETTINGS_USED and value != SCHEMA.by_name[name].default]
     intervals = _intervals(args, settings)
     request = _checked_request(args, params)
     _output_folder(args.out)
