@@ -36,7 +36,7 @@ from elbow_motor_program.core.outputs.stimulation import StimulationOptions, loa
 from elbow_motor_program.ros.conversions import program_message, time_message
 from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
-from elbow_motor_program.ros.qos import PROGRAM_QOS
+from elbow_motor_program.ros.qos import EXECUTION_QOS, PROGRAM_QOS
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 
 D = math.radians
@@ -64,9 +64,9 @@ def test_executed_program_comes_as_joint_trajectory_and_impedance(ros_context):
     probe = rclpy.create_node("probe", context=ros_context)
     trajectories, impedances, programs, beats = [], [], [], []
     probe.create_subscription(JointTrajectory, JOINT_TRAJECTORY_TOPIC, trajectories.append,
-                              PROGRAM_QOS)
+                              EXECUTION_QOS)
     probe.create_subscription(ImpedanceTrajectory, IMPEDANCE_TOPIC, impedances.append,
-                              PROGRAM_QOS)
+                              EXECUTION_QOS)
     probe.create_subscription(MotorProgram, PROGRAM_TOPIC, programs.append, PROGRAM_QOS)
     probe.create_subscription(Header, HEARTBEAT_TOPIC, beats.append, 10)
     client = probe.create_client(PlanMovement, PLAN_SERVICE)

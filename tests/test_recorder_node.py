@@ -60,7 +60,9 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     client = probe.create_client(PlanMovement, PLAN_SERVICE)
     snapshots = []
     probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
-    with spinning(ros_context, recorder, server, plant, stimulation, probe, threads=1) as executor:
+    # several threads: the execute=true answer waits for the plant's report, which the plant
+    # sends from the same executor
+    with spinning(ros_context, recorder, server, plant, stimulation, probe, threads=4) as executor:
         assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in DEFAULT_TOPICS),
                           timeout=15)
         assert spin_until(executor, lambda: len(snapshots) == 2, timeout=10)
@@ -74,6 +76,8 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         assert response.success
         assert spin_until(executor, lambda: plant.programs_executed == 1
                           and plant.plant.mode == "hold", timeout=10)
+        assert spin_until(executor, lambda: len(stimulation.lateness) >= 12, timeout=10), \
+            "the program's pulses sent"
         plant.set_parameters([Parameter("command_timeout", value=0.2)])
         torque.publish(Float64(data=0.5))
         for beta in (2.0, 2.05, 2.1):
@@ -134,7 +138,8 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     planned = next(line for line in figure.axes[0].lines if line.get_label().startswith("planned"))
     t = planned.get_xdata()
     arrival = messages["/motor_program/joint_trajectory"][0].log_time
-    assert t[0] == pytest.approx((arrival - reader.start_time) * 1e-9, abs=ON_AXIS)  # stamp zero
+    # stamped ahead of its arrival by the server's execute_lead (0.05 s), placed at its stamp
+    assert 0.0 < t[0] - (arrival - reader.start_time) * 1e-9 < 0.05 + ON_AXIS
     end = trajectory.points[-1].time_from_start
     assert t[-1] - t[0] == pytest.approx(end.sec + 1e-9 * end.nanosec, abs=RECEPTION_JITTER)
     assert planned.get_ydata()[-1] == trajectory.points[-1].positions[0]

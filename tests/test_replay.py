@@ -78,15 +78,18 @@ def recorded_run(tmp_path_factory):
                 recorder.bag.topic(t) for t in topics), timeout=15)
             assert matched(executor, (program, 2), (torque, 2), (command, 2),
                            (plant._joint_publisher, 1), (plant._state_publisher, 1))
-            program.publish(commands_message(programs[0], "elbow"))
+            def stamped(commands):  # t = 0 a little ahead on the plant clock
+                return commands_message(commands, "elbow", plant._stamp_ns(plant.plant.t + 0.02))
+
+            program.publish(stamped(programs[0]))
             assert spin_until(executor, lambda: plant.programs_executed == 1
                               and plant.plant.mode == "hold")
             wait(0.2)
             torque.publish(Float64(data=0.2))  # program 2 still starts within 5 deg of theta
             wait(0.3)
-            program.publish(commands_message(programs[1], "elbow"))
+            program.publish(stamped(programs[1]))
             wait(0.6)
-            program.publish(commands_message([[0.1, 0.0], [D(95), D(95)], [0.1, 0.1]], "elbow"))
+            program.publish(stamped([[0.1, 0.0], [D(95), D(95)], [0.1, 0.1]]))
             wait(0.1)  # times not increasing: rejected, the plant holds
             for beta in (D(96), D(97), D(98)):
                 command.publish(Float64MultiArray(data=[beta, 0.15]))

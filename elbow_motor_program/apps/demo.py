@@ -165,13 +165,13 @@ def _subscribe_controller_outputs(node):
 
     from elbow_motor_program.core.names import (IMPEDANCE_TOPIC, JOINT_TRAJECTORY_TOPIC,
                                                 STIMULATION_TOPIC)
-    from elbow_motor_program.ros.qos import PROGRAM_QOS
+    from elbow_motor_program.ros.qos import EXECUTION_QOS
     from elbow_motor_program_interfaces.msg import ImpedanceTrajectory, StimulationCommand
     outputs = {"trajectory": [], "impedance": [], "stimulation": []}
     node.create_subscription(JointTrajectory, JOINT_TRAJECTORY_TOPIC, outputs["trajectory"].append,
-                             PROGRAM_QOS)
+                             EXECUTION_QOS)
     node.create_subscription(ImpedanceTrajectory, IMPEDANCE_TOPIC, outputs["impedance"].append,
-                             PROGRAM_QOS)
+                             EXECUTION_QOS)
     node.create_subscription(StimulationCommand, STIMULATION_TOPIC, outputs["stimulation"].append,
                              100)
     return outputs

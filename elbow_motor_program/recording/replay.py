@@ -50,11 +50,12 @@ _LATE_TICKS = 5  # if none of those reproduces it: the steps of up to this many 
 _TAIL = 0.1  # s: a program's search window extends this far beyond its end
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Input:
     log_time: int  # ns
     kind: str  # "program", "command", "torque" or "parameters"
     value: object
+    start: float = None  # a program's t = 0 as the plant reported it [s of simulated time]
 
 
 @dataclass(frozen=True)
@@ -234,7 +235,8 @@ class _Rerun:
         plant = self.plant
         try:
             if entry.kind == "program":
-                plant.load_program(entry.value)
+                plant.load_program(entry.value, start_time=None if entry.start is None
+                                   else max(entry.start, plant.t))
             elif entry.kind == "command":
                 plant.set_command(*entry.value, timeout=timeout)
             elif entry.kind == "torque":
@@ -274,7 +276,10 @@ def replay_offline(path):
         span = entry.value[0, -1] if entry.kind == "program" else 0.0
         if id(entry) in reported:  # the plant said when it started it: no search
             start = reported[id(entry)]
-            k = (rerun.steps(start) if start is not None else rerun.candidates(entry)[0])
+            if start is not None:  # stamped programs start between steps: exactly there
+                entry.start = (start - rerun.s0) * 1e-9
+            k = (int(math.floor((start - rerun.s0) / rerun.step_ns + 1e-6)) if start is not None
+                 else rerun.candidates(entry)[0])
             k = max(k, steps[-1]) if steps else k
             steps.append(k)
             first = int(np.searchsorted(rerun.sample_steps, k, side="right"))

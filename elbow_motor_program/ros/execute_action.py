@@ -105,9 +105,9 @@ class ExecuteMovementServer:
         return self._seconds(stamp) if stamp is not None and self._origin_ns is not None else 0.0
 
     def plant_clock_ns(self):
-        """The plant clock now [ns] (the latest joint-state stamp the loop took, at most
-        IDLE_PERIOD old), None before any."""
-        return self.measurements.plant_ns
+        """The plant clock now [ns] (None before any joint state): see
+        :meth:`PlantMeasurements.clock_ns`."""
+        return self.measurements.clock_ns()
 
     # -- what the loop sends -------------------------------------------------------------------
     def _send(self, program, states, purpose, motor_program):

@@ -9,7 +9,9 @@ the last messages (:data:`JOINT_DEPTH` joint states, the last plant state) and t
 them when it runs, raw (only what it uses is decoded).
 """
 
+import collections
 import threading
+import time
 
 from elbow_motor_program_interfaces.msg import PlantStatus
 from rclpy.node import Node
@@ -52,6 +54,9 @@ class PlantMeasurements:
         self._status = self.node.create_subscription(
             PlantStatus, names.relative("plant_status"), _ignore, STATUS_QOS)
         self._last_state = None
+        self._seen = None  # (wall [s], stamp [ns]) of the latest joint state taken
+        self._rate = 1.0  # plant seconds per wall second, measured (1: a real-time plant)
+        self._offsets = collections.deque(maxlen=100)  # stamp - node clock at the take [ns]
 
     @staticmethod
     def _take(subscription):
@@ -73,6 +78,13 @@ class PlantMeasurements:
                 stamp = joints[-1][_STAMP]
                 self.plant_ns = (int.from_bytes(stamp[:4], "little", signed=True) * 1_000_000_000
                                  + int.from_bytes(stamp[4:], "little"))
+                wall = time.monotonic()
+                self._offsets.append(self.plant_ns - self.node.get_clock().now().nanoseconds)
+                if self._seen is not None and wall - self._seen[0] > 0.05:
+                    rate = (self.plant_ns - self._seen[1]) * 1e-9 / (wall - self._seen[0])
+                    self._rate = min(max(0.8 * self._rate + 0.2 * rate, 0.0), 100.0)
+                if self._seen is None or wall - self._seen[0] > 0.05:
+                    self._seen = (wall, self.plant_ns)
         out = [("status", status) for status in statuses]
         if latest_only and len(joints) > 1:
             out.append(("skipped", len(joints) - 1))
@@ -88,9 +100,15 @@ class PlantMeasurements:
         return out
 
     def clock_ns(self):
-        """The plant clock now [ns]: the latest joint-state stamp (None before any); takes
-        nothing the loop needs (only looks)."""
-        return self.plant_ns
+        """The plant clock now [ns] (None before any joint state). A plant in real time (its
+        clock runs at the node clock's rate, within 5 %) is at the node clock plus the offset
+        of its freshest stamps (messages of a starved plant come late, its clock does not);
+        a plant on simulated time: its latest stamp carried on at its measured rate."""
+        if self._seen is None:
+            return self.plant_ns
+        if abs(self._rate - 1.0) < 0.05 and self._offsets:
+            return self.node.get_clock().now().nanoseconds + max(self._offsets)
+        return self._seen[1] + int(self._rate * (time.monotonic() - self._seen[0]) * 1e9)
 
     def latest_state(self):
         """The plant's last ``~/state`` as {name: value} (None if none arrived)."""
