@@ -41,7 +41,7 @@ demo: link
 
 test: link
 	$(RUN) ruff check elbow_motor_program tests benchmarks
-	$(RUN) python -m pytest -q tests
+	$(RUN) PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python -m pytest -p pytest_timeout -q tests
 
 nodes: link
 	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/run_nodes.sh

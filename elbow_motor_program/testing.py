@@ -35,11 +35,6 @@ POLL = 0.01
 _domains = itertools.count()
 
 
-def pytest_configure(config):
-    """DDS never leaves the machine in a test run."""
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-
-
 def next_domain():
     """A ROS domain id of its own for each context: cycles through 1..MAX_DOMAIN starting from
     the run's ROS_DOMAIN_ID (default 42), so parallel runs with different ids do not meet."""
@@ -99,10 +94,11 @@ def spinning_in_background(context, *nodes, threads=1):
 
 
 @pytest.fixture
-def ros_context():
-    """An initialised rclpy Context on a domain of its own (loopback only); shut down after."""
+def ros_context(monkeypatch):
+    """An initialised rclpy Context on a domain of its own (loopback only: the environment is
+    set for the test and restored after it); shut down after."""
     import rclpy
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     context = rclpy.context.Context()
     rclpy.init(context=context, domain_id=next_domain())
     try:

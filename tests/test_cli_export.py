@@ -236,3 +236,43 @@ def test_replay_numbers_are_checked_by_argparse(tmp_path, capsys, argv, text):
     with pytest.raises(SystemExit) as exit:
         main(["replay", str(tmp_path / "no_bag"), *argv])
     assert exit.value.code == 2 and text in capsys.readouterr().err
+
+
+def _cut_short(tmp_path):
+    """A bag as a writer killed mid-chunk leaves it: metadata.yaml counting every message (766
+    joint states), the .mcap file ending inside a chunk (no summary)."""
+    path = tmp_path / "cut"
+    with BagWriter(path, chunk_size=4096) as writer:
+        joints = writer.add_topic(JOINT_STATES_TOPIC, "sensor_msgs/msg/JointState")
+        for k in range(766):
+            writer.write(joints, serialize_message(JointState(
+                name=[JOINT_NAME], position=[0.01 * k], velocity=[0.5], effort=[0.0])),
+                START_NS + k * 5_000_000)
+    mcap = next(path.glob("*.mcap"))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:len(data) // 2])
+    return path
+
+
+def test_every_command_that_reads_a_damaged_bag_says_so(bag, tmp_path, capsys):
+    cut = _cut_short(tmp_path)
+    assert main(["export", str(cut), "--csv", str(tmp_path / "csv")]) == 1
+    err = capsys.readouterr().err
+    assert "warning:" in err and "was cut short" in err and "reindex" in err
+    import re
+    held = int(re.search(r"metadata.yaml counts 766 messages, the file holds (\d+)", err).group(1))
+    assert 0 < held < 766
+    assert main(["export", str(cut), "--plot", str(tmp_path / "cut.png")]) == 1
+    assert "was cut short" in capsys.readouterr().err
+    assert main(["export", str(bag), "--csv", str(tmp_path / "whole")]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_a_garbage_metadata_file_is_one_sentence(bag, tmp_path, capsys):
+    import shutil
+    copy = tmp_path / "garbage"
+    shutil.copytree(bag, copy)
+    (copy / "metadata.yaml").write_text("just some text\n")
+    assert main(["export", str(copy), "--csv", str(tmp_path / "csv")]) == 2
+    err = capsys.readouterr().err
+    assert "is not rosbag2 metadata" in err and err.count("\n") == 1

@@ -20,7 +20,9 @@ import argparse
 import json
 import math
 from pathlib import Path
+import signal
 import sys
+import threading
 
 
 from elbow_motor_program.core.errors import (ElbowMotorProgramError, InvalidInputError, LogError,
@@ -338,10 +340,12 @@ def _run_replay(args):
     for name, default in own.items():
         if getattr(args, name) is None:
             setattr(args, name, default)
+    damaged = _damage_warning(args.bag, "replay")
     if not args.offline:
         from elbow_motor_program.ros.bag_player_node import main as play
-        return play(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
+        code = play(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
                     delay=args.delay, wait_for=args.wait_for or ())
+        return code or (1 if damaged else 0)
     report = replay_offline(args.bag)
     inputs = ", ".join(f"{kind} {count}" for kind, count in report.inputs.items())
     rejected = ", ".join(f"{kind} {count}" for kind, count in report.rejected.items())
@@ -364,7 +368,7 @@ def _run_replay(args):
     ok = report.max_theta_error <= args.tolerance
     print("matches the recording" if ok else
           f"DIFFERS from the recording by more than {args.tolerance:g} rad")
-    return 0 if ok else 1
+    return 0 if ok and not damaged else 1
 
 
 def _add_replay(subparsers):
@@ -416,6 +420,15 @@ def _run_reindex(args):
               f"definition in the file")
     return 0
 
+def _damage_warning(bag, command):
+    """Print what is missing from ``bag`` (a sentence on stderr); whether it is damaged."""
+    from elbow_motor_program.recording.bag import BagReader
+    damage = BagReader(bag).damage()
+    if damage:
+        print(f"elbow-motor-program {command}: warning: {damage}", file=sys.stderr)
+    return damage is not None
+
+
 def _run_export(args):
     if args.csv is None and args.plot is None:
         raise LogError("nothing to export: give --csv DIR and/or --plot FILE")
@@ -435,13 +448,14 @@ def _run_export(args):
     def progress(line):
         print(f"export: {line}", file=sys.stderr, flush=True)
 
+    damaged = _damage_warning(args.bag, "export")
     if args.csv is not None:
         written = export_csv(args.bag, args.csv, progress=progress, every=PROGRESS_EVERY)
         print(f"wrote {len(written)} topic files to {args.csv}")
     if args.plot is not None:
         print("wrote " + str(export_plot(args.bag, args.plot, start=args.start, end=args.end,
                                          progress=progress, every=PROGRESS_EVERY)))
-    return 0
+    return 1 if damaged else 0
 
 
 def _add_export_options(parser):
@@ -667,11 +681,19 @@ def _run_compile(args):
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
+    previous = None
+    if args.command in ("plan", "compile") and threading.current_thread() is threading.main_thread():
+        # nothing to keep: Ctrl-C ends at once, even inside CasADi's C code (a Python handler
+        # would wait for it: 8.8 s while an NLP is built), without a traceback
+        previous = signal.signal(signal.SIGINT, signal.SIG_DFL)
     try:
         return args.run(args)
     except ElbowMotorProgramError as error:
         print(f"elbow-motor-program {args.command}: error: {error}", file=sys.stderr)
         return 2
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":

@@ -168,8 +168,15 @@ def _client(scheduler, workers, processes):
         except (OSError, ValueError, TypeError) as error:
             raise InvalidInputError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler "
                                     f"there ({error})") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                           dashboard_address=None, silence_logs=50)
+    # The workers ignore Ctrl-C (they inherit the ignored SIGINT): the build stops them itself
+    # when interrupted, keeping the finished entries, instead of each printing a traceback.
+    import signal
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
+                               dashboard_address=None, silence_logs=50)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return Client(cluster), cluster
 
 
@@ -233,9 +240,11 @@ def build_library(path, amplitudes, pulse_heights, durations, params=ModelParame
                         progress(kept + computed, total, kept, computed / (now - start))
                         last = now
         finally:
+            import logging
             for future in futures:
                 future.cancel()
             if own:
+                logging.getLogger("distributed").setLevel(logging.CRITICAL)  # a quiet stop
                 client.close()
                 if cluster is not None:
                     cluster.close()

@@ -296,7 +296,7 @@ class MotorProgramNode(Node):
             callback_group=MutuallyExclusiveCallbackGroup())
 
     def _on_plant_status(self, status):
-        if status.event not in (PlantStatus.ACCEPTED, PlantStatus.REFUSED):
+        if status.event not in (PlantStatus.ACCEPTED, PlantStatus.REFUSED, PlantStatus.NOT_EXECUTED):
             return
         with self._plant_reports:
             self._reports.append(status)

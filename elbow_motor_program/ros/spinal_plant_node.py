@@ -211,10 +211,9 @@ class SpinalPlantNode(Node):
         self._state_publisher = self.create_publisher(Float64MultiArray, declared("plant_state"), 10)
         self._status_publisher = self.create_publisher(PlantStatus, declared("plant_status"),
                                                        STATUS_QOS)
-        if muscles == "spinal":
-            self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
-                                     PROGRAM_QOS)
-        else:
+        self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
+                                 PROGRAM_QOS)
+        if muscles == "stimulated":
             self._subscribe_stimulation()
         self.create_subscription(Float64MultiArray, declared("descending_command"),
                                  self._on_command, 10)
@@ -423,6 +422,13 @@ class SpinalPlantNode(Node):
         only if refused (there are a hundred a second)."""
         stamp = message.header.stamp
         hold = message.purpose == MotorProgram.HOLD
+        if self.plant.muscles == "stimulated":
+            if not hold:  # say so at once: a planner waiting for the plant's report need not
+                self._publish_status(
+                    "program not executed here: the muscles are stimulated (muscles = "
+                    "stimulated), fes_stimulation turns programs into pulses", stamp,
+                    PlantStatus.NOT_EXECUTED, message.program_id)
+            return
         try:
             if message.joint_name and message.joint_name != self.joint_name:
                 raise InvalidInputError(

@@ -12,6 +12,7 @@ uint8 ENDED = 2          # event: its last sample was executed; the final postur
 uint8 REFUSED = 3        # event: it was refused (the reason in message); the command in force holds
 uint8 STOPPED = 4        # event: it was superseded before its end (a program spliced in, a stream)
 uint8 MODE = 5           # event: the mode changed for another reason (a stream took over, a watchdog)
+uint8 NOT_EXECUTED = 6   # event: this plant does not execute programs (its muscles are stimulated)
 
 std_msgs/Header header                  # stamp: the plant clock (joint_states time) of this report
 uint8 event                             # one of the event constants above

@@ -193,10 +193,12 @@ def _with_gains(vector, r_f, r_e):
     return changed
 
 
+@functools.lru_cache(maxsize=32)
 def rest_stability(params=None, theta0=None):
     """:class:`RestStability` of the posture holding beta = ``theta0`` [rad] with N = c_rest
     for ``params`` (default: ModelParameters()); default theta0: the middle of the joint range
-    (the result does not depend on it)."""
+    (the result does not depend on it). Cached (about 37 ms each): a node that checks a change
+    of its parameters and then applies it computes it once."""
     params = ModelParameters() if params is None else params
     if theta0 is None:
         theta0 = 0.5 * (params.theta_min + params.theta_max)

@@ -47,7 +47,21 @@ FORMAT = "elbow_motor_program.library"
 FORMAT_VERSION = 1
 #: The model version a library was built with: a digest of the equations' source (core/model.py),
 #: so a library of other equations is refused.
-MODEL_VERSION = hashlib.sha256(Path(model.__file__).read_bytes()).hexdigest()[:16]
+def _model_version():
+    """A digest of the model's equations as CasADi sees them (the serialised RK4 step of eqs.
+    (3)-(8) over symbolic parameters): a change of the equations changes it, a comment or a
+    renamed variable does not."""
+    import casadi
+    from elbow_motor_program.core.model.parameters import symbolic_parameters
+    x, u, h = casadi.SX.sym("x", 6), casadi.SX.sym("u", 2), casadi.SX.sym("h")
+    vector = casadi.SX.sym("p", len(ModelParameters.names()))
+    with model.BUILD_LOCK:
+        step = casadi.Function("step", [x, u, h, vector],
+                               list(model.rk4_step(x, u, h, symbolic_parameters(vector))))
+        return hashlib.sha256(step.serialize().encode()).hexdigest()[:16]
+
+
+MODEL_VERSION = _model_version()
 #: How close a request must be to an entry for an exact answer (amplitude [rad], P_h [-],
 #: duration [s]): far below any grid step a library is built with, far above float round-off of a
 #: request that a client computed from degrees.
@@ -158,7 +172,8 @@ class ProgramLibrary:
             _refuse(self.path, f"format version {attrs.get('format_version')} is not {FORMAT_VERSION}")
         if attrs.get("model_version") != MODEL_VERSION:
             _refuse(self.path, f"it was built with model version {attrs.get('model_version')}, "
-                    f"this model is version {MODEL_VERSION} (core/model.py changed): rebuild it")
+                    f"this model is version {MODEL_VERSION} (the model's equations changed): "
+                    "rebuild it")
         stored = ModelParameters(**json.loads(attrs["parameters"]))
         if stored != params:
             changed = ", ".join(f"{name} = {getattr(stored, name):g} (in force: {getattr(params, name):g})"

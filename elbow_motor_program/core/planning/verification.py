@@ -5,7 +5,7 @@ The planner integrates with one fixed RK4 step per interval. The default check h
 (``method="dopri"``) integrates the same equations with Dormand-Prince 5(4) steps of its own,
 beta linear and N constant on each interval, compiled once per grid as a CasADi function
 (``mapaccum`` over the intervals): the number of sub-steps per interval is doubled, starting at
-:data:`START_SUBSTEPS`, until two successive results agree to :data:`ATOL` rad (in theta and
+:data:`START_SUBSTEPS`, until two successive results agree to :data:`DOPRI_ATOL` (in theta and
 every other state), so the error is controlled, not assumed. A coarse grid or a defect the
 solver left shows up as a difference between the planned and the re-simulated theta(t).
 ``method="scipy"`` is the former reference: scipy's ``solve_ivp`` (adaptive DOP853, rtol 1e-9,
@@ -102,6 +102,8 @@ def simulate_dopri(t, beta, excitation, params, initial_state):
         with model.BUILD_LOCK:  # a cache miss builds a CasADi function
             simulator = _dopri_simulator(n, substeps)
         states = np.asarray(simulator(start, controls, arguments))
+        if not np.isfinite(states).all():
+            raise RuntimeError("the re-simulation is not finite")
         if previous is not None and np.max(np.abs(states - previous)) <= DOPRI_ATOL:
             break
         if substeps >= MAX_SUBSTEPS:
@@ -145,8 +147,14 @@ def resimulate(program, method="dopri"):
     if program.request.initial_state is None:
         start[3:] = 0.5 * program.c[0], 0.5 * program.c[0], program.c[0]
     if method == "dopri":
-        states, substeps = simulate_dopri(program.t, program.beta, program.N, program.parameters,
-                                          start)
+        try:
+            states, substeps = simulate_dopri(program.t, program.beta, program.N,
+                                              program.parameters, start)
+        except RuntimeError as error:  # a diverging or non-finite re-simulation: a verdict
+            return Verification(math.inf, math.inf, f"compiled Dormand-Prince 5(4): {error}")
+        if not np.isfinite(states).all():
+            return Verification(math.inf, math.inf,
+                                "compiled Dormand-Prince 5(4): the re-simulation is not finite")
         description = (f"compiled Dormand-Prince 5(4), {substeps} sub-steps per interval "
                        f"(step doubling to {DOPRI_ATOL:g})")
     elif method == "scipy":

@@ -145,9 +145,14 @@ def _mcap_file(path):
     if metadata.is_file():
         try:
             information = yaml.load(metadata.read_text(), Loader=YAML_LOADER)
-            names = information["rosbag2_bagfile_information"]["relative_file_paths"]
-        except (OSError, yaml.YAMLError, KeyError, TypeError) as error:
+        except (OSError, yaml.YAMLError) as error:
             raise LogError(f"cannot read {metadata}: {error}") from None
+        try:
+            names = information["rosbag2_bagfile_information"]["relative_file_paths"]
+        except (KeyError, TypeError):
+            raise LogError(f"{metadata} is not rosbag2 metadata (it has no "
+                           "rosbag2_bagfile_information.relative_file_paths): a bag folder holds "
+                           "the metadata.yaml its writer wrote") from None
         if len(names) != 1 or not (path / names[0]).is_file():
             raise LogError(f"{metadata} names {names}; one existing .mcap file is supported")
         return path / names[0]
@@ -172,6 +177,28 @@ class BagReader:
     def complete(self):
         """Whether the file has its summary and footer (False after a crash, until reindex)."""
         return self._scan.complete
+
+    def damage(self):
+        """A sentence on what is missing from the bag, or None if it is whole: a file cut short
+        (its writer stopped without closing it) and the messages metadata.yaml counts that the
+        file does not hold (they were in the chunk being written)."""
+        if self.complete:
+            return None
+        held = sum(sum((chunk.counts or {}).values()) for chunk in self._scan.chunks) + len(
+            self._scan.loose)
+        counted = None
+        metadata = self.path / METADATA_FILE if self.path.is_dir() else None
+        if metadata is not None and metadata.is_file():
+            try:
+                information = yaml.load(metadata.read_text(), Loader=YAML_LOADER)
+                counted = int(information["rosbag2_bagfile_information"]["message_count"])
+            except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
+                counted = None
+        lost = (f"; metadata.yaml counts {counted} messages, the file holds {held}"
+                if counted is not None and counted > held else f"; it holds {held} messages")
+        return (f"{self.path} was cut short (no MCAP summary: its writer stopped without closing "
+                f"it): what follows reads up to its last complete chunk{lost}; "
+                f"`elbow-motor-program reindex {self.path}` makes it whole for every tool")
 
     @property
     def start_time(self):
