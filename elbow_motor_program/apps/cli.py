@@ -371,6 +371,35 @@ def _run_replay(args):
     return 0 if ok and not damaged else 1
 
 
+def _add_identify(subparsers):
+    parser = subparsers.add_parser(
+        "identify", help="fit what differed from the model to a recorded run",
+        description="Estimate the flexor and extensor strength (kappa_f, kappa_e), the inertia, "
+                    "the viscosity (viscosity_ratio) and an external torque from the joint "
+                    "states of a bag (theta, theta_dot and the net muscle torque, effort), with "
+                    "the closed loop's moving-horizon estimator; prints each with its standard "
+                    "deviation. The other model parameters are the nominal ones "
+                    "(--params-file, --param).")
+    parser.add_argument("bag", help="bag folder (or its .mcap file)")
+    parser.add_argument("--no-torque", action="store_true",
+                        help="ignore the measured torque (then the inertia is not identifiable: "
+                             "it is held at its nominal value)")
+    _add_parameter_options(parser)
+    parser.set_defaults(run=_run_identify)
+
+
+def _run_identify(args):
+    from elbow_motor_program.recording.identify import identify_bag
+    params, _, _ = model_parameters(args)
+    damaged = _damage_warning(args.bag, "identify")
+    result = identify_bag(args.bag, params, use_torque=not args.no_torque)
+    print(f"identified from {result.samples} residuals of {args.bag} "
+          f"({'theta, theta_dot and torque' if result.used_torque else 'theta and theta_dot'}):")
+    for line in result.lines():
+        print("  " + line)
+    return 1 if damaged else 0
+
+
 def _add_replay(subparsers):
     parser = subparsers.add_parser(
         "replay", help="republish a bag on ROS topics, or re-execute it offline",
@@ -648,6 +677,7 @@ def build_parser():
     _add_bag_commands(subparsers)
     _add_library(subparsers)
     _add_compile(subparsers)
+    _add_identify(subparsers)
     _add_export_options(subparsers.choices["export"])
     _add_stimulation(subparsers)
     return parser

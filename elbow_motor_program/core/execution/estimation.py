@@ -56,7 +56,8 @@ WINDOW_STEPS = 64
 class Samples:
     """Measured time series: ``t`` [s], ``theta`` [rad], ``theta_dot`` [rad/s], ``torque``
     [N*m] (the net muscle torque; None if not measured), and the observer's ``a_f``, ``a_e``
-    at the same instants."""
+    at the same instants; ``known_torque``: an external torque known to act meanwhile (it is
+    not estimated)."""
 
     t: np.ndarray
     theta: np.ndarray
@@ -64,6 +65,7 @@ class Samples:
     a_f: np.ndarray
     a_e: np.ndarray
     torque: np.ndarray = None
+    known_torque: float = 0.0  # an external torque known to act (a recorded input) [N*m]
 
 
 @dataclass(frozen=True)
@@ -114,21 +116,22 @@ def prior(nominal):
 @functools.lru_cache(maxsize=32)
 def _window_function(steps):
     """CasADi function (x0 = [theta, theta_dot], activations 2 x (steps + 1) at the rollout
-    points, q = the estimated parameters, fixed = [m_f, m_e, b_f - b_e], h = the steps' lengths)
+    points, q = the estimated parameters, fixed = [m_f, m_e, b_f - b_e, a known external
+    torque], h = the steps' lengths)
     -> (theta, theta_dot and torque at every rollout point, their Jacobian wrt q)."""
     x0 = casadi.SX.sym("x0", 2)
     activations = casadi.SX.sym("a", 2, steps + 1)
     q = casadi.SX.sym("q", len(ESTIMATED))
-    fixed = casadi.SX.sym("fixed", 3)
+    fixed = casadi.SX.sym("fixed", 4)
     h = casadi.SX.sym("h", steps)
     kappa_f, kappa_e, inertia, viscosity, torque_ext = (q[i] for i in range(5))
-    m_f, m_e, offset = fixed[0], fixed[1], fixed[2]
+    m_f, m_e, offset, known = fixed[0], fixed[1], fixed[2], fixed[3]
 
     def rates(x, a_f, a_e):
         velocity = x[1]
         muscle = m_f * kappa_f * a_f - m_e * kappa_e * a_e + offset
         viscous = viscosity * (kappa_f * a_f + kappa_e * a_e) * velocity
-        return casadi.vertcat(velocity, (muscle - viscous + torque_ext) / inertia)
+        return casadi.vertcat(velocity, (muscle - viscous + torque_ext + known) / inertia)
 
     x, outputs = x0, []
     for k in range(steps + 1):
@@ -184,7 +187,8 @@ class WindowFit:
         fine = np.append(fine, np.full(pad, fine[-1]))
         steps = np.append(steps, np.zeros(pad))
         activations = np.vstack([np.interp(fine, t, samples.a_f), np.interp(fine, t, samples.a_e)])
-        fixed = [self.nominal.m_f, self.nominal.m_e, self.nominal.b_f - self.nominal.b_e]
+        fixed = [self.nominal.m_f, self.nominal.m_e, self.nominal.b_f - self.nominal.b_e,
+                 samples.known_torque]
         y, jacobian = _window_function(WINDOW_STEPS)(
             [samples.theta[0], samples.theta_dot[0]], activations, q, fixed, steps)
         rows = (3 * indices[:, None] + np.arange(3)[None, :]).ravel()
