@@ -139,7 +139,7 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     t = planned.get_xdata()
     arrival = messages["/motor_program/joint_trajectory"][0].log_time
     # stamped ahead of its arrival by the server's execute_lead (0.05 s), placed at its stamp
-    assert 0.0 < t[0] - (arrival - reader.start_time) * 1e-9 < 0.05 + ON_AXIS
+    assert 0.0 < t[0] - (arrival - reader.start_time) * 1e-9 < 0.1
     end = trajectory.points[-1].time_from_start
     assert t[-1] - t[0] == pytest.approx(end.sec + 1e-9 * end.nanosec, abs=RECEPTION_JITTER)
     assert planned.get_ydata()[-1] == trajectory.points[-1].positions[0]

@@ -24,6 +24,24 @@ from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelPara
 
 #: Overrides every node has besides its own parameters.
 STANDARD = ("use_sim_time", "start_type_description_service")
+#: Where the chain's nodes keep their tables (module: attribute): a parameter file's ``/**``
+#: section reaches every node, so a key another node of the chain has is that node's, not a
+#: typo; a key no node has is refused.
+NODE_TABLES = (("elbow_motor_program.ros.motor_program_node", "SCHEMA"),
+               ("elbow_motor_program.ros.spinal_plant_node", "SCHEMA"),
+               ("elbow_motor_program.ros.recorder_node", "SCHEMA"),
+               ("elbow_motor_program.ros.fes_stimulation_node", "PARAMETERS"),
+               ("elbow_motor_program.ros.fes_device_node", "PARAMETERS"))
+
+
+def chain_parameter_names():
+    """Every parameter name of the chain's nodes (their tables, imported on demand)."""
+    import importlib
+    found = set(PARAMETER_SPECS)
+    for module, attribute in NODE_TABLES:
+        table = getattr(importlib.import_module(module), attribute)
+        found |= set(table.by_name) if isinstance(table, Schema) else {e.name for e in table}
+    return found
 
 
 @dataclass(frozen=True)
@@ -67,6 +85,10 @@ class Entry:
             if not isinstance(value, bool):
                 raise InvalidInputError(f"{self.name} = {value!r} is not true or false")
             return value
+        if kind is list:
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                raise InvalidInputError(f"{self.name} = {value!r} is not a list of strings")
+            return list(value)
         if kind is str:
             if not isinstance(value, str):
                 raise InvalidInputError(f"{self.name} = {value!r} is not a string")
@@ -109,6 +131,9 @@ class Schema:
                    and name not in STANDARD and not name.startswith("qos_overrides.")
                    and not name.startswith(self.open_prefixes or ("\0",))]
         if unknown:
+            known = chain_parameter_names()
+            unknown = [name for name in unknown if name not in known]
+        if unknown:
             name = sorted(unknown)[0]
             near = difflib.get_close_matches(name, self.by_name, n=1)
             hint = f"; did you mean {near[0]!r}?" if near else ""
@@ -119,7 +144,8 @@ class Schema:
             given = overrides.get(entry.name)
             if given is not None:
                 value = entry.check(given.value)
-                if value != given.value or type(value) is not type(given.value):
+                if entry.kind is not list and (value != given.value
+                                               or type(value) is not type(given.value)):
                     overrides[entry.name] = RosParameter(entry.name, value=value)
             values[entry.name] = node.declare_parameter(entry.name, entry.default,
                                                         entry.descriptor()).value

@@ -22,13 +22,14 @@ from functools import partial
 import time
 
 from rclpy.node import Node
-from rcl_interfaces.msg import Parameter, ParameterDescriptor, ParameterEvent
+from rcl_interfaces.msg import Parameter, ParameterEvent
 from rcl_interfaces.srv import GetParameters, ListParameters
 
 from elbow_motor_program.recording.bag import BagWriter, message_definition, new_bag_path
 from elbow_motor_program.ros.bag_types import message_class, qos_to_metadata, recording_qos
 from elbow_motor_program.core.errors import LogError
 from elbow_motor_program.ros.main import run_node
+from elbow_motor_program.ros.parameter_schema import Entry, Schema
 from elbow_motor_program.ros.qos import PARAMETERS_QOS
 from elbow_motor_program.core import names
 
@@ -42,8 +43,23 @@ DISCOVERY_PERIOD = 0.1  # s
 _SEQUENCE_MASK = 0xFFFFFFFF  # MCAP sequence numbers are 32 bits
 
 
-def _read_only(description):
-    return ParameterDescriptor(description=description, read_only=True)
+SCHEMA = Schema("motor_program_recorder", [
+    Entry("output_dir", "bags", "folder in which each run gets a bag folder of its own",
+          read_only=True),
+    Entry("topics", list(DEFAULT_TOPICS), "topics to record, relative to this node's namespace "
+          "or absolute (subscribed when a publisher appears)", read_only=True),
+    Entry("parameter_nodes", list(DEFAULT_PARAMETER_NODES), "nodes whose parameters are "
+          "snapshotted on ~/parameters, relative to this node's namespace or absolute",
+          read_only=True),
+    Entry("max_chunk_duration", 0.5, "longest time a message waits in memory before its chunk "
+          "is written", "s", 0.01, 60.0, read_only=True),
+    Entry("chunk_size", 768 * 1024, "largest uncompressed chunk", "bytes", 1024, 2**31,
+          read_only=True),
+    Entry("compression", "none", "chunk compression", choices=("none", "zstd", "lz4"),
+          read_only=True),
+    Entry("min_free_space", 64 * 2**20, "free space required at start", "bytes", 0, 2**63 - 1,
+          read_only=True),
+])
 
 
 class RecorderNode(Node):
@@ -51,28 +67,13 @@ class RecorderNode(Node):
 
     def __init__(self, **node_options):
         super().__init__("motor_program_recorder", **node_options)
-        declare = self.declare_parameter
-        output_dir = declare("output_dir", "bags", _read_only(
-            "folder in which each run gets a bag folder of its own")).value
-        self._pending = [self.resolve_topic_name(topic) for topic in declare(
-            "topics", DEFAULT_TOPICS, _read_only(
-                "topics to record, relative to this node's namespace or absolute (subscribed "
-                "when a publisher appears)")).value]
-        nodes = [names.resolve(node, self.get_namespace()) for node in declare(
-            "parameter_nodes", DEFAULT_PARAMETER_NODES, _read_only(
-                "nodes whose parameters are snapshotted on ~/parameters, relative to this "
-                "node's namespace or absolute")).value]
-        duration = declare("max_chunk_duration", 0.5, _read_only(
-            "longest time a message waits in memory before its chunk is written [s]")).value
+        values = SCHEMA.declare(self)
+        self._pending = [self.resolve_topic_name(topic) for topic in values["topics"]]
+        nodes = [names.resolve(node, self.get_namespace()) for node in values["parameter_nodes"]]
         self.bag = BagWriter(
-            new_bag_path(output_dir),
-            chunk_size=declare("chunk_size", 768 * 1024, _read_only(
-                "largest uncompressed chunk [bytes]")).value,
-            max_chunk_duration=duration,
-            compression=declare("compression", "none", _read_only(
-                "chunk compression: none, zstd or lz4")).value,
-            min_free_space=declare("min_free_space", 64 * 2**20, _read_only(
-                "free space required at start [bytes]")).value)
+            new_bag_path(values["output_dir"]), chunk_size=values["chunk_size"],
+            max_chunk_duration=values["max_chunk_duration"], compression=values["compression"],
+            min_free_space=values["min_free_space"])
         self._parameter_publisher = self.create_publisher(
             ParameterEvent, names.declared("recorder_parameters"), PARAMETERS_QOS)
         # Two clients per node, not rclpy's AsyncParameterClient (six): every client is in
@@ -84,7 +85,7 @@ class RecorderNode(Node):
         self._snapshotted = set()
         self._unresolved = {}  # topic: advertised type without message class or definition
         self.create_timer(DISCOVERY_PERIOD, self._discover)
-        self.create_timer(duration / 4, self.bag.poll)
+        self.create_timer(values["max_chunk_duration"] / 4, self.bag.poll)
         self.get_logger().info(f"recording to {self.bag.path}")
 
     def _discover(self):

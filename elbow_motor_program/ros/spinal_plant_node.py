@@ -75,7 +75,7 @@ import threading
 
 from rclpy.node import Node
 from rclpy.time import Time
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
@@ -93,8 +93,9 @@ from elbow_motor_program.ros.conversions import time_message
 from elbow_motor_program.core.model.stability import rest_stability
 from elbow_motor_program.core.outputs.stimulation import load_calibration
 from elbow_motor_program.ros.main import run_node
-from elbow_motor_program.ros.parameters import (check_model_parameter_change, declare_model_parameters,
-                                                float_descriptor, model_parameters_of)
+from elbow_motor_program.ros.stimulation_common import example_calibration
+from elbow_motor_program.ros.parameter_schema import Entry, Schema, model_entries
+from elbow_motor_program.ros.parameters import (check_model_parameter_change, model_parameters_of)
 from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
 
 DIAGNOSTICS_PERIOD = 1.0  # s
@@ -145,6 +146,23 @@ NODE_PARAMETERS = {
     "max_start_lead": (2.0, "s", 0.0, 60.0,
                        "a program whose t = 0 lies further ahead at its arrival is refused", False),
 }
+SCHEMA = Schema("spinal_plant", [
+    *model_entries(),
+    *(Entry(name, float(default), description, unit, low, high, read_only)
+      for name, (default, unit, low, high, description, read_only) in NODE_PARAMETERS.items()),
+    Entry("joint_name", names.JOINT_NAME, "the joint simulated: its joint_states name; programs "
+          "for other joints are refused", read_only=True),
+    Entry(ALLOW_UNSTABLE_REST, False, "accept model parameters whose rest posture is unstable "
+          "(the plant then cannot hold still: it oscillates); logged as an error and reported "
+          "in /diagnostics"),
+    Entry("muscles", "spinal", "where the muscle inputs u_f, u_e come from: 'spinal' (the spinal "
+          "circuit of eq. (6), from programs and descending commands) or 'stimulated' "
+          "(fes_stimulation/command through the recruitment curves of calibration_file; "
+          "programs are then not executed)", choices=("spinal", "stimulated"), read_only=True),
+    Entry("calibration_file", "", "stimulated muscles: the stimulator's calibration (YAML; "
+          "empty: the installed example), whose recruitment curves turn pulses into u_i",
+          read_only=True),
+])
 #: PlantStatus.mode of each simulator mode.
 STATUS_MODES = {"hold": PlantStatus.HOLDING, "waiting": PlantStatus.WAITING,
                 "program": PlantStatus.EXECUTING, "stream": PlantStatus.STREAMING,
@@ -158,16 +176,12 @@ class SpinalPlantNode(Node):
 
     def __init__(self, **node_options):
         super().__init__("spinal_plant", **node_options)
-        declare_model_parameters(self)
-        for name, (default, unit, low, high, description, read_only) in NODE_PARAMETERS.items():
-            descriptor = float_descriptor(description, unit, low, high)
-            descriptor.read_only = read_only
-            self.declare_parameter(name, float(default), descriptor)
-        self.joint_name = self.declare_parameter("joint_name", names.JOINT_NAME, ParameterDescriptor(
-            description="the joint simulated: its joint_states name; programs for other joints "
-                        "are refused", read_only=True)).value
-        self._declare_rest_stability_parameter()
-        muscles = self._declare_muscle_source_parameters()
+        values = SCHEMA.declare(self)
+        self.joint_name = values["joint_name"]
+        muscles = values["muscles"]
+        if muscles == "stimulated":
+            path = values["calibration_file"] or str(example_calibration())
+            self.calibration = load_calibration(path)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -242,12 +256,11 @@ class SpinalPlantNode(Node):
 
     def _validate_parameters(self, parameters):
         """On-set callback: refuse a change that makes invalid model parameters or options."""
+        result = SCHEMA.validate(parameters)
+        if not result.successful:
+            return result
         changes = {p.name: p.value for p in parameters}
         try:
-            for name, value in changes.items():
-                if name in NODE_PARAMETERS:
-                    _, unit, low, high, _, _ = NODE_PARAMETERS[name]
-                    check_range(name, value, low, high, unit=unit)
             self._plant_options(changes)
         except InvalidInputError as error:
             return SetParametersResult(successful=False, reason=str(error))
@@ -271,11 +284,6 @@ class SpinalPlantNode(Node):
             self._push_armed = self._value("push_duration") > 0.0
 
     # -- rest-posture stability (core.stability; see docs/plant.md) ----------------------------
-    def _declare_rest_stability_parameter(self):
-        self.declare_parameter(ALLOW_UNSTABLE_REST, False, ParameterDescriptor(description=(
-            "accept model parameters whose rest posture is unstable (the plant then cannot hold "
-            "still: it oscillates); logged as an error and reported in /diagnostics")))
-
     @staticmethod
     def _assess_rest(params):
         """(margin or None, None or why ``params`` cannot hold still)."""
@@ -333,30 +341,6 @@ class SpinalPlantNode(Node):
                               f"({ALLOW_UNSTABLE_REST} is true); {status.message}")
 
     # -- stimulated muscles (FES round trip) ----------------------------------------------------
-    def _declare_muscle_source_parameters(self):
-        """``muscles``: spinal (eq. (6) from beta, N) or stimulated (fes_stimulation/command
-        through the calibration's recruitment curves); returns it."""
-        muscles = self.declare_parameter("muscles", "spinal", ParameterDescriptor(
-            description="where the muscle inputs u_f, u_e come from: 'spinal' (the spinal circuit "
-                        "of eq. (6), from programs and descending commands) or 'stimulated' "
-                        "(fes_stimulation/command through the recruitment curves of "
-                        "calibration_file; programs are then not executed)",
-            read_only=True)).value
-        path = self.declare_parameter("calibration_file", "", ParameterDescriptor(
-            description="stimulated muscles: the stimulator's calibration (YAML; empty: the "
-                        "installed example), whose recruitment curves turn pulses into u_i",
-            read_only=True)).value
-        if muscles not in ("spinal", "stimulated"):
-            Node.destroy_node(self)
-            raise InvalidInputError(f"muscles = {muscles!r} is unknown; 'spinal' or 'stimulated' "
-                                    f"is required")
-        if muscles == "stimulated":
-            if not path:
-                from elbow_motor_program.ros.stimulation_common import example_calibration
-                path = example_calibration()
-            self.calibration = load_calibration(path)
-        return muscles
-
     def _subscribe_stimulation(self):
         self.create_subscription(StimulationCommand, names.relative("stimulation_command"),
                                  self._on_stimulation, 10)
