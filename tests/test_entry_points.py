@@ -151,3 +151,23 @@ def test_the_plugin_works_in_a_users_project(tmp_path):
                             timeout=120, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "1 passed" in result.stdout
+
+
+@pytest.mark.parametrize("arguments, words", [
+    ("spinal_plant --ros-args -p initial_position:=80.0",
+     "initial_position = 80 rad is outside the allowed range [0, 3.14159] rad"),
+    ("spinal_plant --ros-args -p kapa_f:=250.0", "has no parameter 'kapa_f'; did you mean 'kappa_f'?"),
+    ("motor_program_server --ros-args --params-file /nonexistent.yaml", "cannot start:"),
+    ("spinal_plant --ros-args --params-file {tmp}/int.yaml",
+     "theta_max = 160 rad is outside the allowed range"),
+    ("motor_program_recorder --ros-args -p compression:=gzip", "compression = 'gzip' is not one of"),
+])
+def test_a_bad_parameter_at_start_is_one_sentence_and_exit_2(arguments, words, tmp_path):
+    """What a new user types wrong: a value out of range, a misspelt name, a missing file, an
+    integer where a float is expected (accepted as the float: here out of range)."""
+    (tmp_path / "int.yaml").write_text("spinal_plant:\n  ros__parameters:\n    theta_max: 160\n")
+    result = sourced(arguments.format(tmp=tmp_path), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                     ROS_DOMAIN_ID=str(90))
+    assert result.returncode == 2, (result.returncode, result.stdout, result.stderr)
+    lines = [line for line in (result.stdout + result.stderr).splitlines() if line.strip()]
+    assert len(lines) == 1 and words in lines[0], lines

@@ -66,3 +66,12 @@ def test_planner_plant_and_cli_read_the_same_model(tmp_path, change):
     assert result.returncode == 0, result.stderr
     program = json.loads((tmp_path / "out" / "program.json").read_text())
     assert ModelParameters(**program["parameters"]).digest() == expected
+
+
+def test_the_parameter_files_and_readme_tables_agree_with_the_nodes_tables():
+    """config/*.yaml and the README's parameter tables are generated from the nodes' tables
+    (`elbow-motor-program config`): committed and generated must agree."""
+    from elbow_motor_program.apps.cli import main
+    root = Path(__file__).resolve().parents[1]
+    assert main(["config", "--check", "--root", str(root)]) == 0, \
+        "run `elbow-motor-program config` after changing a node's parameter table"

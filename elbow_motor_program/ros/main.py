@@ -210,6 +210,9 @@ def _parse_arguments(argv, description):
         parser.parse_args(remove_ros_args(argv)[1:])
     except SystemExit as exit_:
         return int(exit_.code or 0)
+    except RCLError as error:  # rcl parses the ROS arguments: a --params-file it cannot read
+        rclpy.logging.get_logger(name).fatal(f"cannot start: {_first_line(error)}")
+        return 2
     return None
 
 
