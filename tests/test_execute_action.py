@@ -220,3 +220,26 @@ def test_a_service_program_takes_over_from_the_hold(ros_context):
         assert response.success, response.message
         assert spin_until(c.executor, lambda: abs(c.joints[-1].position[0] - D(90)) < REACHED
                           and abs(c.joints[-1].velocity[0]) < 0.02, TIMEOUT)
+
+
+def test_a_stimulation_stop_ends_the_goal(ros_context):
+    """fes_stimulation reports a stop on its ~/status (its ~/stop, its watchdog: tested with the
+    node in tests/test_stimulation_safety.py): the action hears it and ends the goal (aborted,
+    with the stimulation's sentence) after a planned stop of the commands."""
+    from elbow_motor_program_interfaces.msg import StimulationStatus
+
+    from elbow_motor_program.core.names import STIMULATION_STATUS_TOPIC
+    with chain(ros_context) as c:
+        status = c.client_node.create_publisher(StimulationStatus, STIMULATION_STATUS_TOPIC,
+                                                STATUS_QOS)
+        handle, feedback = c.send(pf=116.0, duration=1.0)
+        assert handle.accepted
+        assert spin_until(c.executor, lambda: any(f.elapsed > 0.1 for f in feedback), TIMEOUT)
+        status.publish(StimulationStatus(event=StimulationStatus.STOPPED,
+                                         message="stop requested"))
+        response = c.result(handle)
+        assert response.status == GoalStatus.STATUS_ABORTED, response.result.message
+        assert "the stimulation stopped (stop requested)" in response.result.message
+        assert "at rest at" in response.result.message
+        # a planned stop, or (not ready in time under load) the damped hold at once
+        assert any(p.purpose in (MotorProgram.STOP, MotorProgram.HOLD) for p in c.programs)

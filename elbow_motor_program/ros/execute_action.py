@@ -23,7 +23,8 @@ import threading
 import time
 
 from elbow_motor_program_interfaces.action import ExecuteMovement
-from elbow_motor_program_interfaces.msg import GoalRejection, ParameterEstimate, PlantStatus
+from elbow_motor_program_interfaces.msg import (GoalRejection, ParameterEstimate, PlantStatus,
+                                               StimulationStatus)
 from elbow_motor_program_interfaces.msg import MotorProgram as MotorProgramMessage
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -276,6 +277,15 @@ class ExecuteMovementServer:
 
     def _on_status(self, status):
         if self._supervisor is None:
+            return
+        if isinstance(status, StimulationStatus):
+            # the stimulation stopped (a ~/stop, its watchdog, a refusal): the goal ends with
+            # a planned stop of the commands too (the plant, an exoskeleton)
+            if status.event in (StimulationStatus.STOPPED, StimulationStatus.OFF,
+                                StimulationStatus.DISARMED) and self._supervisor.running \
+                    and self._t is not None:
+                self._supervisor.stop(self._t, f"the stimulation stopped ({status.message})",
+                                      "aborted")
             return
         ours = status.program_id in self._ids
         if status.event == PlantStatus.REFUSED and ours:

@@ -13,7 +13,7 @@ import collections
 import threading
 import time
 
-from elbow_motor_program_interfaces.msg import PlantStatus
+from elbow_motor_program_interfaces.msg import PlantStatus, StimulationStatus
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -53,6 +53,8 @@ class PlantMeasurements:
             Float64MultiArray, names.relative("plant_state"), _ignore, 1, raw=True)
         self._status = self.node.create_subscription(
             PlantStatus, names.relative("plant_status"), _ignore, STATUS_QOS)
+        self._stimulation = self.node.create_subscription(
+            StimulationStatus, names.relative("stimulation_status"), _ignore, STATUS_QOS)
         self._last_state = None
         self._seen = None  # (wall [s], stamp [ns]) of the latest joint state taken
         self._rate = 1.0  # plant seconds per wall second, measured (1: a real-time plant)
@@ -65,12 +67,15 @@ class PlantMeasurements:
         return None if taken is None else taken[0]
 
     def take(self, latest_only=False):
-        """What arrived since the last take, statuses first: ("status", PlantStatus),
+        """What arrived since the last take, statuses first: ("status", PlantStatus or
+        StimulationStatus),
         ("joint", (stamp ns, theta, theta_dot, effort)) for this joint; with ``latest_only``
         only the last joint state is decoded, after ("skipped", n) if n others were dropped."""
         with self._lock:
             statuses, joints = [], []
             while (status := self._take(self._status)) is not None:
+                statuses.append(status)
+            while (status := self._take(self._stimulation)) is not None:
                 statuses.append(status)
             while (raw := self._take(self._joints)) is not None:
                 joints.append(raw)
