@@ -14,7 +14,7 @@ STAMP_BUILD := install/.built
 ROS_DOMAIN_ID ?= 42
 RUN := source tools/ros_env.sh && export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) MPLBACKEND=Agg &&
 
-.PHONY: demo test nodes bench reproduce venv build link clean
+.PHONY: demo test nodes bench reproduce venv build link clean ros2-tools
 
 $(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -39,7 +39,14 @@ link: $(STAMP_BUILD)
 demo: link
 	$(RUN) python -m elbow_motor_program.apps.demo
 
-test: link
+# Jazzy's ros2 CLI and launch for the tests that drive the package with them, installed beside
+# the venv (never a dependency of the package) when the workspace provides them.
+ROS2_TOOLS_SOURCE ?= $(firstword $(wildcard ../shared/ros2-tools /work/shared/ros2-tools))
+ros2-tools: $(STAMP_VENV)
+	@if [ -n "$(ROS2_TOOLS_SOURCE)" ]; then $(ROS2_TOOLS_SOURCE)/install.sh $(VENV) build/ros2-tools >/dev/null; \
+	else echo "make: no ros2-tools folder: the tests that use ros2 and ros2 launch are skipped"; fi
+
+test: link ros2-tools
 	$(RUN) ruff check elbow_motor_program tests benchmarks
 	$(RUN) PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python -m pytest -p pytest_timeout -q tests
 

@@ -26,7 +26,7 @@ from elbow_motor_program.core.names import (EXECUTE_ACTION, EXECUTE_REJECTED_TOP
                                             PLAN_SERVICE, PROGRAM_TOPIC, STATE_LAYOUT, STATE_TOPIC)
 from elbow_motor_program.core.names import STATUS_TOPIC as STATUS_TOPIC_NAME
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
-from elbow_motor_program.ros.qos import EXECUTION_QOS, PROGRAM_QOS, STATUS_QOS
+from elbow_motor_program.ros.qos import EXECUTION_QOS, PROGRAM_INPUT_QOS, STATUS_QOS
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 
 D = math.radians
@@ -56,7 +56,8 @@ class Chain:
         node.create_subscription(Float64MultiArray, STATE_TOPIC, self.states.append, 5000)
         node.create_subscription(JointState, JOINT_STATES_TOPIC, self.joints.append, 5000)
         node.create_subscription(PlantStatus, STATUS_TOPIC_NAME, self.statuses.append, STATUS_QOS)
-        node.create_subscription(MotorProgram, PROGRAM_TOPIC, self.programs.append, PROGRAM_QOS)
+        node.create_subscription(MotorProgram, PROGRAM_TOPIC, self.programs.append,
+                                 PROGRAM_INPUT_QOS)
         node.create_subscription(JointTrajectory, JOINT_TRAJECTORY_TOPIC, self.trajectories.append,
                                  EXECUTION_QOS)
         self.executor = None
@@ -156,8 +157,13 @@ def test_bad_goals_rejected_with_a_reason(ros_context):
             assert words in reason and "range" in reason, reason
 
 
+#: The cancel's planned stop must be solved within stop_lead (0.06 s of plant time): the plant
+#: at 0.2 x real time leaves the solver 0.3 s of wall time, room for a loaded machine.
+SLOWER = [Parameter("simulated_time_per_tick", value=0.002)]
+
+
 def test_preemption_splices_and_a_cancel_stops_the_limb_at_rest(ros_context):
-    with chain(ros_context) as c:
+    with chain(ros_context, SLOWER) as c:
         first, feedback = c.send(pf=116.0, duration=0.5)
         assert first.accepted
         assert spin_until(c.executor, lambda: any(f.elapsed > 0.1 for f in feedback), TIMEOUT)
@@ -218,8 +224,12 @@ def test_a_service_program_takes_over_from_the_hold(ros_context):
         response = call(c.executor, service, PlanMovement.Request(
             p0=c.joints[-1].position[0], pf=D(90), p_h=1.0, duration=0.3, execute=True))
         assert response.success, response.message
+        sent = len(c.programs)
         assert spin_until(c.executor, lambda: abs(c.joints[-1].position[0] - D(90)) < REACHED
-                          and abs(c.joints[-1].velocity[0]) < 0.02, TIMEOUT)
+                          and abs(c.joints[-1].velocity[0]) < 0.02, TIMEOUT), (
+            f"theta {math.degrees(c.joints[-1].position[0]):.2f} deg, theta_dot "
+            f"{c.joints[-1].velocity[0]:.3f} rad/s; programs since the service: "
+            f"{[p.purpose for p in c.programs[sent - 1:]]}")
 
 
 def test_a_stimulation_stop_ends_the_goal(ros_context):

@@ -316,3 +316,25 @@ def test_a_later_program_splices_onto_the_running_one_without_a_step(fig2):
     assert betas[int(round((splice_at - 0.1) / 0.001)) - 1] == pytest.approx(beta_at_splice, abs=0.05)
     with pytest.raises(InvalidInputError, match="from the beta command in force at its start"):
         plant.load_program([[0.0, 0.2], [D(100), D(116)], [0.2, 0.2]], start_time=0.35)
+
+
+def test_a_program_that_continues_another_is_refused_once_another_came_between(fig2):
+    """``supersedes``: a closed loop's replan, stop or hold continues the program it believes
+    runs; once another source's program (a service's) or a command stream was loaded in between
+    it is refused whole and what runs goes on; an unconditional program always loads."""
+    hold = [[0.0, 0.01], [D(80), D(80)], [0.1, 0.1]]
+    plant = PlantSimulator(theta=D(80))
+    plant.load_program(hold, program_id="hold-1")
+    plant.load_program(hold, program_id="hold-2", supersedes="hold-1")  # the loop's sequence
+    plant.load_program(fig2.commands(), start_time=0.05, program_id="service")
+    before = plant.state.beta_command
+    with pytest.raises(InvalidInputError, match="'service' came in between"):
+        plant.load_program(hold, program_id="hold-3", supersedes="hold-2")
+    assert plant.rejected_commands == 1
+    plant.advance_to(0.05 + fig2.request.duration + 0.5)
+    assert plant.state.theta == pytest.approx(fig2.theta[-1], abs=D(1.0))  # the service's ran
+    assert before == pytest.approx(D(80))
+    plant.set_command(fig2.beta[-1], 0.1)
+    with pytest.raises(InvalidInputError, match="a command stream or the hold came in between"):
+        plant.load_program([[0.0, 0.01], [fig2.beta[-1]] * 2, [0.1, 0.1]], supersedes="service")
+    plant.load_program([[0.0, 0.01], [fig2.beta[-1]] * 2, [0.1, 0.1]], program_id="any")

@@ -94,7 +94,7 @@ def run_client(processes, request_fields, timeout=60.0):
     from elbow_motor_program.core.arrays import stamp_seconds
     from elbow_motor_program.core.names import (DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_SERVICE,
                                                 PLANT_NODE, PROGRAM_TOPIC, STATUS_TOPIC, node_name)
-    from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
+    from elbow_motor_program.ros.qos import PROGRAM_INPUT_QOS, STATUS_QOS
 
     context = rclpy.context.Context()
     rclpy.init(context=context)
@@ -121,7 +121,7 @@ def run_client(processes, request_fields, timeout=60.0):
     node.create_subscription(PlantStatus, STATUS_TOPIC, on_status, STATUS_QOS)
     node.create_subscription(MotorProgram, PROGRAM_TOPIC,
                              lambda _: arrivals.append(node.get_clock().now().nanoseconds * 1e-9),
-                             PROGRAM_QOS)
+                             PROGRAM_INPUT_QOS)
     node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10)
     client = node.create_client(PlanMovement, PLAN_SERVICE)
 

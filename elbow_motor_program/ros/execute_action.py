@@ -30,7 +30,9 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 
 from elbow_motor_program.core import names
+from elbow_motor_program.core.arrays import program_commands
 from elbow_motor_program.core.errors import InvalidInputError
+from elbow_motor_program.core.execution.commands import CommandProgram
 from elbow_motor_program.core.execution.closed_loop import (PHASES, ClosedLoopSettings, Goal,
                                                             Supervisor)
 from elbow_motor_program.core.execution.estimation import ESTIMATED
@@ -44,6 +46,8 @@ FEEDBACK_RATE = 30.0
 #: LOOP_PERIOD (the plant publishes every 5 ms).
 IDLE_PERIOD = 0.02
 LOOP_PERIOD = 0.002
+#: How often the loop looks whether a running goal's caller is still in the graph [s].
+CALLER_CHECK_PERIOD = 0.1
 #: A goal is aborted when no joint state arrived for this long [s of wall time].
 MEASUREMENT_TIMEOUT = 2.0
 PURPOSE = {"movement": MotorProgramMessage.MOVEMENT, "replan": MotorProgramMessage.REPLAN,
@@ -91,6 +95,10 @@ class ExecuteMovementServer:
             node, ExecuteMovement, names.declared("execute"), execute_callback=self._execute,
             goal_callback=self._on_goal, handle_accepted_callback=lambda handle: handle.execute(),
             cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=group)
+        # every action client has a client of this service
+        self._result_service = (node.resolve_service_name(names.declared("execute"))
+                                + "/_action/get_result")
+        self._last_caller_check = 0.0
         self._loop = threading.Thread(target=self._run_loop, daemon=True, name="execute loop")
         self._loop.start()
 
@@ -118,6 +126,7 @@ class ExecuteMovementServer:
             states, program.program_id, PURPOSE[purpose])
         params = self._parameters()
         message.model_hash = params.digest()
+        message.supersedes = program.supersedes or ""
         if motor_program is not None:
             message.cost = float(motor_program.cost)
         self._ids[program.program_id] = purpose
@@ -247,6 +256,21 @@ class ExecuteMovementServer:
                 run.set()
         if self._run is not None and time.monotonic() - self._last_seen > MEASUREMENT_TIMEOUT:
             self._end_run(None, f"no joint state for {MEASUREMENT_TIMEOUT:g} s")
+        self._watch_caller()
+
+    def _watch_caller(self):
+        """A goal whose caller is gone (no action client left in the graph: the process that
+        sent it ended, e.g. Ctrl-C on `ros2 action send_goal`, which cannot always send its
+        cancel) ends with a planned stop: a dead upstream leaves the limb at rest."""
+        now = time.monotonic()
+        if self._run is None or now - self._last_caller_check < CALLER_CHECK_PERIOD:
+            return
+        self._last_caller_check = now
+        if self.node.count_clients(self._result_service) == 0 and self._supervisor is not None \
+                and self._supervisor.running and self._t is not None:
+            self._logger.warning("the goal's caller left (no action client in the graph): "
+                                 "planned stop")
+            self._supervisor.stop(self._t, "the caller left")
 
     def _begin(self, run):
         if self._supervisor is None or self._t is None:
@@ -292,10 +316,15 @@ class ExecuteMovementServer:
             outcome = self._supervisor.refused(status.program_id, status.message)
             if outcome is not None:
                 self._end_run(outcome)
-        elif status.event in (PlantStatus.ACCEPTED, PlantStatus.STARTED) and not ours \
-                and status.program_id:
-            outcome = self._supervisor.taken_over("another program took over the plant "
-                                                  f"({status.message})")
+        elif status.event == PlantStatus.ACCEPTED and not ours and status.program_id:
+            message = self.measurements.program(status.program_id)
+            program = None
+            if message is not None and self._origin_ns is not None:
+                start = self._seconds(status.start_stamp.sec * 1_000_000_000
+                                      + status.start_stamp.nanosec)
+                program = CommandProgram.of(start, program_commands(message), status.program_id)
+            outcome = self._supervisor.taken_over(
+                f"another program took over the plant ({status.message})", program)
             self._logger.info("a program of another source runs on the plant: the loop's hold "
                               "stands down")
             if outcome is not None:

@@ -63,7 +63,7 @@ from elbow_motor_program.core.outputs.stimulation import (
 )
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.parameters import declare_model_parameters, model_parameters_of
-from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
+from elbow_motor_program.ros.qos import PROGRAM_INPUT_QOS, STATUS_QOS
 from elbow_motor_program.ros.stimulation_common import (
     ParameterSpec,
     declare_parameter_table,
@@ -152,7 +152,7 @@ class FesStimulationNode(Node):
                                              STATUS_QOS)
         self.create_service(SetBool, declared("stimulation_arm"), self._on_arm)
         self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
-                                 PROGRAM_QOS)
+                                 PROGRAM_INPUT_QOS)
         self.create_subscription(Header, names.relative("heartbeat"), self._on_heartbeat, 10)
         self.create_service(Trigger, declared("stimulation_stop"), self._on_stop)
         self.get_logger().info(

@@ -13,7 +13,7 @@ import collections
 import threading
 import time
 
-from elbow_motor_program_interfaces.msg import PlantStatus, StimulationStatus
+from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus, StimulationStatus
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -55,6 +55,12 @@ class PlantMeasurements:
             PlantStatus, names.relative("plant_status"), _ignore, STATUS_QOS)
         self._stimulation = self.node.create_subscription(
             StimulationStatus, names.relative("stimulation_status"), _ignore, STATUS_QOS)
+        # the programs on the plant's topic (ours and others'): a program of another source
+        # that the plant accepts is spliced into the loop's mirror of the plant's commands
+        self._programs = self.node.create_subscription(
+            MotorProgram, names.relative("program"), _ignore,
+            QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        self._recent_programs = collections.OrderedDict()  # program id -> MotorProgram
         self._last_state = None
         self._seen = None  # (wall [s], stamp [ns]) of the latest joint state taken
         self._rate = 1.0  # plant seconds per wall second, measured (1: a real-time plant)
@@ -72,6 +78,10 @@ class PlantMeasurements:
         ("joint", (stamp ns, theta, theta_dot, effort)) for this joint; with ``latest_only``
         only the last joint state is decoded, after ("skipped", n) if n others were dropped."""
         with self._lock:
+            while (program := self._take(self._programs)) is not None:
+                self._recent_programs[program.program_id] = program
+                while len(self._recent_programs) > 200:
+                    self._recent_programs.popitem(last=False)
             statuses, joints = [], []
             while (status := self._take(self._status)) is not None:
                 statuses.append(status)
@@ -103,6 +113,10 @@ class PlantMeasurements:
             effort = message.effort[i] if len(message.effort) > i else None
             out.append(("joint", (stamp, message.position[i], message.velocity[i], effort)))
         return out
+
+    def program(self, program_id):
+        """The MotorProgram of this id seen on the program topic lately (None if not)."""
+        return self._recent_programs.get(program_id)
 
     def clock_ns(self):
         """The plant clock now [ns] (None before any joint state). A plant in real time (its

@@ -7,6 +7,12 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 PROGRAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+#: The executors' program subscriptions (plant, stimulation): every program is taken, none is
+#: pushed out of the queue by the next (the closed loop's hold sends 100 a second; a program of
+#: the service published between two must still arrive). Matches PROGRAM_QOS's publishers.
+PROGRAM_INPUT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
 #: Controller outputs (joint trajectories, impedance schedules): reliable but volatile, so a
 #: controller that joins late never receives an old trajectory (a joint_trajectory_controller
 #: samples one whose start lies in the past at the present instant: it would jump to its end).

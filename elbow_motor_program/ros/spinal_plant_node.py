@@ -96,7 +96,7 @@ from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.stimulation_common import example_calibration
 from elbow_motor_program.ros.parameter_schema import Entry, Schema, model_entries
 from elbow_motor_program.ros.parameters import (check_model_parameter_change, model_parameters_of)
-from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
+from elbow_motor_program.ros.qos import PROGRAM_INPUT_QOS, STATUS_QOS
 
 DIAGNOSTICS_PERIOD = 1.0  # s
 
@@ -226,7 +226,7 @@ class SpinalPlantNode(Node):
         self._status_publisher = self.create_publisher(PlantStatus, declared("plant_status"),
                                                        STATUS_QOS)
         self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
-                                 PROGRAM_QOS)
+                                 PROGRAM_INPUT_QOS)
         if muscles == "stimulated":
             self._subscribe_stimulation()
         self.create_subscription(Float64MultiArray, declared("descending_command"),
@@ -439,10 +439,11 @@ class SpinalPlantNode(Node):
                         f"program starts {-delay:.3f} s ahead, beyond max_start_lead = "
                         f"{self._value('max_start_lead'):g} s; not executed")
                 start = max(start, now)  # a little late: from its arrival, never its middle
-                self.plant.load_program(commands, start_time=start, program_id=message.program_id)
+                self.plant.load_program(commands, start_time=start, program_id=message.program_id,
+                                        supersedes=message.supersedes or None)
                 if hold:
                     self._quiet.append(message.program_id)
-                self._program_span = (start, start + commands[0, -1])
+                self._program_span = span = (start, start + commands[0, -1])
                 self._program_stamp = stamp
                 self._program_id = message.program_id
                 self.programs_executed += 1
@@ -470,7 +471,8 @@ class SpinalPlantNode(Node):
                 f"deg from simulated t = {start:.4f} s ({'late' if delay > 0 else 'ahead'} by "
                 f"{abs(delay) * 1000:.1f} ms at its arrival).{note}{push}")
         self.get_logger().info(text)
-        self._publish_status(text, event=PlantStatus.ACCEPTED)
+        # this program's id, stamp and span (another program may have arrived meanwhile)
+        self._publish_status(text, stamp, PlantStatus.ACCEPTED, message.program_id, span)
 
     def _arm_push(self, start):
         """With a push armed: schedule it relative to the program starting at ``start``."""
@@ -483,10 +485,11 @@ class SpinalPlantNode(Node):
         return (f" A push of {torque:g} N*m for {duration:g} s starts {delay:g} s after its "
                 f"t = 0.")
 
-    def _publish_status(self, text, program_stamp=None, event=PlantStatus.MODE, program_id=None):
+    def _publish_status(self, text, program_stamp=None, event=PlantStatus.MODE, program_id=None,
+                        span=None):
         """Report an event, the mode and the program concerned (default: the last accepted) on
         ~/status."""
-        start, end = self._program_span
+        start, end = self._program_span if span is None else span
         start_ns = self._stamp_ns(start) if math.isfinite(start) and self._origin_ns else 0
         mode = self.plant.mode
         self._status_publisher.publish(PlantStatus(

@@ -11,6 +11,8 @@ std_msgs/Header header   # stamp: when t = 0 executes, on the plant clock (the j
                          # required: a receiver refuses a zero stamp, one in the past beyond its
                          # tolerance and one too far ahead (so a late joiner never executes an old program)
 string program_id        # unique id (32 hex digits); the plant's and the stimulator's reports name it
+string supersedes        # program_id of the program it continues (a replan, stop or hold of the closed
+                         # loop): refused if another program came in between; empty: replaces whatever runs
 uint8 purpose            # one of the constants above
 string joint_name        # the joint it moves (joint_states name), e.g. "elbow"
 float64[] t              # sample times [s] from t = 0, strictly increasing

@@ -229,7 +229,9 @@ class ClosedLoopExecutor:
         self._log(sentence)
 
     def _hand_over(self, start, commands, states, purpose, program=None):
-        command_program = CommandProgram.of(start, commands, self._new_id())
+        # it continues what the loop believes the plant runs (refused if another came between)
+        command_program = CommandProgram.of(start, commands, self._new_id(),
+                                            supersedes=self.tracker.schedule.latest_id)
         self.tracker.sent(command_program)
         self.sent[command_program.program_id] = purpose
         self._send(command_program, states, purpose, program)
@@ -416,8 +418,10 @@ class ClosedLoopExecutor:
     def _hold_update(self, t, theta):
         s = self.settings
         self._last_hold = t
-        # after the program's end (a movement, a stop); after a fallback at once
-        start = max(t + s.start_lead, min(self.tracker.schedule.end, self._hold_until))
+        # after the program's end (a movement, a stop); after a fallback at once; never before
+        # start_lead from now (the measurement at t may be old by the time the hold is made)
+        start = max(max(t, self._now()) + s.start_lead,
+                    min(self.tracker.schedule.end, self._hold_until))
         middle = start + 0.5 * s.hold_update_period
         velocity = float(self.tracker.predict(middle)[1])
         beta = self._hold.command(t, theta, velocity)
@@ -548,10 +552,9 @@ class ClosedLoopExecutor:
             return None
         self.tracker.withdraw(program_id)
         self._event_log(f"the plant refused a {purpose} program: {reason}")
-        if purpose in ("movement", "stop"):
-            _, x = self.tracker.state
-            return self._finish(False, x[0], f"the plant refused the {purpose}: {reason}")
-        return None
+        # whatever it was, the plant does not execute what the loop believes: the goal ends
+        _, x = self.tracker.state
+        return self._finish(False, x[0], f"the plant refused the {purpose}: {reason}")
 
 
 class Supervisor:
@@ -635,24 +638,32 @@ class Supervisor:
             self.executor.stop(t, reason, status)
 
     def refused(self, program_id, reason):
-        """The plant refused a program: the running goal's Outcome if that ends it."""
+        """The plant refused a program: the running goal's Outcome if that ends it. The loop's
+        mirror of the plant's commands was wrong then: after the goal (or a refused hold) the
+        hold stands down and the mirror is rebuilt from the next measurement."""
         if self.executor is None:
             return None
         outcome = self.executor.plant_refused(program_id, reason)
         if outcome is not None and self.executor.outcome is None:
             self.executor.outcome = outcome
-            return outcome
-        return None
+        if self.executor.outcome is not None:
+            self.taken_over(reason)
+        return outcome
 
-    def taken_over(self, reason):
-        """A program the loop did not send runs: the goal ends, the hold stands down, the
-        mirror of the plant's commands is rebuilt from the next measurement."""
+    def taken_over(self, reason, program=None):
+        """A program the loop did not send was accepted by the plant: the goal ends, the hold
+        stands down; ``program`` (a CommandProgram at its start) goes into the mirror of the
+        plant's commands, which stays right; without it the mirror is rebuilt from the next
+        measurement (the plant's reported command)."""
         outcome = None
         if self.running:
             _, x = self.tracker.state
             outcome = self.executor._finish(False, x[0], reason)
             self.executor.outcome = outcome
         self.executor = None
+        if program is not None and self.tracker.started:
+            self.tracker.sent(program)
+            return outcome
         from elbow_motor_program.core.execution.tracker import LimbTracker
         estimate_fit = self.tracker.fit
         self.tracker = LimbTracker(self.params, self._step, self._estimate)

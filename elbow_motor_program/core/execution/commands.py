@@ -65,7 +65,9 @@ def validate_commands(commands, max_samples=MAX_PROGRAM_SAMPLES, max_duration=MA
 class CommandProgram:
     """A program on the plant clock: t = 0 at ``start`` [s]; ``times`` [s from its t = 0,
     first 0], ``beta`` [rad] at them, ``n`` [-] per interval (one fewer); ``mode`` "program"
-    or "stream"; ``program_id`` names it in reports."""
+    or "stream"; ``program_id`` names it in reports; ``supersedes`` is the id of the program it
+    replaces (None: whatever runs), so an executor refuses it once another source's program
+    came in between."""
 
     start: float
     times: tuple
@@ -73,19 +75,20 @@ class CommandProgram:
     n: tuple
     mode: str = "program"
     program_id: str = ""
+    supersedes: str = None
     knots: list = field(init=False, repr=False)  # absolute sample times
 
     def __post_init__(self):
         object.__setattr__(self, "knots", [self.start + t for t in self.times])
 
     @classmethod
-    def of(cls, start, commands, program_id="", mode="program"):
+    def of(cls, start, commands, program_id="", mode="program", supersedes=None):
         """From a 3 x K command array (rows t, beta, N; N's last sample repeats the last
         interval's and is dropped); t[0] > 0 moves the start."""
         t, beta, n = validate_commands(commands)
         return cls(float(start) + float(t[0]), tuple(float(v) for v in t - t[0]),
                    tuple(float(v) for v in beta), tuple(float(v) for v in n[:-1]), mode,
-                   program_id)
+                   program_id, supersedes)
 
     @classmethod
     def stream(cls, start, beta, n, timeout=math.inf, program_id=""):
@@ -225,6 +228,12 @@ class CommandSchedule:
         return (program is not None and program.mode == "stream"
                 and a - KNOT_TOLERANCE < program.end <= b - KNOT_TOLERANCE
                 and self.program_at(program.end - 2 * KNOT_TOLERANCE) is program)
+
+    @property
+    def latest_id(self):
+        """The id of the program spliced last (None before any): what a program that continues
+        this schedule supersedes."""
+        return self.programs[-1].program_id if self.programs else None
 
     @property
     def end(self):

@@ -79,7 +79,7 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
                               np.append(program.n, program.n[-1])])
         try:
             plant.load_program(commands, start_time=max(program.start, plant.t),
-                               program_id=program.program_id)
+                               program_id=program.program_id, supersedes=program.supersedes)
         except InvalidInputError as error:
             refused = executor.plant_refused(program.program_id, str(error))
             if refused is not None and executor.outcome is None:

@@ -329,7 +329,7 @@ class PlantSimulator:
         self._drives, self._drives_until = drives, self.t + timeout
         return at is not None and at < self.t - KNOT_TOLERANCE
 
-    def load_program(self, commands, start_time=None, program_id=""):
+    def load_program(self, commands, start_time=None, program_id="", supersedes=None):
         """Execute a 3 x K program (rows t [s], beta [rad], N [-]) with its times counted from
         ``start_time`` [s] (default: now); returns the
         :class:`~elbow_motor_program.core.execution.commands.CommandProgram` spliced in. Until
@@ -340,7 +340,9 @@ class PlantSimulator:
         force at its start: a stale program, planned from another posture, would step the
         equilibrium (a replanned program that continues the command is not stale). A program
         that starts later splices: what is in force (a running program) goes on until its
-        start."""
+        start. With ``supersedes`` (a program id) it is refused unless that program is the one
+        loaded last: another source's program came in between (the closed loop's hold updates
+        must not override a service's program published meanwhile)."""
         if self.muscles == "stimulated":
             self._reject("the muscles are stimulated (muscles = 'stimulated'): programs of beta, "
                          "N are not executed")
@@ -349,6 +351,11 @@ class PlantSimulator:
             check_envelope(t, beta, n[:-1], self._params, self._options.max_beta_rate)
         except InvalidInputError as error:
             self._reject(str(error))
+        latest = self._schedule.latest_id or ""
+        if supersedes is not None and supersedes != latest:
+            self._reject(f"program continues program {supersedes or '(none)'!r}, but "
+                         f"{'program ' + repr(latest) if latest else 'a command stream or the hold'}"
+                         " came in between (another source's): not executed")
         start = self.t if start_time is None else float(start_time)
         if not math.isfinite(start):
             self._reject(f"start_time = {start_time} is not finite")
