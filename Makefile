@@ -14,7 +14,7 @@ STAMP_BUILD := install/.built
 ROS_DOMAIN_ID ?= 42
 RUN := source tools/ros_env.sh && export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) MPLBACKEND=Agg &&
 
-.PHONY: demo test nodes bench reproduce venv build link clean
+.PHONY: demo test nodes bench reproduce montecarlo venv build link clean
 
 $(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -53,8 +53,12 @@ bench: $(STAMP_BUILD)
 	$(RUN) python benchmarks/bench_service.py
 
 reproduce: $(STAMP_BUILD)
-	$(RUN) python -m elbow_motor_program.apps.cli reproduce --out docs
+	$(RUN) python -m elbow_motor_program.apps.cli reproduce --out docs --monte-carlo docs/monte_carlo.jsonl
 	$(RUN) python -m pytest -q -m full tests/test_reproduction_full.py
+
+# The Monte Carlo over the open parameters the report quotes (resumable; about 7 min on 2 cores).
+montecarlo: $(STAMP_BUILD)
+	$(RUN) python -m elbow_motor_program.apps.cli montecarlo --samples 64 --out docs/monte_carlo.jsonl
 
 clean:
 	rm -rf build install log

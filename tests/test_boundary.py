@@ -1,6 +1,7 @@
 """The boundary co-activation option of the planner and the study's measurements."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -66,3 +67,72 @@ def test_the_study_measures_the_default_variant(planner):
     assert result.best_literal == 0.2 and 0.3 < result.best_shifted < 0.6
     assert set(boundary.criteria(result)) and 0 <= boundary.score(result) <= 6
     assert boundary.best_height([0.2, 0.3, 0.4], [2.0, 1.0, 2.0]) == pytest.approx(0.3)
+
+
+# --- the start and end co-activation apart (issue 20, item 2) ------------------------------------
+
+from elbow_motor_program.core.model import dynamics as model  # noqa: E402
+from elbow_motor_program.core.model.parameters import ModelParameters  # noqa: E402
+from elbow_motor_program.core.planning.request import (COACTIVATION_PRESETS,  # noqa: E402
+                                                       rest_posture)
+
+
+def test_ends_apart_are_rest_postures_at_their_own_coactivation(planner):
+    program = planner.plan(MovementRequest(SLOW.p0, SLOW.pf, 0.3, 0.4, (0.0, 0.15)))
+    assert program.success, program.message
+    assert program.c[0] == 0.0 and program.c[-1] == pytest.approx(0.15, abs=1e-12)
+    assert program.sigma[0] == 0.0 and program.sigma[-1] == pytest.approx(250 * 0.15)
+    for end in (0, -1):
+        assert program.theta_dot[end] == 0.0 and program.beta[end] == program.theta[end]
+        assert program.a_f[end] == program.a_e[end] == pytest.approx(0.5 * program.c[end])
+    # A limb with no co-activation at the start starts at once: no quiet start.
+    assert analysis.quiet_start(program) <= program.t[1] + 1e-12
+    assert program.verification.final_error_deg < 0.1, "re-simulated from its own start"
+
+
+def test_the_preset_is_its_pair_and_a_free_start_chooses_no_coactivation(planner):
+    c0, cf = COACTIVATION_PRESETS["relaxed_start"]
+    preset = planner.plan(MovementRequest(REFERENCE.p0, REFERENCE.pf, 1.0, 0.22, "relaxed_start"),
+                          verify=False)
+    pair = planner.plan(MovementRequest(REFERENCE.p0, REFERENCE.pf, 1.0, 0.22, (c0, cf)),
+                        verify=False)
+    assert preset.request.coactivation_ends == "relaxed_start"
+    assert preset.cost == pytest.approx(pair.cost, rel=1e-12)
+    free = planner.plan(MovementRequest(REFERENCE.p0, REFERENCE.pf, 1.0, 0.22, (None, cf)),
+                        warm_start=pair)
+    assert free.success, free.message
+    assert free.c[0] == pytest.approx(0.0, abs=1e-6), "the optimum starts relaxed"
+    assert free.c[-1] == pytest.approx(cf, abs=1e-12) and free.cost <= pair.cost * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("ends, text", [
+    ((0.0, 0.15, 0.2), "is neither one of"),
+    ((-0.1, 0.1), "coactivation_ends c(0) = -0.1 is outside the allowed range [0, 1]"),
+    ((0.0, math.nan), "coactivation_ends c(t_f) = nan is not a finite number"),
+    ((0.0, 0.4), "c(t_f) = 0.4 cannot be reached: c follows N <= P_h = 0.3"),
+    ("relaxed", "coactivation_ends = 'relaxed' is not one of 'rest', 'free_equal', 'relaxed_start'"),
+])
+def test_bad_ends_are_refused_by_name(planner, ends, text):
+    with pytest.raises(InvalidInputError, match=re.escape(text)):
+        planner.plan(MovementRequest(SLOW.p0, SLOW.pf, 0.3, 0.4, ends))
+
+
+def test_the_rest_posture_is_a_steady_state_with_unequal_muscles():
+    params = ModelParameters(kappa_f=275.0, kappa_e=225.0, r_f=1.2, b_f=0.3, b_e=-0.2)
+    for c in (0.05, 0.1, 0.2):
+        x = rest_posture(1.2, c, params)
+        rates = model.state_derivative(x, np.array([0.0, c]), params)
+        np.testing.assert_allclose(rates, 0.0, atol=1e-12)
+        assert x[0] == 1.2 and x[2] != x[0], "beta held off theta by the imbalance"
+    symmetric = ModelParameters()
+    np.testing.assert_array_equal(rest_posture(1.2, symmetric.c_rest, symmetric),
+                                  model.rest_state(1.2, symmetric))
+
+
+def test_the_ends_study_measures_a_pair(planner):
+    result = boundary.study_ends(planner, (0.0, 0.15), heights=(1.0, 0.3, 0.2))
+    assert result.heights == [1.0, 0.3, 0.2] and result.start_coactivation == 0.0
+    assert max(result.literal) < 0.1, "no quiet start: the literal measure is usable"
+    assert 0.18 < result.limit < 0.2 and 0 < result.overshoot < 0.3
+    assert set(boundary.ends_criteria(result)) and 0 <= boundary.ends_score(result) <= 8
+    assert boundary.coactivation_at_rest(25.0) == pytest.approx(0.1)

@@ -38,6 +38,15 @@ def test_plan_extension_in_degrees(tmp_path):
     assert max(data["N"]) <= 0.5 + 1e-7
 
 
+def test_plan_with_a_boundary_preset_and_a_rival_criterion(tmp_path):
+    assert main(["plan", "--ends", "relaxed_start", "--criterion", "muscle_inputs",
+                 "--out", str(tmp_path), "--no-plot"]) == 0
+    data = json.loads((tmp_path / "program.json").read_text())
+    assert data["inputs"]["coactivation_ends"] == "relaxed_start"
+    assert data["solver"]["criterion"] == "muscle_inputs" and data["success"]
+    assert data["c"][0] == 0.0 and data["c"][-1] == pytest.approx(0.15)
+
+
 def test_bad_input_exits_2_with_the_reason(tmp_path, capsys):
     assert main(["plan", "--ph", "1.5", "--out", str(tmp_path)]) == 2
     assert "--ph = 1.5 is outside the allowed range (0, 1]" in capsys.readouterr().err
@@ -104,6 +113,9 @@ def test_the_nodes_own_parameter_file_plans_the_defaults(tmp_path, capsys):
     (["--duration", "0"], ("--duration = 0 s is outside the allowed range (0, 10] s; give the "
                            "movement window in seconds, or 'auto'")),
     (["--intervals", "5"], "--intervals = 5 is outside the allowed range [10, 2000]"),
+    (["--ends", "relaxed_start", "--ph", "0.1"],
+     "--ends relaxed_start with --ph 0.1: coactivation_ends relaxed_start c(t_f) = 0.15 cannot "
+     "be reached"),
 ])
 def test_bad_values_are_refused_naming_the_flag(tmp_path, capsys, argv, text):
     assert main(["plan", *argv, "--out", str(tmp_path / "out")]) == 2

@@ -100,6 +100,30 @@ def test_no_mirror_without_symmetric_muscles(tmp_path):
     assert library.answer(MovementRequest(D(40), D(76), 1.0, 0.25).validated(params)).kind == "library"
 
 
+def test_a_library_of_a_boundary_preset_answers_only_its_own_requests(tmp_path, planner):
+    path = tmp_path / "relaxed.h5"
+    from distributed import Client, LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+                      silence_logs=50) as cluster, Client(cluster) as client:
+        build_library(path, [D(36)], [1.0], [0.25], client=client, progress=None,
+                      coactivation_ends="relaxed_start")
+        with pytest.raises(InvalidInputError, match="built with coactivation_ends = 'relaxed_start'"):
+            build_library(path, [D(36)], [1.0], [0.25], client=client, progress=None)
+        with pytest.raises(InvalidInputError, match="a pulse height below it cannot reach"):
+            build_library(tmp_path / "low.h5", [D(36)], [0.1], [0.25], client=client,
+                          progress=None, coactivation_ends="relaxed_start")
+    library = ProgramLibrary(path)
+    assert library.coactivation_ends == "relaxed_start"
+    request = MovementRequest(D(30), D(66), 1.0, 0.25, "relaxed_start").validated(ModelParameters())
+    answer = library.answer(request)
+    direct = planner.plan(request)
+    assert answer.kind == "library" and answer.program.success
+    assert answer.program.c[0] == 0.0 and answer.program.c[-1] == pytest.approx(0.15)
+    assert answer.program.cost == pytest.approx(direct.cost, rel=J_RTOL)
+    np.testing.assert_allclose(answer.program.theta, direct.theta, atol=THETA_ATOL)
+    assert library.answer(MovementRequest(D(30), D(66), 1.0, 0.25).validated(ModelParameters())) is None
+
+
 def _copy_with(library_file, tmp_path, name, change):
     path = tmp_path / name
     shutil.copy(library_file, path)

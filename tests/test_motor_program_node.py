@@ -91,6 +91,8 @@ def test_extension_with_the_duration_chosen_by_velocity_scaling(server):
     ({"duration": math.nan}, "duration = nan is not a finite number"),
     ({"intervals": 3}, "intervals = 3 is outside the allowed range [10, 2000]"),
     ({"ri_gain": -1.0}, "ri_gain = -1 1/rad is outside the allowed range [0.05, 20] 1/rad"),
+    ({"coactivation_ends": "relaxed"}, "coactivation_ends = 'relaxed' is not one of 'rest', "
+                                       "'free_equal', 'relaxed_start'"),
 ])
 def test_bad_requests_are_refused_with_the_reason(server, fields, text):
     node, _, client, executor = server
@@ -101,6 +103,17 @@ def test_bad_requests_are_refused_with_the_reason(server, fields, text):
     assert not response.success
     assert text in response.message
     assert call(executor, client, plan_request(intervals=40)).success, "the node keeps serving"
+
+
+def test_a_boundary_preset_is_planned_with_its_ends(server, planner):
+    _, _, client, executor = server
+    response = call(executor, client, plan_request(coactivation_ends="relaxed_start"))
+    assert response.success, response.message
+    prediction = multiarray_to_matrix(response.prediction, rows=len(response.prediction_names))
+    c = prediction[list(response.prediction_names).index("c")]
+    assert c[0] == 0.0 and c[-1] == pytest.approx(0.15)
+    core = planner.plan(MovementRequest(D(80), D(116), 1.0, 0.25, "relaxed_start"))
+    assert response.cost == pytest.approx(core.cost, rel=1e-6)
 
 
 def test_infeasible_request_explains(server):

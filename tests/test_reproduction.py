@@ -54,12 +54,11 @@ def test_report_and_figures_are_written(run):
     assert re.search(r"total \d+\.\d s \((within|OVER) the 60 s target\)", report), \
         "the wall time is measured and reported (not asserted: make reproduce reports it)"
     assert results.solves > 50
-    assert {claim.verdict for claim in found} <= {reproduce.CONFIRMED, reproduce.PARTLY,
-                                                  reproduce.NOT_CONFIRMED}
+    assert {claim.verdict for claim in found} <= set(claims_module.VERDICTS)
     claim_sections = [part for part in report.split("\n## ") if part.startswith("Fig. ")]
     for row in (line for part in claim_sections for line in part.splitlines()
                 if line.startswith("| ") and "---" not in line):
-        assert len(re.findall(r"(?<!\\)\|", row)) == 4, f"a table row with stray pipes: {row}"
+        assert len(re.findall(r"(?<!\\)\|", row)) == 5, f"a table row with stray pipes: {row}"
 
 
 def test_every_program_succeeded_and_verifies(results):
@@ -148,21 +147,29 @@ def test_fig4_pulse_height(results):
 def test_fig5_best_scaling_pulse_height(results):
     ref, sweep = results.reference, results.ph_sweep
     errors = {p.request.p_h: scaling.scaling_error(p, ref).error for p in sweep}
-    tuned = results.fig5
-    assert 0.3 <= tuned.program.request.p_h <= 0.5, "paper: about 0.3; ours: about 0.4"
-    assert tuned.fit.error < min(errors[1.0], errors[0.2])
+    shifted = results.fig5_shifted
+    assert 0.3 <= shifted.program.request.p_h <= 0.5, "paper: about 0.3; ours (shifted): about 0.4"
+    assert shifted.fit.error < min(errors[1.0], errors[0.2])
     parts = [analysis.phase_errors(p, ref, scaling.scaling_error(p, ref)) for p in sweep]
     assert np.ptp([a for a, _ in parts]) > 2 * np.ptp([d for _, d in parts]), \
-        "deceleration phases line up; the differences are in the acceleration phase"
-    ratios = [np.divide(*analysis.phase_durations(p)) for p in sweep]
-    assert ratios[-1] > ratios[0], "the rising edge turns counterclockwise as P_h falls"
+        "shifted: deceleration phases line up; the differences are in the acceleration phase"
+    # The literal eqs. (16)-(17), from t = 0, against our quiet starts: the best P_h runs to the
+    # bottom of the range, and the rising edge turns clockwise (flatter) as P_h falls.
+    literal = {p.request.p_h: scaling.scaling_error(p, ref, align=False).error for p in sweep}
+    assert min(literal, key=literal.get) == min(literal)
+    assert results.fig5.program.request.p_h < 0.25 and results.fig5.fit.shift == 0.0
+    slopes = [analysis.rising_slope(p, ref) for p in sweep]  # P_h descending
+    assert slopes[0] > 1.0 > slopes[-1] and increasing(slopes[::-1]), "clockwise as P_h falls"
 
 
 def test_fig6_pulse_height_tuned_per_duration(results):
-    programs = [s.program for s in results.fig6]
+    programs = [s.program for s in results.fig6_shifted]
     heights = [p.request.p_h for p in programs]
     assert heights[0] == 1.0 and increasing([-h for h in heights])
-    for scaled, untuned in zip(results.fig6, results.fast_sweep):
+    literal = [scaling.scaling_error(s.program, results.reference, align=False).error
+               for s in results.fig6]
+    assert max(literal) > claims_module.WELL_SCALED, "literally, the quiet start is not scaled away"
+    for scaled, untuned in zip(results.fig6_shifted, results.fast_sweep):
         assert scaled.fit.error <= scaling.scaling_error(untuned, results.reference).error + 1e-9
         assert scaled.fit.error < 0.03
     assert increasing([-analysis.agonist_inputs(p)[0].max() for p in programs]), \
@@ -172,10 +179,10 @@ def test_fig6_pulse_height_tuned_per_duration(results):
 
 
 def test_fig7_duration_tuned_per_amplitude(results):
-    programs = [s.program for s in results.fig7]
+    programs = [s.program for s in results.fig7_shifted]
     durations = [p.request.duration for p in programs]
     assert [round(math.degrees(scaling.amplitude(p))) for p in programs] == [24, 48, 72]
-    assert all(s.fit.error < 0.03 for s in results.fig7)
+    assert all(s.fit.error < 0.03 for s in results.fig7_shifted)
     # Exact amplitude scaling: the same tuned duration until (10) is active (72 deg), then longer.
     assert abs(durations[0] - durations[1]) < 0.015
     assert durations[2] > durations[1] + 0.02
@@ -229,17 +236,32 @@ def test_fig7_near_the_limit_holds_the_papers_claims(results):
     assert np.all(np.diff([p.request.duration for p in programs]) > claims_module.DURATION_STEP)
     assert increasing([analysis.pulse_time(p) for p in programs])
     assert all(analysis.triphasic_bursts(p) for p in programs)
-    tuned = [analysis.initial_acceleration(s.program) for s in results.fig7]
+    tuned = [analysis.initial_acceleration(s.program) for s in results.fig7_shifted]
     assert max(tuned) > 2 * min(tuned), "tuned (no saturation): it scales with the distance"
 
 
-def test_viscosity_does_not_cause_the_asymmetry_here(results):
-    """Sect. 5 attributes the asymmetry to joint viscosity; with B = 0 ours grows instead."""
-    assert results.no_viscosity.success
-    assert results.no_viscosity.parameters.viscosity_ratio == 0.0
-    (a1, d1), (a0, d0) = (analysis.phase_durations(p) for p in (results.reference,
-                                                                results.no_viscosity))
-    assert d1 > a1 and (d0 - a0) / (d0 + a0) > (d1 - a1) / (d1 + a1)
+def test_viscosity_makes_the_torque_imbalance_not_the_velocity_asymmetry(results):
+    """Sects. 4.1 and 5 attribute both to joint viscosity: with B = 0 the velocity asymmetry
+    grows in every movement tried, the torque imbalance falls."""
+    assert len(results.viscosity) == 3
+    for with_b, without_b in results.viscosity:
+        assert with_b.success and without_b.success
+        assert without_b.parameters.viscosity_ratio == 0.0
+        (a1, d1), (a0, d0) = (analysis.phase_durations(p) for p in (with_b, without_b))
+        assert d1 > a1 and (d0 - a0) / (d0 + a0) > (d1 - a1) / (d1 + a1)
+        imbalance = [p.torque.max() / -p.torque.min() - 1 for p in (with_b, without_b)]
+        assert imbalance[1] < 0.5 * imbalance[0]
+
+
+def test_claims_on_a_family_that_is_not_well_scaled_are_not_counted(run):
+    found = run[2]
+    near = [c for c in found if c.figure == "Fig. 7, near the limit"]
+    assert near and all(c.verdict == claims_module.NOT_COUNTED for c in near)
+    assert all(c.why.startswith("Not counted: the paper states it of well-scaled") for c in near)
+    # Each claim graded on the literal measure carries the shifted one beside it.
+    fig5 = [c for c in found if c.figure == "Fig. 5" and "scales best" in c.paper]
+    assert fig5 and all(c.extension and c.extension_verdict in claims_module.VERDICTS
+                        for c in fig5)
 
 
 def test_stiffness_is_low_where_beta_varies_most(results):
@@ -255,10 +277,10 @@ def test_the_literal_normalisation_is_dominated_by_the_quiet_start(results):
 
 
 @pytest.mark.parametrize("slopes, verdict", [
-    ((1.3, 1.1, 0.9, 0.8), reproduce.CONFIRMED),      # monotone, turning about the reference
-    ((1.3, 1.2, 1.1, 1.05), reproduce.PARTLY),        # monotone, but all steeper
-    ((1.3, 1.1, 0.85, 0.9, 0.7), reproduce.PARTLY),   # straddles, rank correlation 0.9
-    ((0.8, 0.9, 1.1, 1.3), reproduce.NOT_CONFIRMED),  # clockwise
+    ((0.8, 0.9, 1.1, 1.3), reproduce.CONFIRMED),      # steeper as P_h falls, about the reference
+    ((1.05, 1.1, 1.2, 1.3), reproduce.PARTLY),        # counterclockwise, but all steeper
+    ((0.7, 0.9, 0.85, 1.1, 1.3), reproduce.PARTLY),   # straddles, rank correlation 0.9
+    ((1.3, 1.1, 0.9, 0.8), reproduce.NOT_CONFIRMED),  # flatter as P_h falls: clockwise
 ])
 def test_the_rotation_verdict(slopes, verdict):
     heights = [1.0, 0.8, 0.6, 0.3, 0.2][-len(slopes):]

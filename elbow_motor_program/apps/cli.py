@@ -29,8 +29,11 @@ from elbow_motor_program.core.errors import (ElbowMotorProgramError, InvalidInpu
 from elbow_motor_program.core.names import JOINT_NAME, PLANNER_NODE, UNITS
 from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelParameters
 from elbow_motor_program.core.planning.ocp import MAX_INTERVALS, MIN_INTERVALS
+from elbow_motor_program.core.planning.criteria import CRITERIA
 from elbow_motor_program.core.planning.options import SOLVERS, SolverOptions
-from elbow_motor_program.core.planning.request import MAX_DURATION, MovementRequest
+from elbow_motor_program.core.planning.request import (COACTIVATION_ENDS, COACTIVATION_PRESETS,
+                                                       MAX_DURATION, MovementRequest,
+                                                       check_coactivation_ends)
 from elbow_motor_program.core.planning.service import plan, planner_for
 from elbow_motor_program.core.outputs.stimulation import DRIVE_DESIGNS
 from elbow_motor_program.recording.bag import reindex
@@ -39,6 +42,8 @@ from elbow_motor_program.recording.replay import replay_offline
 from elbow_motor_program.reproduction import reproduce as reproduction
 
 FIG2 = {"p0_deg": 80.0, "pf_deg": 116.0, "p_h": 1.0, "duration": 0.25}
+#: The boundary co-activations the CLI offers by name.
+ENDS_CHOICES = (*COACTIVATION_ENDS, *COACTIVATION_PRESETS)
 DEFAULT_INTERVALS = 100
 #: Settings of the motor_program node that a --params-file may hold besides the model
 #: parameters: the ones the CLI uses (with the flag that overrides them) and the ones it ignores.
@@ -72,16 +77,29 @@ def _add_plan(subparsers):
     plan.add_argument("--intervals", type=int, default=None,
                       help=f"transcription intervals in [{MIN_INTERVALS}, {MAX_INTERVALS}] "
                            f"(default: the --params-file's, else {DEFAULT_INTERVALS})")
+    _add_ends_option(plan)
     plan.add_argument("--ri-gain", type=float, default=None,
                       help="reciprocal-inhibition gain r_f = r_e in 1/rad (default 1.0); "
                            "overrides --param r_f/r_e and the --params-file")
     _add_parameter_options(plan)
     plan.add_argument("--solver", choices=SOLVERS, default=None,
                       help=f"NLP solver (default: the --params-file's, else {SolverOptions.solver})")
+    plan.add_argument("--criterion", choices=CRITERIA, default=SolverOptions.criterion,
+                      help="the criterion minimised: effort (the paper's J = integral of sigma "
+                           "beta_dot^2, default) or a rival on the same plant (jerk, "
+                           "torque_change, muscle_inputs, constant_stiffness)")
     plan.add_argument("--out", type=Path, default=Path("motor_program_out"),
                       help="output folder, created if missing (default ./motor_program_out)")
     plan.add_argument("--no-plot", action="store_true", help="skip program.png")
     plan.set_defaults(run=_run_plan)
+
+
+def _add_ends_option(parser):
+    parser.add_argument("--ends", choices=ENDS_CHOICES, default="rest",
+                        help="co-activation of the start and end rest postures: rest (c_rest at "
+                             "both, default), free_equal (chosen, equal), or a preset: "
+                             + ", ".join(f"{name} (c(0) = {c0:g}, c(t_f) = {cf:g})"
+                                         for name, (c0, cf) in COACTIVATION_PRESETS.items()))
 
 
 def _add_parameter_options(parser):
@@ -224,7 +242,12 @@ def _checked_request(args, params):
     elif args.p0 == args.pf:
         raise InvalidInputError(
             f"--duration auto: velocity scaling needs a movement, but --p0 = --pf = {args.p0:g} deg")
-    return MovementRequest(math.radians(args.p0), math.radians(args.pf), args.ph, duration)
+    try:
+        check_coactivation_ends(args.ends, args.ph)
+    except InvalidInputError as error:
+        raise InvalidInputError(f"--ends {args.ends} with --ph {args.ph:g}: {error}") from None
+    return MovementRequest(math.radians(args.p0), math.radians(args.pf), args.ph, duration,
+                           args.ends)
 
 
 def _output_folder(path):
@@ -252,7 +275,7 @@ def _run_plan(args):
     if solver not in SOLVERS:
         raise InvalidInputError(f"--params-file {args.params_file}: solver = {solver!r} is not one "
                                 f"of {', '.join(SOLVERS)}")
-    planner = planner_for(intervals, SolverOptions(solver=solver))
+    planner = planner_for(intervals, SolverOptions(solver=solver, criterion=args.criterion))
     try:
         program = plan(request, params, planner=planner)
     except ElbowMotorProgramError as error:
@@ -469,7 +492,11 @@ def _add_bag_commands(subparsers):
 
 def _run_reproduce(args):
     settings = reproduction.QUICK if args.quick else reproduction.Settings()
-    results, found, total = reproduction.reproduce(args.out, settings)
+    store = None
+    if args.monte_carlo is not None:
+        from elbow_motor_program.cluster.sampling import read_store
+        store = read_store(args.monte_carlo)
+    results, found, total = reproduction.reproduce(args.out, settings, monte_carlo=store)
     for claim in found:
         print(f"{claim.figure}: {claim.verdict}: {claim.paper}")
     ok, _, _ = reproduction.verification_summary(results)
@@ -489,7 +516,58 @@ def _add_reproduce(subparsers):
                               "(default ./reproduction_out)")
     command.add_argument("--quick", action="store_true",
                          help="fewer movements per figure (the tests' set)")
+    command.add_argument("--monte-carlo", type=Path, metavar="FILE",
+                         help="a stored Monte Carlo run (`montecarlo --out FILE`) to report")
     command.set_defaults(run=_run_reproduce)
+
+
+def _add_montecarlo(subparsers):
+    command = subparsers.add_parser(
+        "montecarlo", help="how robust each verdict is over the open model parameters (Dask)",
+        description="Draw the parameters the paper leaves open or gives without a tolerance "
+                    "(r, c_rest, b, B's factor, kappa; +-20 %%, flexor and extensor apart), plan "
+                    "the reproduction's quick set for each sample and grade every claim, on "
+                    "Dask (a LocalCluster, or --scheduler); run the same command to resume.")
+    command.add_argument("--samples", type=int, required=True,
+                         help="samples besides the nominal parameters (a Latin hypercube)")
+    command.add_argument("--out", type=Path, required=True,
+                         help="the store (JSON lines), created or resumed")
+    command.add_argument("--workers", type=int, default=2,
+                         help="local Dask worker processes (default 2: both cores)")
+    command.add_argument("--scheduler", metavar="ADDRESS",
+                         help="an existing Dask scheduler (tcp://host:port) instead of a LocalCluster")
+    command.add_argument("--seed", type=int, default=None, help="the draw's seed (default 20)")
+    command.set_defaults(run=_run_montecarlo)
+
+
+def _run_montecarlo(args):
+    from elbow_motor_program.cluster.sampling import read_store, run_samples
+    from elbow_motor_program.reproduction import monte_carlo, survival
+    if args.samples < 0:
+        raise InvalidInputError(f"--samples = {args.samples} must be zero or more")
+    if args.workers < 1:
+        raise InvalidInputError(f"--workers = {args.workers} must be at least 1")
+    seed = monte_carlo.SEED if args.seed is None else args.seed
+    started = "resuming" if args.out.exists() else "starting"
+    print(f"{started} {args.out}: {args.samples} samples and the nominal parameters on "
+          f"{args.scheduler or f'{args.workers} local Dask workers'}", file=sys.stderr)
+    try:
+        summary = run_samples(args.out, monte_carlo.evaluate, monte_carlo.draw(args.samples, seed),
+                              monte_carlo.config(args.samples, seed), scheduler=args.scheduler,
+                              workers=args.workers)
+    except KeyboardInterrupt:
+        print(f"\nelbow-motor-program montecarlo: interrupted; the finished samples are kept in "
+              f"{args.out}: run the same command to compute the rest", file=sys.stderr)
+        return 130
+    _, records = read_store(args.out)
+    tally, nominal, failed, walls = survival.summarise(records)
+    agree = survival.survival(tally, nominal)
+    survivors = sum(share >= survival.SURVIVES for share in agree.values())
+    print(f"wrote {summary.path}: {summary.computed} samples computed in {summary.wall_s:.1f} s on "
+          f"{summary.workers} workers ({summary.rate * 60:.2f} samples/min), {summary.kept} kept "
+          f"from an earlier run, {len(failed)} not plannable; {survivors} of {len(agree)} verdicts "
+          f"survive (>= {survival.SURVIVES:.0%} of the samples agree with the nominal one)")
+    return 0
 
 
 def _add_stimulation(subparsers):
@@ -587,6 +665,7 @@ def _add_library(subparsers):
                             f"{DEFAULT_INTERVALS})")
     build.add_argument("--solver", choices=SOLVERS, default=SolverOptions.solver,
                        help=f"NLP solver (default {SolverOptions.solver})")
+    _add_ends_option(build)
     _add_parameter_options(build)
     build.set_defaults(run=_run_library)
 
@@ -608,7 +687,8 @@ def _run_library(args):
     try:
         summary = build_library(args.out, amplitudes, args.pulse_heights, args.durations, params,
                                 intervals, SolverOptions(solver=args.solver),
-                                scheduler=args.scheduler, workers=args.workers)
+                                scheduler=args.scheduler, workers=args.workers,
+                                coactivation_ends=args.ends)
     except KeyboardInterrupt:
         print(f"\nelbow-motor-program library build: interrupted; the finished programs are kept "
               f"in {args.out}: run the same command to compute the rest", file=sys.stderr)
@@ -626,6 +706,7 @@ def build_parser():
     subparsers = parser.add_subparsers(dest="command", required=True)
     _add_plan(subparsers)
     _add_reproduce(subparsers)
+    _add_montecarlo(subparsers)
     _add_replay(subparsers)
     _add_bag_commands(subparsers)
     _add_library(subparsers)

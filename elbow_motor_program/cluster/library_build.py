@@ -33,7 +33,7 @@ PROGRESS_PERIOD = 1.0
 _local = threading.local()  # per worker thread: its planner (CasADi solvers are not thread-safe)
 
 
-def solve_entry(amplitude, p_h, duration, p0, params, intervals, options):
+def solve_entry(amplitude, p_h, duration, p0, params, intervals, options, coactivation_ends="rest"):
     """In a worker: the cold, verified program of one entry, as the arrays the file stores."""
     planners = getattr(_local, "planners", None)
     if planners is None:
@@ -42,7 +42,8 @@ def solve_entry(amplitude, p_h, duration, p0, params, intervals, options):
     if key not in planners:
         planners[key] = MotorProgramPlanner(intervals, options)
     start = time.perf_counter()
-    program = planners[key].plan(MovementRequest(p0, p0 + amplitude, p_h, duration), params)
+    program = planners[key].plan(MovementRequest(p0, p0 + amplitude, p_h, duration,
+                                                 coactivation_ends), params)
     lam_x, lam_g = program.multipliers
     return {"success": program.success, "cost": program.cost,
             "iterations": program.solver.iterations, "status": program.solver.status,
@@ -84,7 +85,7 @@ def checked_grid(amplitudes, pulse_heights, durations, params):
     return axes
 
 
-def _create(path, axes, params, intervals, options):
+def _create(path, axes, params, intervals, options, coactivation_ends="rest"):
     shape = tuple(len(a) for a in axes)
     width, constraints = 8 * intervals + 6, 7 * intervals + 1
     temporary = path.with_name(path.name + ".partial")
@@ -105,6 +106,7 @@ def _create(path, axes, params, intervals, options):
             "parameters": json.dumps(params.as_dict(), sort_keys=True),
             "parameters_digest": params.digest(),
             "solver_options": lib.solver_options_json(options),
+            "coactivation_ends": lib.ends_json(coactivation_ends),
             "versions": json.dumps(lib.versions(), sort_keys=True),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         })
@@ -131,7 +133,7 @@ def _recover(path):
     temporary.replace(path)
 
 
-def _check_resumable(path, axes, params, intervals, options):
+def _check_resumable(path, axes, params, intervals, options, coactivation_ends="rest"):
     """Refuse to resume into a file made for something else; returns the done mask."""
     def refuse(reason):
         raise InvalidInputError(f"cannot resume the library {path}: {reason}; use another --out "
@@ -153,6 +155,9 @@ def _check_resumable(path, axes, params, intervals, options):
         refuse(f"it was built on {int(attrs['intervals'])} intervals, not {intervals}")
     if attrs["solver_options"] != lib.solver_options_json(options):
         refuse(f"it was built with other solver options ({attrs['solver_options']})")
+    stored_ends = lib.ends_from_json(attrs.get("coactivation_ends"))
+    if stored_ends != coactivation_ends:
+        refuse(f"it was built with coactivation_ends = {stored_ends!r}, not {coactivation_ends!r}")
     for name, old, new in zip(("amplitudes", "pulse heights", "durations"), stored, axes):
         if old.shape != new.shape or not np.array_equal(old, new):
             refuse(f"its {name} are {np.round(old, 6).tolist()}, not {np.round(new, 6).tolist()}")
@@ -180,19 +185,27 @@ def stderr_progress(done, total, kept, rate):
 
 def build_library(path, amplitudes, pulse_heights, durations, params=ModelParameters(),
                   intervals=100, options=SolverOptions(), scheduler=None, workers=2,
-                  processes=True, progress=stderr_progress, client=None):
+                  processes=True, progress=stderr_progress, client=None, coactivation_ends="rest"):
     """Compute the missing entries of the library at ``path`` (created if missing) on Dask:
     ``client`` if given, else the scheduler at ``scheduler``, else a LocalCluster of
-    ``workers`` single-threaded workers (processes, or threads with ``processes=False``).
+    ``workers`` single-threaded workers (processes, or threads with ``processes=False``); every
+    entry planned with ``coactivation_ends`` (a :class:`MovementRequest` boundary choice).
     Returns a :class:`BuildSummary`. Interrupted (KeyboardInterrupt), it keeps what finished."""
     path = Path(path)
     axes = checked_grid(amplitudes, pulse_heights, durations, params)
+    ends = MovementRequest(params.theta_min, params.theta_min, 1.0, 1.0,
+                           coactivation_ends).validated(params)
+    coactivation_ends, end = ends.coactivation_ends, ends.end_coactivations(params)[1]
+    if coactivation_ends != "rest" and end is not None and min(axes[1]) < end:
+        raise InvalidInputError(
+            f"coactivation_ends = {coactivation_ends!r} ends at c(t_f) = {end:g}, which a pulse "
+            f"height below it cannot reach (eq. (7)); the smallest pulse height is {min(axes[1]):g}")
     if not path.parent.is_dir():
         raise InvalidInputError(f"--out {path}: the folder {path.parent} does not exist")
     exists = path.exists()
     if exists:
         _recover(path)
-        done = _check_resumable(path, axes, params, intervals, options)
+        done = _check_resumable(path, axes, params, intervals, options, coactivation_ends)
     else:
         done = np.zeros(tuple(len(a) for a in axes), dtype=bool)
     missing = [tuple(int(v) for v in index) for index in np.argwhere(~done)]
@@ -205,7 +218,7 @@ def build_library(path, amplitudes, pulse_heights, durations, params=ModelParame
         if own:  # connect before creating the file: a wrong --scheduler leaves nothing behind
             client, cluster = _client(scheduler, workers, processes)
         if not exists:
-            _create(path, axes, params, intervals, options)
+            _create(path, axes, params, intervals, options, coactivation_ends)
         futures = []
         try:
             from distributed import as_completed
@@ -213,7 +226,7 @@ def build_library(path, amplitudes, pulse_heights, durations, params=ModelParame
                 f.swmr_mode = True  # the file on disk stays consistent between writes
                 p0 = f["p0"][()]
                 futures = [client.submit(solve_entry, axes[0][i], axes[1][j], axes[2][k], p0[i],
-                                         params, intervals, options, pure=False)
+                                         params, intervals, options, coactivation_ends, pure=False)
                            for i, j, k in missing]
                 where = {future.key: index for future, index in zip(futures, missing)}
                 last = 0.0

@@ -10,7 +10,7 @@ program library is built on (elbow_motor_program.library); the reproduction keep
 pool (measured: no faster on 2 local cores, see the README's Speed section).
 """
 
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, fields, replace
 import math
 import multiprocessing
@@ -21,6 +21,7 @@ import numpy as np
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.model.parameters import ModelParameters
 from elbow_motor_program.core.planning.ocp import MotorProgramPlanner
+from elbow_motor_program.core.planning.options import SolverOptions
 from elbow_motor_program.core.planning.program import MotorProgram
 from elbow_motor_program.core.planning.request import MAX_DURATION, MovementRequest
 from elbow_motor_program.core.planning.scaling import (normalised_velocity, relative_rms, secant_limit,
@@ -232,13 +233,15 @@ class _CountingPlanner(MotorProgramPlanner):
 _worker_planners = threading.local()  # per worker thread (Dask workers may be threads)
 
 
-def _in_worker(intervals, task, arguments):
-    """In a worker: ``task(planner, **arguments)`` on this thread's planner for the grid
-    (built on first use); returns the result and the number of solves it took."""
+def _in_worker(grid, task, arguments):
+    """In a worker: ``task(planner, **arguments)`` on this thread's planner for ``grid``
+    (intervals, or (intervals, SolverOptions); built on first use); returns the result and the
+    number of solves it took."""
     planners = _worker_planners.__dict__.setdefault("by_grid", {})
-    if intervals not in planners:
-        planners[intervals] = _CountingPlanner(intervals)
-    planner = planners[intervals]
+    if grid not in planners:
+        intervals, options = grid if isinstance(grid, tuple) else (grid, SolverOptions())
+        planners[grid] = _CountingPlanner(intervals, options)
+    planner = planners[grid]
     before = planner.solves
     result = task(planner, **arguments)
     return result, planner.solves - before
@@ -269,7 +272,8 @@ class Pending:
 
 
 class ParallelRunner:
-    """Worker processes (default 2, both cores), each with its own planner per grid.
+    """Worker processes (default 2, both cores), each with its own planner per grid; with
+    ``workers=0`` every task runs in this process when submitted (inside a Dask task).
 
     Workers are spawned (not forked, so a caller with ROS or IPOPT threads is safe) and keep
     their planners between calls; ``solves`` counts the solves of every collected result.
@@ -280,30 +284,38 @@ class ParallelRunner:
         self.intervals = int(intervals)
         self.solves = 0
         self._client = client
+        self._pool = None
         if client is not None:  # a dask.distributed Client: its worker threads are the workers
             self.workers = sum(client.nthreads().values())
-            self._pool = None
         else:
             self.workers = int(workers)
-            self._pool = ProcessPoolExecutor(self.workers,
-                                             mp_context=multiprocessing.get_context("spawn"))
+            if self.workers > 0:  # 0: in this process, each task when submitted (a Dask task)
+                self._pool = ProcessPoolExecutor(self.workers,
+                                                 mp_context=multiprocessing.get_context("spawn"))
 
     def _submit(self, *arguments):
         if self._client is not None:
             return self._client.submit(*arguments, pure=False)
+        if self._pool is None:
+            done = Future()
+            done.set_result(arguments[0](*arguments[1:]))
+            return done
         return self._pool.submit(*arguments)
 
-    def submit(self, task, intervals=None, **kwargs):
-        """Run ``task(planner, **kwargs)`` in a worker (on ``intervals``, default the runner's)."""
+    def submit(self, task, intervals=None, options=None, **kwargs):
+        """Run ``task(planner, **kwargs)`` in a worker (on ``intervals``, default the runner's;
+        a planner with solver ``options``, e.g. another criterion, if given)."""
+        grid = intervals or self.intervals
         return Pending(self, [self._submit(
-            _in_worker, intervals or self.intervals, task, kwargs)], single=True)
+            _in_worker, grid if options is None else (grid, options), task, kwargs)], single=True)
 
     def submit_chains(self, task, items, count=None, **common):
         """:func:`run_chain` over ``items``, cut into ``count`` (default: one per worker)
         contiguous chunks, each a warm-started chain in a worker."""
         return Pending(self, [self._submit(_in_worker, self.intervals, run_chain,
                                            dict(common, task=task, items=chunk))
-                              for chunk in chunks(items, count or self.workers)], single=False)
+                              for chunk in chunks(items, count or max(self.workers, 1))],
+                       single=False)
 
     def sweep(self, request, name, values, params=ModelParameters(), verify=True):
         """:func:`sweep` on every worker; returns the MotorPrograms in value order."""

@@ -91,11 +91,12 @@ DEFAULT_REASON = (
     "peak sigma of {sigma:.1f} N·m/rad leaves Fig. 2D's axis (80) by {sigma_excess:.1f} %, and "
     "its theta drift at r = 5 of {drift:.2f}° exceeds the {drift_limit:g}° threshold by "
     "{drift_excess:.2f}° and is not monotone in c_rest (the optimum's structure changes with the "
-    "time (10) is active). The discrepancies that matter are not resolved by any choice: the "
-    "best P_h under the shifted measure is at least {lowest_ph:.2f} in every rest row "
-    "({best_ph:.2f} for the best row, {default_ph:.2f} for the default), the literal measure "
-    "prefers P_h = {literal_ph:.2f}, the smallest of the sweep, in every rest row, and every "
-    "slow program keeps its quiet start. Free but equal co-activation fits worst: its reference "
+    "time (10) is active). With c(0) = c(t_f) the discrepancies that matter are not resolved "
+    "by any choice: the best P_h under the shifted measure is at least {lowest_ph:.2f} in every "
+    "rest row ({best_ph:.2f} for the best row, {default_ph:.2f} for the default), the literal "
+    "measure prefers P_h = {literal_ph:.2f}, the smallest of the sweep, in every rest row, and "
+    "every slow program keeps its quiet start (apart, c(0) = 0 removes it: *Start and end "
+    "apart*). Free but equal co-activation fits worst: its reference "
     "chooses c = {free_c:.2f} at the ends, which raises Fig. 2's peak stiffness to {free_sigma:.0f} "
     "N·m/rad and makes 36° feasible in {free_limit:.3f} s. Changing c_rest would also move the "
     "plant's rest-stability limit and every number documented for the default; the other "
@@ -277,3 +278,199 @@ def table(results):
             f"{r.ri_drift_deg:.2f} | {r.ri_offset_drift:.3f} | {r.overshoot_deg:.1f} | "
             f"{score(r)} of {len(criteria(r))} |")
     return lines
+
+
+# --- The start and end co-activation apart (issue 20, item 2) -------------------------------------
+
+#: c(0) of the 2-D study (None: chosen by the optimisation within [0, P_h]).
+ENDS_STARTS = (0.0, 0.025, 0.05, None)
+#: c(t_f) of the 2-D study.
+ENDS_FINALS = (0.1, 0.15, 0.2, 0.25)
+#: The study's (c(0), c(t_f)) pairs: the default rest ends (c_rest = 0.1 at both), then every
+#: combination.
+ENDS_GRID = ((0.1, 0.1),) + tuple((c0, cf) for cf in ENDS_FINALS for c0 in ENDS_STARTS)
+
+#: Fig. 2D as far as this copy of the paper shows it. The paper is available here as text only:
+#: its extraction keeps Fig. 2D's axis (0-80 N*m/rad, ticks every 20) and legend (joint, flexor
+#: and extensor stiffness) but not the curves, so sigma(0) and sigma(t_f) cannot be read off
+#: it. None until someone reads them from the printed figure: with a reading, the study adds a
+#: row pinned at c = sigma / (kappa_f + kappa_e) (at rest a_f = a_e = c / 2, so sigma = 250 c).
+FIG2D_READING = None
+
+
+def coactivation_at_rest(sigma, params=ModelParameters()):
+    """The co-activation of a rest posture of joint stiffness ``sigma`` [N*m/rad]: sigma =
+    kappa_f c / 2 + kappa_e c / 2 (250 c with Table 1)."""
+    return 2.0 * sigma / (params.kappa_f + params.kappa_e)
+
+
+@dataclass
+class EndsResult:
+    """What :func:`study_ends` measured for one (c(0), c(t_f)) pair (SI units)."""
+
+    ends: tuple
+    limit: float              # shortest feasible duration of 36 deg at P_h = 1 [s]
+    reference: object         # the Fig. 2 movement (0.22 s) with these ends
+    heights: list             # the Fig. 4 sweep's P_h (those with P_h >= c(t_f))
+    literal: list             # literal eqs. (16)-(17) scaling error, per P_h
+    shifted: list             # time-shifted scaling error, per P_h
+    rising: list              # literal error before the reference's peak, per P_h
+    falling: list             # literal error after it, per P_h
+    slopes: list              # rising-edge slope over the reference's, per P_h
+    quiet_ms: dict            # P_h -> quiet start of the 0.4 s movement [ms]
+    solves: int
+
+    @property
+    def label(self):
+        c0, cf = self.ends
+        return f"c(0) = {'free' if c0 is None else f'{c0:g}'}, c(t_f) = {cf:g}"
+
+    @property
+    def start_coactivation(self):
+        return float(self.reference.c[0])
+
+    @property
+    def overshoot(self):
+        """beta's overshoot of Pf in the reference, as a fraction of the distance."""
+        return analysis.beta_overshoot(self.reference) / abs(REFERENCE.pf - REFERENCE.p0)
+
+    @property
+    def best_literal(self):
+        return best_height(self.heights, self.literal)
+
+    @property
+    def best_shifted(self):
+        return best_height(self.heights, self.shifted)
+
+
+def study_ends(planner, ends, params=ModelParameters(), heights=STUDY_HEIGHTS):
+    """Measure one (c(0), c(t_f)) pair (see :class:`EndsResult`): the feasibility limit and the
+    reference, and the Fig. 4 sweep at 0.4 s over the ``heights`` that can reach c(t_f)."""
+    p0, pf = REFERENCE.p0, REFERENCE.pf
+    limit = analysis.shortest_duration(planner, p0, pf, 1.0, params, coactivation_ends=ends)
+    reference = planner.plan(MovementRequest(p0, pf, 1.0, REFERENCE.duration, ends), params,
+                             warm_start=limit.program)
+    heights = [h for h in heights if h >= ends[1]]
+    slow = MovementRequest(p0, pf, 1.0, STUDY_DURATION, ends)
+    sweep = analysis.sweep(planner, slow, "p_h", heights, params, verify=False)
+    fits = [scaling_error(p, reference, align=False) for p in sweep]
+    parts = [analysis.phase_errors(p, reference, f) for p, f in zip(sweep, fits)]
+    return EndsResult(
+        ends=ends, limit=limit.duration, reference=reference, heights=heights,
+        literal=[f.error for f in fits], shifted=[scaling_error(p, reference).error for p in sweep],
+        rising=[a for a, _ in parts], falling=[d for _, d in parts],
+        slopes=[analysis.rising_slope(p, reference) for p in sweep],
+        quiet_ms={p.request.p_h: 1000 * analysis.quiet_start(p) for p in sweep},
+        solves=limit.solves + 1 + len(sweep))
+
+
+#: The heights of Fig. 5A (the four the paper draws).
+_DRAWN = (1.0, 0.6, 0.3, 0.2)
+
+
+def ends_criteria(result):
+    """{statement: met} on the literal measures and Fig. 2's shape for one pair."""
+    from elbow_motor_program.reproduction import claims
+    ref = result.reference
+    low, high = FASTEST_RANGE
+    drawn = [i for i, h in enumerate(result.heights) if h in _DRAWN]
+    mainly = all(result.rising[i] > result.falling[i] for i in drawn) if drawn else False
+    spread = np.ptp(result.rising) > claims.PHASE_SPREAD_RATIO * np.ptp(result.falling)
+    verdict, _ = claims._rotation(result.heights, result.slopes)
+    bounds = ref.solver.active_bounds
+    lead_lag = (any(s.startswith("beta leads") for s in bounds)
+                and any(s.startswith("beta lags") for s in bounds))
+    shape = (analysis.pulses(ref) == 3 and analysis.triphasic_bursts(ref) is not None
+             and all(claims.n_shape(ref)))
+    magnitudes = fig2_magnitudes(ref)
+    inside = all(lo <= magnitudes[name] <= hi for name, lo, hi, _ in FIG2_AXES)
+    return {
+        f"fastest 36° in {low:g}-{high:g} s": low <= result.limit <= high,
+        "literal best P_h within 0.05 of 0.3": abs(result.best_literal - BEST_PH_PAPER)
+        <= BEST_PH_TOLERANCE and result.best_literal > min(result.heights),
+        "literal: deceleration lines up, acceleration differs": bool(mainly and spread),
+        "rising edge counterclockwise": verdict == claims.CONFIRMED,
+        "Fig. 2 within the paper's axes": inside,
+        "small overshoot (within Fig. 2A)": 0 < result.overshoot <= claims.SMALL_OVERSHOOT,
+        "(10) active leading and lagging": lead_lag,
+        "N shape, three pulses, triphasic": shape,
+    }
+
+
+def ends_score(result):
+    return sum(ends_criteria(result).values())
+
+
+def ends_table(results):
+    """The 2-D study as markdown table lines."""
+    lines = ["| c(0) | c(t_f) | sigma(0), sigma(t_f) (N·m/rad) | fastest 36° (s) | quiet start "
+             "at 0.4 s, P_h = 1 / 0.3 (ms) | literal E over P_h (min-max) | best P_h: literal / "
+             "shifted | literal error before / after the peak, P_h = 0.3 | rising-edge slopes, "
+             "P_h = 1 -> lowest | Fig. 2: peak sigma, torque, overshoot (of the distance) | "
+             "criteria met |", "|---" * 11 + "|"]
+    for r in results:
+        c0, cf = r.ends
+        ref = r.reference
+        i = r.heights.index(0.3) if 0.3 in r.heights else None
+        phase = f"{r.rising[i]:.3f} / {r.falling[i]:.3f}" if i is not None else "—"
+        quiet = (f"{r.quiet_ms.get(1.0, math.nan):.0f} / "
+                 f"{r.quiet_ms[0.3]:.0f}" if 0.3 in r.quiet_ms else
+                 f"{r.quiet_ms.get(1.0, math.nan):.0f} / —")
+        lines.append(
+            f"| {'free: ' + f'{r.start_coactivation:.3f}' if c0 is None else f'{c0:g}'} | {cf:g} | "
+            f"{ref.sigma[0]:.1f}, {ref.sigma[-1]:.1f} | {r.limit:.4f} | {quiet} | "
+            f"{min(r.literal):.3f}-{max(r.literal):.3f} | {r.best_literal:.2f} / "
+            f"{r.best_shifted:.2f} | {phase} | {r.slopes[0]:.2f} -> {r.slopes[-1]:.2f} | "
+            f"{ref.sigma.max():.0f}, {ref.torque.max():+.1f} / {ref.torque.min():+.1f}, "
+            f"{r.overshoot:.2f} | {ends_score(r)} of {len(ends_criteria(r))} |")
+    return lines
+
+
+def ends_section(results):
+    """The report's *Start and end apart* section ([] without the study)."""
+    study = results.ends_study
+    if not study:
+        return []
+    from elbow_motor_program.core.planning.request import COACTIVATION_PRESETS
+    best = max(study, key=ends_score)
+    criteria = "; ".join(ends_criteria(study[0]))
+    lines = [
+        "## Start and end apart",
+        "",
+        "The study above ties c(0) to c(t_f). Here they are apart: every pair of c(0) in "
+        f"{{{', '.join('free' if c is None else f'{c:g}' for c in ENDS_STARTS)}}} and c(t_f) in "
+        f"{{{', '.join(f'{c:g}' for c in ENDS_FINALS)}}} (`MovementRequest.coactivation_ends = "
+        "(c0, cf)`; free: chosen by the optimisation within [0, P_h]), each end a rest posture "
+        "at its co-activation, the reference at 0.22 s and Fig. 4's sweep at 0.4 s with the same "
+        f"ends over P_h = {min(STUDY_HEIGHTS):g}-{max(STUDY_HEIGHTS):g} where P_h >= c(t_f) (c "
+        "follows N <= P_h: a lower P_h cannot reach c(t_f)). Scored on the literal measures and "
+        f"on Fig. 2's shape: {criteria}.",
+        "",
+        "Fig. 2D cannot pin the ends here: this copy of the paper is its text, which keeps Fig. "
+        "2D's axis (0-80 N·m/rad) and legend but not its curves, so sigma(0) and sigma(t_f) "
+        "cannot be read off it (`boundary.FIG2D_READING` is None; with a reading, c = sigma / "
+        "250 at rest pins both ends). The free c(0) is the model's own answer instead: the "
+        "optimisation sets it to "
+        f"{_list(sorted({round(x.start_coactivation, 3) for x in study if x.ends[0] is None}))} "
+        "whatever c(t_f).",
+        "",
+    ] + ends_table(study) + [""]
+    rest = next((x for x in study if x.ends == (0.1, 0.1)), None)
+    text = (f"**Best pair: {best.label}** ({ends_score(best)} of {len(ends_criteria(best))}"
+            + (f"; the default rest ends meet {ends_score(rest)}). " if rest else "). "))
+    if COACTIVATION_PRESETS:
+        text += "Offered as " + ", ".join(
+            f"the preset `{name}` = (c(0) = {c0:g}, c(t_f) = {cf:g})"
+            for name, (c0, cf) in COACTIVATION_PRESETS.items())
+        text += (" (`coactivation_ends`: planner, `elbow-motor-program plan --ends`, the "
+                 "service's `coactivation_ends` field, `library build --ends`). ")
+    lines += [text + PRESET_REASON, ""]
+    return lines
+
+
+def _list(values):
+    return ", ".join(f"{v:g}" for v in values)
+
+
+#: Where the preset's evidence continues: every claim graded under it (the report's next part).
+PRESET_REASON = "Every claim graded again under it, and why the default stays: below."

@@ -110,10 +110,11 @@ def draw_figures(results, directory):
                "s--", color="grey", label="literal (s = 0)")
     right.set_yscale("log")
     right.set_title("B (ours): E against P_h, shifted (—) and literal (- -)", fontsize=9)
-    tuned = [(r.fig5, f"tuned, {settings.intervals} intervals")]
+    tuned = [(r.fig5, f"tuned (literal), {settings.intervals} intervals"),
+             (r.fig5_shifted, f"tuned (shifted), {settings.intervals} intervals")]
     if r.fig5_check:
-        tuned.append((r.fig5_check, f"tuned, {settings.check_intervals} intervals"))
-    for (scaled, label), marker in zip(tuned, ("r*", "bs")):
+        tuned.append((r.fig5_check, f"tuned (literal), {settings.check_intervals} intervals"))
+    for (scaled, label), marker in zip(tuned, ("r*", "k^", "bs")):
         right.plot(scaled.program.request.p_h, scaled.fit.error, marker, ms=9, label=label)
     right.legend(fontsize=7)
     save(figure, paths[5])
@@ -135,8 +136,9 @@ def draw_figures(results, directory):
         programs = [s.program for s in family]
         figure, axes = _family_figure(title, programs, labels,
                                       [THETA, VELOCITY, None, STIFFNESS, INPUTS, EXCITATION])
-        _normalised(axes[2], reference, programs, [scaling_error(p, reference) for p in programs],
-                    labels)
+        _normalised(axes[2], reference, programs,
+                    [scaling_error(p, reference, align=False) for p in programs], labels)
+        axes[2].set_xlabel("normalised time t′ (s), literal eqs. (16)-(17)")
         save(figure, paths[number])
     return paths
 

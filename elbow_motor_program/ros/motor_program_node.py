@@ -350,6 +350,7 @@ class MotorProgramNode(Node):
         duration = None if request.duration == 0.0 else request.duration
         initial_state = tuple(request.initial_state) or None
         movement = MovementRequest(request.p0, request.pf, request.p_h, duration,
+                                   request.coactivation_ends or "rest",
                                    initial_state=initial_state)
         # Library entries start at rest: a request from a measured state is solved.
         answered = (None if initial_state is not None

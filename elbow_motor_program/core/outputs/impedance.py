@@ -1,20 +1,27 @@
 """The impedance schedule of a program, for variable-impedance controllers (ROS-free).
 
-The equilibrium-point model prescribes, at each instant, an equilibrium angle beta, a joint
-stiffness sigma = K_f + K_e (eq. (3)) and a joint viscosity B = viscosity_ratio * sigma. A
-controller renders it on the joint as
+The schedule carries, per sample, beta (the model's equilibrium trajectory), k = sigma = K_f + K_e
+(the muscles' own stiffness, eq. (3)), b = B = viscosity_ratio * sigma and a feedforward torque.
+A controller renders it on the joint as
 
     tau = k (beta - theta) - b theta_dot + tau_ff,
-
-with k = sigma, b = B. Derivation of tau_ff: on a rigid forearm of inertia I, I theta_ddot = tau.
-Asking that the planned movement theta_p(t) be a solution gives
-
     tau_ff = I theta_p_ddot - k (beta - theta_p) + b theta_p_dot,
 
-so on the plan the spring and damper terms cancel against tau_ff and the joint receives exactly
-the planned net torque I theta_p_ddot; a deviation e = theta - theta_p meets
-I e_ddot = -k e - b e_dot: the planned stiffness and damping. theta_p_ddot comes from the model
-(:mod:`elbow_motor_program.core.outputs.trajectory`), not from differences.
+theta_p(t) the planned movement (theta_p_ddot from the model,
+:mod:`elbow_motor_program.core.outputs.trajectory`, not from differences). Substituting tau_ff,
+beta cancels:
+
+    tau = I theta_p_ddot - k (theta - theta_p) - b (theta_dot - theta_p_dot).
+
+So what is rendered is a spring-damper about the *planned trajectory* theta_p(t), with stiffness
+k = sigma and damping b = B, plus the planned net torque I theta_p_ddot: its equilibrium is
+theta_p(t), not beta(t), and on a rigid forearm of inertia I a deviation e = theta - theta_p
+obeys I e_ddot = -sigma e - B e_dot. beta enters the published fields only to be cancelled by
+tau_ff. k = sigma is not the model's joint stiffness: the model has no intrinsic stiffness (at
+fixed activations T does not depend on theta), its restoring torque builds up through the
+reflex loop (6) and the activation lag (5), with static stiffness c (m_f kappa_f r_f + m_e kappa_e
+r_e) (15 N*m/rad at rest, where sigma = 25). The rendering is a tracking impedance whose gains
+follow the planned muscle stiffness and viscosity, not a copy of the model's response to a push.
 """
 
 from dataclasses import dataclass

@@ -22,8 +22,10 @@ File layout (format :data:`FORMAT`, version :data:`FORMAT_VERSION`): datasets ``
 per entry (amplitude, P_h, duration) ``done``, ``success``, ``cost``, ``iterations``,
 ``status``, ``decision`` (the stage-wise NLP vector), ``lam_x``, ``lam_g`` (multipliers);
 attributes ``format``, ``format_version``, ``model_version``, ``intervals``, ``parameters``
-(JSON, SI), ``parameters_digest``, ``solver_options`` (JSON), ``versions`` (JSON: package,
-CasADi, IPOPT, numpy, h5py, the build engine).
+(JSON, SI), ``parameters_digest``, ``solver_options`` (JSON), ``coactivation_ends`` (JSON: the
+boundary co-activation every entry was planned with, ``MovementRequest.coactivation_ends``;
+absent in older files: "rest"), ``versions`` (JSON: package, CasADi, IPOPT, numpy, h5py, the
+build engine). A library answers only requests of its boundary co-activation.
 """
 
 from dataclasses import asdict, dataclass
@@ -170,6 +172,7 @@ class ProgramLibrary:
             _refuse(self.path, f"it was built on {self.intervals} intervals, the planner uses "
                     f"{int(intervals)}")
         self.params = params
+        self.coactivation_ends = ends_from_json(attrs.get("coactivation_ends"))
         self.solver_options = json.loads(attrs["solver_options"])
         self.versions = json.loads(attrs["versions"])
         self.amplitudes, self.pulse_heights, self.durations = (
@@ -212,7 +215,9 @@ class ProgramLibrary:
 
     def nearest(self, request):
         """(i, j, k, mirrored) of the usable entry nearest to ``request`` (distances in units of
-        the grid steps), or None."""
+        the grid steps), or None (also for a request of another boundary co-activation)."""
+        if request.coactivation_ends != self.coactivation_ends:
+            return None
         amplitude = request.pf - request.p0
         steps = (self._step(np.abs(self.amplitudes)), self._step(self.pulse_heights),
                  self._step(self.durations))
@@ -254,10 +259,10 @@ class ProgramLibrary:
                                       mirrored, scale, time_scale, anchor)
         if exact:
             # Exactly the entry's numbers where they are fixed by the request: the boundary postures.
-            decision[:6] = model.rest_state(request.p0, self.params)
-            decision[8 * n:] = model.rest_state(request.pf, self.params)
             entry_request = MovementRequest(request.p0, request.pf, float(self.pulse_heights[j]),
-                                            float(self.durations[k]))
+                                            float(self.durations[k]), self.coactivation_ends)
+            decision[:6] = entry_request.start_state(self.params)
+            decision[8 * n:] = entry_request.end_state(self.params)
         else:
             entry_request = request
         report = SolverReport(status="Library_Entry" if exact else "Library_Warm_Start",
@@ -315,6 +320,8 @@ class ProgramLibrary:
         a parabola through the best and its neighbours, one solve there warm-started from the
         best entry; the better of that solve and the best entry. Returns (program, scaling
         error, solves, entries compared) or None if no entry has this |amplitude| and P_h."""
+        if request.coactivation_ends != self.coactivation_ends:
+            return None
         amplitude = request.pf - request.p0
         tolerance_a, tolerance_p, _ = MATCH_TOLERANCES
         rows = [(i, mirrored) for i, mirrored in self._candidates(amplitude)
@@ -323,11 +330,12 @@ class ProgramLibrary:
         if not rows or not columns:
             return None
         (i, mirrored), j = rows[0], columns[0]
-        reference = reference_movement(planner, self.params)
+        reference = reference_movement(planner, self.params, self.coactivation_ends)
         errors = {}
         for k, duration in enumerate(self.durations):
             if self.usable[i, j, k]:
-                moved = MovementRequest(request.p0, request.pf, request.p_h, float(duration))
+                moved = MovementRequest(request.p0, request.pf, request.p_h, float(duration),
+                                        self.coactivation_ends)
                 program = self.entry_program((i, j, k, mirrored), moved, exact=True, verify=False)
                 if self._in_range(program, (i, j, k, mirrored)):
                     errors[k] = (scaling_error(program, reference).error, program)
@@ -340,7 +348,8 @@ class ProgramLibrary:
             es = [errors[k][0] for k in (best - 1, best, best + 1)]
             vertex = _parabola_vertex(ts, es)
             if vertex is not None and abs(vertex - self.durations[best]) > MATCH_TOLERANCES[2]:
-                solved = planner.plan(MovementRequest(request.p0, request.pf, request.p_h, vertex),
+                solved = planner.plan(MovementRequest(request.p0, request.pf, request.p_h, vertex,
+                                                      self.coactivation_ends),
                                       self.params, warm_start=errors[best][1])
                 if solved.success:
                     candidates.append((scaling_error(solved, reference).error, solved, 1))
@@ -377,6 +386,19 @@ def versions():
     return {"elbow_motor_program": version("elbow_motor_program"), "casadi": casadi.__version__,
             "numpy": np.__version__, "h5py": h5py.__version__, "hdf5": h5py.version.hdf5_version,
             "dask": version("dask"), "distributed": version("distributed")}
+
+
+def ends_json(ends):
+    """``MovementRequest.coactivation_ends`` as the library's JSON attribute."""
+    return json.dumps(list(ends) if isinstance(ends, tuple) else ends)
+
+
+def ends_from_json(text):
+    """The attribute back (a pair as a tuple); a file without it: "rest"."""
+    if text is None:
+        return "rest"
+    value = json.loads(text)
+    return tuple(value) if isinstance(value, list) else value
 
 
 def solver_options_json(options):

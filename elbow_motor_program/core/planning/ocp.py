@@ -12,7 +12,15 @@ co-activation. ``MovementRequest.coactivation_ends`` chooses (:data:`COACTIVATIO
 ``"rest"`` (default) fixes both ends at rest with c = c_rest; ``"free_equal"`` leaves the
 co-activation free in [0, P_h] but equal at both ends, each end still a rest posture
 (theta_dot = 0, beta = theta, a_f = a_e = c / 2). The second has an NLP of its own (five more
-linear equalities, appended after those of the first), built on first use.
+linear equalities, appended after those of the first), built on first use. A pair (c(0), c(t_f))
+or a preset name (``COACTIVATION_PRESETS``) fixes each end at its own co-activation (the first
+NLP, other bounds); a pair (None, c(t_f)) lets the optimisation choose c(0) (the second NLP with
+its coupling c(0) = c(t_f) released).
+
+Criterion (``SolverOptions.criterion``, :mod:`~elbow_motor_program.core.planning.criteria`):
+the paper's J = integral of sigma beta_dot^2 by default; a rival replaces the integrand of the
+same transcription (same plant, constraints and boundary conditions), and "constant_stiffness"
+also holds N at the ends' co-activation by its bounds.
 
 The NLP is built once per number of intervals (:class:`MotorProgramPlanner`). Every model
 parameter, the duration t_f and the objective scale are NLP parameters; P0, Pf and P_h enter as
@@ -43,6 +51,7 @@ import numpy as np
 from elbow_motor_program.core.errors import InvalidInputError, check_range
 from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.model.parameters import ModelParameters, symbolic_parameters
+from elbow_motor_program.core.planning import criteria
 from elbow_motor_program.core.planning.compiled import cache_path, compile_solver
 from elbow_motor_program.core.planning.options import SOLVER_NAMES, SolverOptions, SolverReport
 from elbow_motor_program.core.planning.program import MotorProgram, describe_active_bounds, judge
@@ -65,7 +74,7 @@ class MotorProgramPlanner:
         self.options = options
         start = time.perf_counter()
         with model.BUILD_LOCK:
-            self._nlps = {"rest": self._build_nlp(self.intervals)}
+            self._nlps = {"rest": self._build_nlp(self.intervals, criterion=options.criterion)}
         self._solvers = {}
         self.compiled_solvers = set()  # keys of the solvers on compiled NLP functions
         self._solver(False)
@@ -73,7 +82,7 @@ class MotorProgramPlanner:
         self.build_time = time.perf_counter() - start
 
     @staticmethod
-    def _build_nlp(n, free_ends=False):
+    def _build_nlp(n, free_ends=False, criterion="effort"):
         stages = casadi.SX.sym("w", 8, n)  # column k: [x_k; u_k]
         last = casadi.SX.sym("x_N", 6)
         duration = casadi.SX.sym("t_f")
@@ -83,6 +92,8 @@ class MotorProgramPlanner:
         x, u = casadi.SX.sym("x1", 6), casadi.SX.sym("u1", 2)
         h = casadi.SX.sym("h")
         x_next, effort = model.rk4_step(x, u, h, p)
+        if criterion != "effort" and criteria.RATES[criterion] is not model.effort_rate:
+            effort = criteria.rk4_cost(x, u, h, p, criterion)
         step = casadi.Function("rk4_step", [x, u, h, parameter_vector], [x_next, effort])
         states = stages[:6, :]
         next_states, efforts = step.map(n)(states, stages[6:, :], duration / n, parameter_vector)
@@ -96,7 +107,8 @@ class MotorProgramPlanner:
         return {
             "x": casadi.vertcat(casadi.vec(stages), last),
             "p": casadi.vertcat(duration, parameter_vector, scale),
-            "f": scale * casadi.sum2(efforts),
+            "f": (scale if criteria.SCALES[criterion] == 1.0
+                  else scale * criteria.SCALES[criterion]) * casadi.sum2(efforts),
             "g": casadi.vertcat(*constraints),
         }
 
@@ -112,7 +124,8 @@ class MotorProgramPlanner:
         solver_name, warm, ends = key
         if key not in self._solvers:
             if ends not in self._nlps:
-                self._nlps[ends] = self._build_nlp(self.intervals, free_ends=ends == "free_equal")
+                self._nlps[ends] = self._build_nlp(self.intervals, free_ends=ends == "free_equal",
+                                                   criterion=self.options.criterion)
             nlp = self._nlps[ends]
             name = f"motor_program_{solver_name}{'_warm' if warm else ''}"
             if solver_name == "fatrop":
@@ -155,23 +168,41 @@ class MotorProgramPlanner:
         state_low = np.tile([[params.theta_min], [-np.inf], [-np.inf], [0.0], [0.0], [0.0]], n + 1)
         state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
         state_low[:, 0] = state_high[:, 0] = request.start_state(params)
-        state_low[:, -1] = state_high[:, -1] = model.rest_state(request.pf, params)
-        free_ends = request.coactivation_ends == "free_equal"
+        state_low[:, -1] = state_high[:, -1] = request.end_state(params)
+        free_ends = _nlp_variant(request) == "free_equal"
+        chosen = request.end_coactivations(params) if request.initial_state is None else (0, 0)
         if free_ends:
-            # Rest postures at a co-activation the optimisation chooses (equal at both ends,
-            # tied to a_f and a_e by the extra equalities); a rest at c needs N = c <= P_h.
-            for node in (0, -1):
-                state_low[3:, node] = 0.0
-                state_high[3:, node] = [0.5 * request.p_h, 0.5 * request.p_h, request.p_h]
+            # Rest postures at a co-activation the optimisation chooses (equal at both ends, or
+            # the start's alone, tied to a_f and a_e by the extra equalities); a rest at c
+            # needs N = c <= P_h.
+            for node, c in zip((0, -1), chosen):
+                if c is None:
+                    state_low[3:, node] = 0.0
+                    state_high[3:, node] = [0.5 * request.p_h, 0.5 * request.p_h, request.p_h]
         control_low = np.tile([[-np.inf], [0.0]], n)
         control_high = np.tile([[np.inf], [request.p_h]], n)
+        if criteria.holds_stiffness(self.options.criterion):
+            # Constant stiffness: N held at the ends' co-activation (c and sigma constant).
+            start, end = request.end_coactivations(params)
+            if request.initial_state is not None or start is None or start != end:
+                raise InvalidInputError(
+                    "criterion = 'constant_stiffness' holds N(t) at the boundary co-activation: "
+                    f"it needs equal, fixed co-activations at both ends (coactivation_ends = "
+                    f"{request.coactivation_ends!r}{', an initial state' if request.initial_state else ''})")
+            if start > request.p_h:
+                raise InvalidInputError(
+                    f"criterion = 'constant_stiffness' holds N(t) = c = {start:g}, above P_h = "
+                    f"{request.p_h:g}: raise P_h to at least {start:g}")
+            control_low[1, :] = control_high[1, :] = start
         lbx = join_decision(state_low, control_low)
         ubx = join_decision(state_high, control_high)
         stage_low = np.append(np.zeros(6), params.beta_offset_min)
         stage_high = np.append(np.zeros(6), params.beta_offset_max)
-        extra = np.zeros(5 if free_ends else 0)
-        lbg = np.concatenate([np.tile(stage_low, n), [params.beta_offset_min], extra])
-        ubg = np.concatenate([np.tile(stage_high, n), [params.beta_offset_max], extra])
+        extra_low, extra_high = np.zeros(5 if free_ends else 0), np.zeros(5 if free_ends else 0)
+        if free_ends and chosen[1] is not None:  # the start's alone: c(0) = c(t_f) released
+            extra_low[0], extra_high[0] = -np.inf, np.inf
+        lbg = np.concatenate([np.tile(stage_low, n), [params.beta_offset_min], extra_low])
+        ubg = np.concatenate([np.tile(stage_high, n), [params.beta_offset_max], extra_high])
         return lbx, ubx, lbg, ubg
 
     def plan(self, request, params=ModelParameters(), warm_start=None, verify=True):
@@ -201,7 +232,7 @@ class MotorProgramPlanner:
                 arguments["lam_g0"] = np.resize(np.append(lam_g, np.zeros(len(lbg))), len(lbg))
         else:
             arguments["x0"] = initial_guess(request, params, n)
-        ends = request.coactivation_ends
+        ends = _nlp_variant(request)
         solver = self.options.solver
         if ends != "rest" and solver == "fatrop":
             if not self.options.fallback:
@@ -218,7 +249,8 @@ class MotorProgramPlanner:
         report = SolverReport(status=outcome["status"], converged=outcome["converged"],
                               iterations=outcome["iterations"], wall_s=outcome["wall"],
                               warm_started=warm, solver=outcome["solver"],
-                              fallback_from=outcome.get("fallback_from", ""))
+                              fallback_from=outcome.get("fallback_from", ""),
+                              criterion=self.options.criterion)
         program = _assemble(request, params, n, outcome["decision"], outcome["cost"], report, verify)
         program.multipliers = outcome["multipliers"]
         return program
@@ -235,7 +267,8 @@ class MotorProgramPlanner:
         status = str(stats["return_status"])
         if name == "fatrop":
             status = "Solve_Succeeded" if converged else f"Fatrop_{status}"
-        cost = float(solution["f"]) / self.options.objective_scale
+        cost = float(solution["f"]) / (self.options.objective_scale
+                                       * criteria.SCALES[self.options.criterion])
         if converged:
             decision, clipped = _clip_to_bounds(decision, arguments["lbx"], arguments["ubx"],
                                                 self.options.tolerance)
@@ -249,6 +282,16 @@ class MotorProgramPlanner:
                 "converged": converged, "iterations": int(stats["iter_count"]), "wall": wall,
                 "multipliers": (np.asarray(solution["lam_x"]).ravel(),
                                 np.asarray(solution["lam_g"]).ravel())}
+
+
+def _nlp_variant(request):
+    """The NLP a validated request is solved on: "free_equal" (the one with the extra
+    equalities) when the optimisation chooses a boundary co-activation, else "rest" (fixed
+    ends, whatever their co-activation: only the bounds differ)."""
+    ends = request.coactivation_ends
+    if ends == "free_equal" or (not isinstance(ends, str) and ends[0] is None):
+        return "free_equal"
+    return "rest"
 
 
 def precompile(intervals=100, solvers=("ipopt",), cache_dir=""):

@@ -5,6 +5,7 @@ from dataclasses import dataclass, field
 import math
 
 from elbow_motor_program.core.errors import InvalidInputError, check_range
+from elbow_motor_program.core.planning.criteria import CRITERIA
 
 SOLVERS = ("ipopt", "fatrop")
 #: ``SolverOptions.compiled``: "auto" (the cache if it holds the NLP), True (compile on a miss),
@@ -54,12 +55,18 @@ class SolverOptions:
     #: With solver "fatrop": a solve that does not converge (or ends with J < 0) is repeated
     #: with IPOPT, whose status and result are then reported (wall_s counts both solves).
     fallback: bool = True
+    #: The criterion minimised (:mod:`elbow_motor_program.core.planning.criteria`): "effort",
+    #: the paper's J = integral of sigma beta_dot^2 (default), or a rival on the same plant.
+    criterion: str = "effort"
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
             raise InvalidInputError(
                 f"solver = {self.solver!r} is not one of {', '.join(map(repr, SOLVERS))}")
         check_range("objective_scale", self.objective_scale, 0.0, math.inf, low_open=True)
+        if self.criterion not in CRITERIA:
+            raise InvalidInputError(
+                f"criterion = {self.criterion!r} is not one of {', '.join(map(repr, CRITERIA))}")
         if self.compiled not in COMPILED_CHOICES:
             raise InvalidInputError(f"compiled = {self.compiled!r} is not one of "
                                     f"{', '.join(map(repr, COMPILED_CHOICES))}")
@@ -111,3 +118,4 @@ class SolverReport:
     solver: str = "ipopt"
     fallback_from: str = ""  # "fatrop" if this is IPOPT's result after a failed Fatrop solve
     active_bounds: list = field(default_factory=list)
+    criterion: str = "effort"  # what J is (SolverOptions.criterion)

@@ -11,8 +11,15 @@ from elbow_motor_program.core.model import dynamics as model
 
 MAX_DURATION = 10.0  # s; far slower than any movement the model is meant for
 
-#: The boundary co-activations a request may choose (see the module docstring).
+#: The boundary co-activations a request may choose by name (see :class:`MovementRequest`).
 COACTIVATION_ENDS = ("rest", "free_equal")
+
+#: Named pairs (c(0), c(t_f)) of boundary co-activations: rest postures at these co-activations
+#: (the evidence for each is in docs/reproduction.md, *Start and end apart*). "relaxed_start":
+#: no co-activation at the start (a = 0, sigma = 0) and c = 0.15 at the end, the best pair of
+#: the study on the literal eqs. (16)-(17) and Fig. 2's shape (no quiet start, an overshoot
+#: within Fig. 2A, the best-scaling P_h near 0.3), but not of the paper's claims overall.
+COACTIVATION_PRESETS = {"relaxed_start": (0.0, 0.15)}
 
 
 @dataclass(frozen=True)
@@ -25,9 +32,11 @@ class MovementRequest:
         p_h: pulse height, the upper bound of N(t) in (11) [-], 0 < p_h <= 1.
         duration: movement window t_f [s], > 0; None: chosen by velocity scaling
             (only through :func:`elbow_motor_program.core.planning.service.plan`).
-        coactivation_ends: the co-activation of the start and end postures, one of
-            :data:`COACTIVATION_ENDS`: "rest" (c = c_rest at both ends) or "free_equal"
-            (c(0) = c(t_f), chosen by the optimisation within [0, P_h]).
+        coactivation_ends: the co-activation of the start and end postures: "rest" (c = c_rest
+            at both ends), "free_equal" (c(0) = c(t_f), chosen by the optimisation within
+            [0, P_h]), a preset name of :data:`COACTIVATION_PRESETS`, or a pair (c(0), c(t_f))
+            [-] in [0, 1], c(0) None for a start co-activation the optimisation chooses within
+            [0, P_h]. Each end is a rest posture (:func:`rest_posture`) at its co-activation.
         initial_state: None (rest at P0, the boundary conditions (15)) or a full measured
             state (theta, theta_dot, beta, a_f, a_e, c) in SI units to plan from; its theta
             must equal ``p0`` (:meth:`from_state` builds such a request).
@@ -47,10 +56,31 @@ class MovementRequest:
         return cls(state[0] if state else math.nan, pf, p_h, duration, initial_state=state)
 
     def start_state(self, params):
-        """The state x(0) the movement starts from: the initial state, or rest at P0."""
-        if self.initial_state is None:
-            return model.rest_state(self.p0, params)
-        return np.array(self.initial_state, dtype=float)
+        """The state x(0) the movement starts from: the initial state, or the rest posture at
+        P0 (:func:`rest_posture`) at the start co-activation of ``coactivation_ends`` (c_rest
+        where the optimisation chooses it)."""
+        if self.initial_state is not None:
+            return np.array(self.initial_state, dtype=float)
+        start, _ = self.end_coactivations(params)
+        return rest_posture(self.p0, params.c_rest if start is None else start, params)
+
+    def end_state(self, params):
+        """The state x(t_f) the movement ends in: the rest posture at Pf at the end
+        co-activation (c_rest where the optimisation chooses it)."""
+        _, end = self.end_coactivations(params)
+        return rest_posture(self.pf, params.c_rest if end is None else end, params)
+
+    def end_coactivations(self, params):
+        """(c(0), c(t_f)) of ``coactivation_ends`` [-]; None where the optimisation chooses it
+        ("free_equal": both, equal; a pair (None, c_f): the start)."""
+        ends = self.coactivation_ends
+        if isinstance(ends, str):
+            if ends == "rest":
+                return params.c_rest, params.c_rest
+            if ends == "free_equal":
+                return None, None
+            return COACTIVATION_PRESETS[ends]
+        return tuple(None if c is None else float(c) for c in ends)
 
     def validated(self, params, auto_duration=False):
         """The request with every field checked against ``params``; raises InvalidInputError.
@@ -64,10 +94,7 @@ class MovementRequest:
                     "elbow_motor_program.core.planning.service.plan, not by the planner itself")
             duration = check_range("duration", duration, 0.0, MAX_DURATION, unit="s",
                                    low_open=True)
-        if self.coactivation_ends not in COACTIVATION_ENDS:
-            raise InvalidInputError(
-                f"coactivation_ends = {self.coactivation_ends!r} is not one of "
-                f"{', '.join(repr(c) for c in COACTIVATION_ENDS)}")
+        ends = check_coactivation_ends(self.coactivation_ends, self.p_h)
         initial_state = None
         if self.initial_state is not None:
             initial_state = check_initial_state(self.initial_state, params)
@@ -84,9 +111,55 @@ class MovementRequest:
             pf=_check_angle("pf", self.pf, low, high),
             p_h=check_range("p_h", self.p_h, 0.0, 1.0, low_open=True),
             duration=duration,
-            coactivation_ends=self.coactivation_ends,
+            coactivation_ends=ends,
             initial_state=initial_state,
         )
+
+
+def check_coactivation_ends(ends, p_h=1.0):
+    """``ends`` (see :class:`MovementRequest`) validated: a name, or a pair as a tuple of floats
+    (c(0) may be None); raises InvalidInputError naming the value and the allowed range."""
+    names = (*COACTIVATION_ENDS, *COACTIVATION_PRESETS)
+    name = ends if isinstance(ends, str) else None
+    if name is not None:
+        if name not in names:
+            raise InvalidInputError(
+                f"coactivation_ends = {name!r} is not one of {', '.join(map(repr, names))} "
+                "nor a pair (c(0), c(t_f))")
+        if name in COACTIVATION_ENDS:
+            return name
+        ends = COACTIVATION_PRESETS[name]
+    try:
+        start, end = ends
+    except (TypeError, ValueError):
+        raise InvalidInputError(
+            f"coactivation_ends = {ends!r} is neither one of {', '.join(map(repr, names))} nor "
+            "a pair (c(0), c(t_f))") from None
+    if start is not None:
+        start = check_range("coactivation_ends c(0)", start, 0.0, 1.0)
+    end = check_range("coactivation_ends c(t_f)", end, 0.0, 1.0)
+    reachable = max(p_h, 0.0 if start is None else start)
+    if end > reachable:
+        raise InvalidInputError(
+            f"coactivation_ends {name or ''} c(t_f) = {end:g} cannot be reached: c follows "
+            f"N <= P_h = {p_h:g} (eq. (7)) from c(0) = "
+            f"{'at most P_h' if start is None else f'{start:g}'}; it needs P_h >= {end:g}"
+            .replace("  ", " "))
+    return name or (start, end)
+
+
+def rest_posture(theta, c, params):
+    """The rest posture at ``theta`` [rad] and co-activation ``c`` [-]: the steady state of
+    eqs. (3)-(8) with N = c held, theta_dot = 0 and T = 0. At steady state a_i = u_i, so
+    T = c (m_f kappa_f (0.5 + r_f d) - m_e kappa_e (0.5 - r_e d)) + b_f - b_e = 0 fixes the
+    offset d = beta - theta; with symmetric muscles and b_f = b_e, d = 0 and a_f = a_e = c / 2
+    (:func:`model.rest_state` at c = c_rest). With c = 0 (no co-activation) beta = theta."""
+    p = params
+    gain = c * (p.m_f * p.kappa_f * p.r_f + p.m_e * p.kappa_e * p.r_e)
+    imbalance = 0.5 * c * (p.m_f * p.kappa_f - p.m_e * p.kappa_e) + p.b_f - p.b_e
+    offset = -imbalance / gain if gain > 0 else 0.0
+    u_f, u_e = model.muscle_inputs(theta, theta + offset, c, p)
+    return np.array([theta, 0.0, theta + offset, u_f, u_e, c], dtype=float)
 
 
 def check_initial_state(state, params):

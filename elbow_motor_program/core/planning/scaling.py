@@ -16,7 +16,8 @@ the RMS difference over the reference duration, relative to the reference peak v
 time shift s is free (least squares): our optimal programs of slower movements start with a
 latency (N = 0 while the co-activation decays from its resting value, which lowers sigma before
 beta moves) that eqs. (16)-(17), measured from t = 0, would turn into a shape difference.
-``align=False`` gives the literal eqs. (16)-(17) with s = 0.
+``align=False`` gives the literal eqs. (16)-(17) with s = 0, the measure the paper uses; the
+searches below take ``align`` too (the service keeps the shifted measure).
 
 Searches. Feasibility is monotone in t_f and in P_h (a longer program can first wait at rest; a
 larger P_h only relaxes (11)), and J grows without bound at the feasibility limit, so 1/J falls
@@ -140,15 +141,21 @@ _references = OrderedDict()   # (intervals, ModelParameters) -> MotorProgram, su
 _references_lock = threading.Lock()
 
 
-def _reference_program(planner, params):
+def reference_request(coactivation_ends="rest"):
+    """:data:`REFERENCE` with the boundary co-activation ``coactivation_ends``."""
+    return MovementRequest(REFERENCE.p0, REFERENCE.pf, REFERENCE.p_h, REFERENCE.duration,
+                           coactivation_ends)
+
+
+def _reference_program(planner, params, coactivation_ends="rest"):
     """The :data:`REFERENCE` program for ``params`` on ``planner``'s grid, from the LRU cache
     (a failed solve is cached too: it is deterministic, and an infeasible solve is the slow one)."""
-    key = (planner.intervals, params)
+    key = (planner.intervals, params, coactivation_ends, getattr(planner, "options", None))
     with _references_lock:
         if key in _references:
             _references.move_to_end(key)
             return _references[key]
-    program = planner.plan(REFERENCE, params)
+    program = planner.plan(reference_request(coactivation_ends), params)
     with _references_lock:
         _references[key] = program
         while len(_references) > REFERENCE_CACHE_SIZE:
@@ -170,15 +177,16 @@ def _changed_parameters(params):
     return ", ".join(changed) or "the defaults"
 
 
-def reference_movement(planner, params=ModelParameters()):
-    """The :data:`REFERENCE` program on ``planner``'s grid with ``params`` (the last
-    :data:`REFERENCE_CACHE_SIZE` parameter sets are cached per process).
+def reference_movement(planner, params=ModelParameters(), coactivation_ends="rest"):
+    """The :data:`REFERENCE` program on ``planner``'s grid with ``params`` and the boundary
+    co-activation ``coactivation_ends`` (the last :data:`REFERENCE_CACHE_SIZE` are cached per
+    process).
 
     Raises InvalidInputError (and no other error) if the reference cannot be planned with
     ``params``, e.g. because 36 deg in 0.22 s is infeasible (c_rest = 0.05, inertia = 0.2):
     velocity scaling is then unavailable, but explicit durations still work.
     """
-    program = _reference_program(planner, params)
+    program = _reference_program(planner, params, coactivation_ends)
     if not program.success:
         if program.solver.converged:
             problem = (f"does not verify (the re-simulation ends "
@@ -236,10 +244,11 @@ def _scaling_inputs(planner, request, params):
     request = request.validated(params)
     if request.pf == request.p0:
         raise InvalidInputError("velocity scaling needs a movement: pf = p0")
-    return request, reference_movement(planner, params)
+    return request, reference_movement(planner, params, request.coactivation_ends)
 
 
-def _tune(planner, request_at, start, bounds, step, xatol, reference, params, warm_start):
+def _tune(planner, request_at, start, bounds, step, xatol, reference, params, warm_start,
+          align=True):
     """Minimise the scaling error over x in ``bounds``; ``request_at(x)`` is the request at x,
     ``step(x, direction)`` the next scan point (direction -1 towards infeasibility, +1 away).
 
@@ -257,8 +266,8 @@ def _tune(planner, request_at, start, bounds, step, xatol, reference, params, wa
         if x not in evaluated:
             program = planner.plan(request_at(x), params, warm_start=warm, verify=False)
             converged = program.solver.converged
-            evaluated[x] = (scaling_error(program, reference).error if converged else _PENALTY,
-                            program)
+            evaluated[x] = (scaling_error(program, reference, align).error if converged
+                            else _PENALTY, program)
         return evaluated[x][0]
 
     def feasible():
@@ -311,14 +320,15 @@ def _tune(planner, request_at, start, bounds, step, xatol, reference, params, wa
     value = min(feasible(), key=lambda y: evaluated[y][0])
     best = evaluated[value][1]
     program = planner.plan(best.request, params, warm_start=best)
-    return ScaledMovement(program, scaling_error(program, reference), len(evaluated) + 1,
+    return ScaledMovement(program, scaling_error(program, reference, align), len(evaluated) + 1,
                           [(float(y), error) for y, (error, _) in evaluated.items()])
 
 
 def scaled_duration(planner, p0, pf, p_h, params=ModelParameters(), bounds=(0.05, 2.0),
-                    xatol=0.01, warm_start=None):
+                    xatol=0.01, warm_start=None, coactivation_ends="rest", align=True):
     """The t_f within ``bounds`` [s] whose normalised velocity best superimposes on the
-    reference, for P0 -> Pf [rad] at pulse height ``p_h`` (Sect. 4.4, Fig. 7), to ``xatol`` [s].
+    reference, for P0 -> Pf [rad] at pulse height ``p_h`` (Sect. 4.4, Fig. 7), to ``xatol`` [s];
+    both planned with ``coactivation_ends``, the error shifted (``align``) or literal.
 
     The scan starts at the duration of ``warm_start`` (a neighbouring movement's program, which
     also seeds the first solve), else at t_ref / sqrt(P_h) (the time a constant acceleration
@@ -326,30 +336,37 @@ def scaled_duration(planner, p0, pf, p_h, params=ModelParameters(), bounds=(0.05
     :func:`_tune`). Returns a :class:`ScaledMovement`.
     """
     request, reference = _scaling_inputs(
-        planner, MovementRequest(p0, pf, p_h, REFERENCE.duration), params)
+        planner, MovementRequest(p0, pf, p_h, REFERENCE.duration, coactivation_ends), params)
     guess = (warm_start.request.duration if warm_start is not None
              else REFERENCE.duration / math.sqrt(request.p_h))
     start = min(max(guess, bounds[0]), bounds[1])
-    return _tune(planner, lambda t: MovementRequest(request.p0, request.pf, request.p_h, t),
+    return _tune(planner, lambda t: MovementRequest(request.p0, request.pf, request.p_h, t,
+                                                    request.coactivation_ends),
                  start, bounds, lambda t, direction: t * _SCAN_RATIO ** -direction, xatol,
-                 reference, params, warm_start)
+                 reference, params, warm_start, align)
 
 
 def scaled_pulse_height(planner, p0, pf, duration, params=ModelParameters(), bounds=(0.05, 1.0),
-                        xatol=0.01, warm_start=None):
+                        xatol=0.01, warm_start=None, coactivation_ends="rest", align=True):
     """The P_h within ``bounds`` whose normalised velocity best superimposes on the reference,
-    for P0 -> Pf [rad] in ``duration`` [s] (Sect. 4.4, Fig. 6), to ``xatol``.
+    for P0 -> Pf [rad] in ``duration`` [s] (Sect. 4.4, Fig. 6), to ``xatol``; both planned with
+    ``coactivation_ends``, the error shifted (``align``) or literal.
 
     The scan starts at the pulse height of ``warm_start`` (a neighbouring movement's program,
     which also seeds the first solve), else at (t_ref / t_f)^2 (the inverse of
     :func:`scaled_duration`'s guess), and steps by 0.1 (see :func:`_tune`).
     Returns a :class:`ScaledMovement`.
     """
-    request, reference = _scaling_inputs(planner, MovementRequest(p0, pf, 1.0, duration), params)
+    request, reference = _scaling_inputs(
+        planner, MovementRequest(p0, pf, 1.0, duration, coactivation_ends), params)
+    end = request.end_coactivations(params)[1]
+    if request.coactivation_ends != "rest" and end is not None:  # c(t_f) <= P_h (eq. (7))
+        bounds = (max(bounds[0], end), bounds[1])
     guess = (warm_start.request.p_h if warm_start is not None
              else (REFERENCE.duration / request.duration) ** 2)
     start = min(max(guess, bounds[0]), bounds[1])
-    return _tune(planner, lambda p_h: MovementRequest(request.p0, request.pf, p_h, request.duration),
+    return _tune(planner, lambda p_h: MovementRequest(request.p0, request.pf, p_h, request.duration,
+                                                      request.coactivation_ends),
                  start, bounds, lambda p_h, direction: p_h + direction * _PULSE_HEIGHT_STEP, xatol,
-                 reference, params, warm_start)
+                 reference, params, warm_start, align)
 

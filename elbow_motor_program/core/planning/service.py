@@ -34,7 +34,7 @@ def plan(request, params=ModelParameters(), planner=None, warm_start=None):
         return planner.plan(request, params, warm_start=warm_start)
     request = request.validated(params, auto_duration=True)
     scaled = scaled_duration(planner, request.p0, request.pf, request.p_h, params,
-                             warm_start=warm_start)
+                             warm_start=warm_start, coactivation_ends=request.coactivation_ends)
     program = scaled.program
     if request.initial_state is not None and program.success:
         # the duration of the movement from rest at the initial theta, planned from the state

@@ -22,6 +22,7 @@ from scipy.integrate import solve_ivp
 
 from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.model.parameters import ModelParameters, symbolic_parameters
+from elbow_motor_program.core.planning.request import rest_posture
 
 
 @dataclass
@@ -138,12 +139,13 @@ METHODS = ("dopri", "scipy")
 
 def resimulate(program, method="dopri"):
     """Re-simulate ``program`` from its start state and compare with its planned theta: the
-    request's initial state, or rest at P0 with the program's initial co-activation c(0)
-    (c_rest, or the value a request with ``coactivation_ends = "free_equal"`` left to the
-    optimisation)."""
-    start = program.request.start_state(program.parameters)
+    request's initial state, or the rest posture at P0 at the program's initial co-activation
+    c(0) (the request's, or the value the optimisation chose, as with ``coactivation_ends =
+    "free_equal"``)."""
     if program.request.initial_state is None:
-        start[3:] = 0.5 * program.c[0], 0.5 * program.c[0], program.c[0]
+        start = rest_posture(program.request.p0, float(program.c[0]), program.parameters)
+    else:
+        start = program.request.start_state(program.parameters)
     if method == "dopri":
         states, substeps = simulate_dopri(program.t, program.beta, program.N, program.parameters,
                                           start)
