@@ -253,8 +253,12 @@ def n_shape(program):
     """(leads, lags, in order): beta - theta positive somewhere, negative somewhere, and the
     lead first ("the equilibrium trajectory leads the movement trajectory initially ... but
     then lags behind it", Sect. 4.1): beta - theta exceeds N_SHAPE_LEVEL of its largest
-    magnitude above theta before it does below."""
-    offset = program.beta - program.theta
+    magnitude above theta before it does below. Measured from the start posture's offset (0 for
+    the paper's symmetric muscles; with unequal muscles the rest posture holds beta off theta),
+    in the movement's direction."""
+    direction = math.copysign(1.0, program.request.pf - program.request.p0)
+    offset = direction * (program.beta - program.theta)
+    offset = offset - offset[0]
     level = N_SHAPE_LEVEL * np.max(np.abs(offset))
     above, below = np.flatnonzero(offset > level), np.flatnonzero(offset < -level)
     return (bool(offset.max() > 0), bool(offset.min() < 0),

@@ -95,11 +95,19 @@ def section(store, found):
         name = f"{key[0]}: {key[1]}".replace("|", "\\|")
         lines.append(f"| {name} | {nominal[key]} | {in_report} | {share:.0%} | {spread} | "
                      f"{'yes' if ok else '**no**'} |")
-    graded = sum(1 for key in nominal if nominal[key] != NOT_COUNTED)
-    lines += ["", f"{survivors} of {len(agree)} verdicts survive ({graded} graded in the nominal "
-              "sample). " + MC_NOTE, ""]
+    graded = [key for key in nominal if nominal[key] != NOT_COUNTED]
+    fallen = [key for key in graded if agree[key] < SURVIVES]
+    kept = [key for key in graded if agree[key] >= SURVIVES]
+    confirmed_kept = [key for key in kept if nominal[key] == CONFIRMED]
+    differs = [key for key in nominal if key in report_keys
+               and report_keys[key].verdict != nominal[key]]
+    text = (f"{survivors} of {len(agree)} verdicts survive; of the {len(graded)} graded ones "
+            f"{len(kept)} survive ({len(confirmed_kept)} of them confirmations) and "
+            f"{len(fallen)} do not: " + "; ".join(f"{k[0]}, \"{k[1].rstrip('.')}\" "
+                                                f"({agree[k]:.0%})" for k in fallen) + ".")
+    if differs:
+        text += (" The quick set's nominal verdict differs from the report's (the full set) for "
+                 + "; ".join(f"{k[0]}, \"{k[1].rstrip('.')}\"" for k in differs)
+                 + " (the quick set has fewer movements, see tests/test_reproduction.py).")
+    lines += ["", text, ""]
     return lines
-
-
-#: How to read the table (written from the run's numbers).
-MC_NOTE = ""
