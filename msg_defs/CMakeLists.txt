@@ -12,7 +12,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlantStatus.msg"
   "msg/ImpedanceTrajectory.msg"
   "msg/StimulationCommand.msg"
+  "msg/StimulationStatus.msg"
   "msg/GoalRejection.msg"
+  "msg/ParameterEstimate.msg"
   "srv/PlanMovement.srv"
   "action/ExecuteMovement.action"
   DEPENDENCIES std_msgs builtin_interfaces action_msgs

@@ -40,6 +40,12 @@ class MovementRequest:
         initial_state: None (rest at P0, the boundary conditions (15)) or a full measured
             state (theta, theta_dot, beta, a_f, a_e, c) in SI units to plan from; its theta
             must equal ``p0`` (:meth:`from_state` builds such a request).
+        final_window: None (the movement ends at rest at ``pf``) or (low, high) [rad]: the
+            final rest posture is free within this part of the joint range, the optimisation
+            chooses it (a planned stop: :meth:`stop`); ``pf`` must lie in it.
+        excursion_window: None, or (low, high) [rad]: a soft window on theta(t) over the whole
+            movement, left only by as little as the limb must (a stop's overshoot limit; its
+            slack is weighed by ``ocp.STOP_EXCURSION_WEIGHT``). Only with ``final_window``.
     """
 
     p0: float
@@ -48,12 +54,39 @@ class MovementRequest:
     duration: float = 0.25
     coactivation_ends: str = "rest"
     initial_state: tuple = None
+    final_window: tuple = None
+    excursion_window: tuple = None
 
     @classmethod
     def from_state(cls, state, pf, p_h=1.0, duration=0.25):
         """A request from the measured ``state`` (theta, theta_dot, beta, a_f, a_e, c)."""
         state = tuple(float(v) for v in np.ravel(state))
         return cls(state[0] if state else math.nan, pf, p_h, duration, initial_state=state)
+
+    @classmethod
+    def stop(cls, state, duration, final_window, excursion_window=None, p_h=1.0):
+        """A planned stop: from ``state`` to rest anywhere in ``final_window`` = (low, high)
+        [rad] within ``duration`` [s], minimal effort, theta(t) kept in the soft
+        ``excursion_window`` (pf, the window's reference, is the state's theta clipped to it)."""
+        state = tuple(float(v) for v in np.ravel(state))
+        low, high = (float(v) for v in final_window)
+        pf = min(max(state[0], low), high) if state else math.nan
+        return cls(state[0] if state else math.nan, pf, p_h, duration, initial_state=state,
+                   final_window=(low, high),
+                   excursion_window=None if excursion_window is None
+                   else tuple(float(v) for v in excursion_window))
+
+    @property
+    def variant(self):
+        """The OCP variant: "stop" (a soft excursion window), "free_equal" (a boundary
+        co-activation the optimisation chooses: "free_equal", or a pair (None, c_f)) or "rest"
+        (fixed ends, whatever their co-activation: only the bounds differ)."""
+        ends = self.coactivation_ends
+        if self.excursion_window is not None:
+            return "stop"
+        if ends == "free_equal" or (not isinstance(ends, str) and ends[0] is None):
+            return "free_equal"
+        return "rest"
 
     def start_state(self, params):
         """The state x(0) the movement starts from: the initial state, or the rest posture at
@@ -106,7 +139,26 @@ class MovementRequest:
             raise InvalidInputError(
                 f"coactivation_ends = {self.coactivation_ends!r} chooses the start posture; a "
                 "request from a measured initial state starts from that state: give one or the other")
+        window = None
+        if self.final_window is not None:
+            window = tuple(_check_angle(f"final_window {side}", value, low, high) for side, value
+                           in zip(("low", "high"), self.final_window))
+            if not window[0] <= self.pf <= window[1]:
+                raise InvalidInputError(
+                    f"final_window [{window[0]:.4g}, {window[1]:.4g}] rad must hold pf = "
+                    f"{float(self.pf):.4g} rad")
+        excursion = self.excursion_window
+        if excursion is not None:
+            if window is None:
+                raise InvalidInputError("excursion_window is a stop's: it needs a final_window")
+            excursion = tuple(check_range(f"excursion_window {side}", value, -math.inf, math.inf,
+                                          unit="rad")
+                              for side, value in zip(("low", "high"), excursion))
+            if excursion[0] > excursion[1]:
+                raise InvalidInputError(f"excursion_window [{excursion[0]:.4g}, "
+                                        f"{excursion[1]:.4g}] rad is empty")
         return MovementRequest(
+            final_window=window, excursion_window=excursion,
             p0=_check_angle("p0", self.p0, low, high),
             pf=_check_angle("pf", self.pf, low, high),
             p_h=check_range("p_h", self.p_h, 0.0, 1.0, low_open=True),
@@ -150,15 +202,12 @@ def check_coactivation_ends(ends, p_h=1.0):
 
 def rest_posture(theta, c, params):
     """The rest posture at ``theta`` [rad] and co-activation ``c`` [-]: the steady state of
-    eqs. (3)-(8) with N = c held, theta_dot = 0 and T = 0. At steady state a_i = u_i, so
-    T = c (m_f kappa_f (0.5 + r_f d) - m_e kappa_e (0.5 - r_e d)) + b_f - b_e = 0 fixes the
-    offset d = beta - theta; with symmetric muscles and b_f = b_e, d = 0 and a_f = a_e = c / 2
-    (:func:`model.rest_state` at c = c_rest). With c = 0 (no co-activation) beta = theta."""
-    p = params
-    gain = c * (p.m_f * p.kappa_f * p.r_f + p.m_e * p.kappa_e * p.r_e)
-    imbalance = 0.5 * c * (p.m_f * p.kappa_f - p.m_e * p.kappa_e) + p.b_f - p.b_e
-    offset = -imbalance / gain if gain > 0 else 0.0
-    u_f, u_e = model.muscle_inputs(theta, theta + offset, c, p)
+    eqs. (3)-(8) with N = c held, theta_dot = 0 and T = 0, beta - theta =
+    :func:`model.rest_offset` (0 for the paper's symmetric muscles with b_f = b_e, where this is
+    :func:`model.rest_state` at c = c_rest) and a_i = u_i. With c = 0 (no co-activation) beta =
+    theta, a = 0: nothing holds the joint, a rest only while b_f = b_e."""
+    offset = model.rest_offset(params, c) if c > 0 else 0.0
+    u_f, u_e = model.muscle_inputs(theta, theta + offset, c, params)
     return np.array([theta, 0.0, theta + offset, u_f, u_e, c], dtype=float)
 
 

@@ -1,0 +1,108 @@
+"""The plant's measurements for the planner's closed loop, taken when the loop wants them.
+
+Why not callbacks: the ``motor_program`` node's MultiThreadedExecutor rebuilds its wait set
+(service, action, parameter services, timers) in Python for every message; with the plant's two
+200 Hz topics on it the idle server used a whole core (measured: 90-100 % with `ps`); on a
+SingleThreadedExecutor of their own they still cost 13 % at idle. Here the subscriptions sit on a
+hidden node (``_measurements`` in the planner's namespace) that no executor spins: DDS keeps
+the last messages (:data:`JOINT_DEPTH` joint states, the last plant state) and the loop takes
+them when it runs, raw (only what it uses is decoded).
+"""
+
+import threading
+
+from elbow_motor_program_interfaces.msg import PlantStatus
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from elbow_motor_program.core import names
+from elbow_motor_program.core.names import STATE_LAYOUT
+from elbow_motor_program.ros.qos import STATUS_QOS
+
+#: Joint states DDS keeps between two takes: 1 s at 200 Hz (a plan takes 20-60 ms).
+JOINT_DEPTH = 200
+#: Offset of header.stamp in a serialised JointState (CDR encapsulation 4 bytes, then
+#: int32 sec, uint32 nanosec): the stamp is read without decoding the message.
+_STAMP = slice(4, 12)
+
+
+def _ignore(_message):
+    """The subscriptions' callback: never called (no executor spins the node)."""
+
+
+class PlantMeasurements:
+    """Joint states, the plant's state and its status reports of the plant in ``namespace``,
+    taken on demand (:meth:`take`); :attr:`plant_ns` is the latest joint-state stamp seen (the
+    plant clock), :meth:`latest_state` the plant's last ``~/state`` as {name: value}."""
+
+    def __init__(self, context, namespace, joint_name):
+        self.node = Node("_measurements", namespace=namespace or None, context=context)
+        self.joint_name = joint_name
+        self.plant_ns = None
+        self._lock = threading.Lock()
+        joint_qos = QoSProfile(depth=JOINT_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                               reliability=ReliabilityPolicy.RELIABLE)
+        self._joints = self.node.create_subscription(
+            JointState, names.relative("joint_states"), _ignore, joint_qos, raw=True)
+        self._state = self.node.create_subscription(
+            Float64MultiArray, names.relative("plant_state"), _ignore, 1, raw=True)
+        self._status = self.node.create_subscription(
+            PlantStatus, names.relative("plant_status"), _ignore, STATUS_QOS)
+        self._last_state = None
+
+    @staticmethod
+    def _take(subscription):
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        return None if taken is None else taken[0]
+
+    def take(self, latest_only=False):
+        """What arrived since the last take, statuses first: ("status", PlantStatus),
+        ("joint", (stamp ns, theta, theta_dot, effort)) for this joint; with ``latest_only``
+        only the last joint state is decoded, after ("skipped", n) if n others were dropped."""
+        with self._lock:
+            statuses, joints = [], []
+            while (status := self._take(self._status)) is not None:
+                statuses.append(status)
+            while (raw := self._take(self._joints)) is not None:
+                joints.append(raw)
+            if joints:
+                stamp = joints[-1][_STAMP]
+                self.plant_ns = (int.from_bytes(stamp[:4], "little", signed=True) * 1_000_000_000
+                                 + int.from_bytes(stamp[4:], "little"))
+        out = [("status", status) for status in statuses]
+        if latest_only and len(joints) > 1:
+            out.append(("skipped", len(joints) - 1))
+            joints = joints[-1:]
+        for raw in joints:
+            message = deserialize_message(raw, JointState)
+            if self.joint_name not in message.name:
+                continue
+            i = message.name.index(self.joint_name)
+            stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+            effort = message.effort[i] if len(message.effort) > i else None
+            out.append(("joint", (stamp, message.position[i], message.velocity[i], effort)))
+        return out
+
+    def clock_ns(self):
+        """The plant clock now [ns]: the latest joint-state stamp (None before any); takes
+        nothing the loop needs (only looks)."""
+        return self.plant_ns
+
+    def latest_state(self):
+        """The plant's last ``~/state`` as {name: value} (None if none arrived)."""
+        with self._lock:
+            while (raw := self._take(self._state)) is not None:
+                self._last_state = raw
+        if self._last_state is None:
+            return None
+        message = deserialize_message(self._last_state, Float64MultiArray)
+        if len(message.data) != len(STATE_LAYOUT):
+            return None
+        return dict(zip(STATE_LAYOUT, message.data))
+
+    def close(self):
+        self.node.destroy_node()
