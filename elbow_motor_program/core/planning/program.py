@@ -85,7 +85,8 @@ class MotorProgram:
             "success": bool(self.success),
             "message": self.message,
             "inputs": {key: value for key, value in asdict(self.request).items()
-                       if value is not None or key != "initial_state"},
+                       if value is not None
+                       or key not in ("initial_state", "final_window", "excursion_window")},
             "parameters": self.parameters.as_dict(),
             "solver": {key: value for key, value in asdict(self.solver).items()},
             "verification": {
