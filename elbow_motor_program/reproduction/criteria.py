@@ -200,8 +200,9 @@ def table(results):
         verified = sum(p.success for p in programs)
         name = NAMES[result.criterion]
         if result.criterion == "constant_stiffness" and math.isfinite(result.constant_coactivation):
-            name += (f"; best constant c = {result.constant_coactivation:g} (σ = "
-                     f"{ref.sigma[0]:.0f} N·m/rad)")
+            name += (f"; Fig. 2 at the best constant c = {result.constant_coactivation:g} (σ = "
+                     f"{ref.sigma[0]:.0f} N·m/rad, rest ends at that c: with c_rest it is "
+                     "infeasible)")
         cells = [f"{'yes' if yes else 'no'} ({text})" for yes, text in found.values()]
         lines.append(f"| {name} | {ref.cost:.4g} {UNITS[result.criterion]} | {verified} of "
                      f"{len(programs)} | " + " | ".join(cells)
@@ -251,8 +252,7 @@ def section(results):
                      + ". ")
         if shared:
             text += ("Every criterion gives " + ", ".join(f"*{name}*" for name in shared)
-                     + ": on this plant they come from the plant (the reflex loop (6) driven "
-                     "between the same rest postures), not from the criterion. ")
+                     + ": on this plant that feature does not tell the criteria apart. ")
         if missing:
             text += ("The effort criterion misses " + ", ".join(f"*{name}*" for name in missing)
                      + " on the literal measure, as in Fig. 5. ")

@@ -112,8 +112,8 @@ WHY = {
     "Fig. 7": "the family tuned on the literal measure and " + _LITERAL
               + "; a statement about the family is counted only if it is well scaled (E < 0.03)",
     "Fig. 7, near the limit": "counted only where the family is well scaled by the project's own "
-                              "WELL_SCALED; it is not (literal E 0.10-0.17, shifted 0.04-0.06), "
-                              "so its statements are reported, not counted",
+                              "WELL_SCALED (E < 0.03); under both measures it is not (see the "
+                              "table's notes), so its statements are reported, not counted",
     ("Fig. 5", "After scaling, the deceleration phases line up very well; the differences are "
                "mainly in the acceleration phase."): _LITERAL,
     ("Fig. 5", "As the pulse height decreases, the rising edge rotates counterclockwise about the "

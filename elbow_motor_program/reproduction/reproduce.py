@@ -92,10 +92,6 @@ QUICK = Settings(ri_gains=(0.5, 1.0, 5.0), pulse_heights=(1.0, 0.6, 0.4, 0.3, 0.
 QUICK_UNDECIDED = {
     ("Fig. 4", "A greater pulse height elicits a higher level of co-contraction."):
         "the full set's non-monotone steps lie between P_h = 0.5 and 0.9",
-    ("Fig. 5", "As the pulse height decreases, the rising edge rotates counterclockwise about "
-               "the reference's."): "the full set's non-monotone steps lie between the quick heights",
-    ("Fig. 6", "As the movement duration increases, the joint stiffness decreases."):
-        "the full set's step against the trend is 0.25 -> 0.3 s; the quick set has no 0.25 s",
 }
 
 #: Two amplitudes planned independently at the same P_h and t_f (the amplitude-scaling check).

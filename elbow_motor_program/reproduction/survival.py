@@ -77,8 +77,9 @@ def section(store, found):
         f"{len(records)} could be planned"
         + (": " + "; ".join(f"sample {i}: {e[:160]}" for i, e in failed[:3]) if failed else "")
         + f". A verdict survives if at least {SURVIVES:.0%} of them give the nominal verdict. "
-        f"Cost: {np.median(walls):.0f} s per sample (median; {min(walls):.0f}-{max(walls):.0f} s) "
-        "on one core.",
+        f"Cost: {np.median(walls):.0f} s per sample (median; {min(walls):.0f}-{max(walls):.0f} s), "
+        "each on one worker process, under the machine's load during the run (README: the "
+        "cost measured alone and the scaling from 1 to 2 workers).",
         "",
         "| Claim | nominal (quick set) | report | samples agreeing | verdicts over the samples | survives |",
         "|---|---|---|---|---|---|",
