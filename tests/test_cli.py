@@ -40,7 +40,7 @@ def test_plan_extension_in_degrees(tmp_path):
 
 def test_plan_with_a_boundary_preset_and_a_rival_criterion(tmp_path):
     assert main(["plan", "--ends", "relaxed_start", "--criterion", "muscle_inputs",
-                 "--out", str(tmp_path), "--no-plot"]) == 0
+                 "--intervals", "40", "--out", str(tmp_path), "--no-plot"]) == 0
     data = json.loads((tmp_path / "program.json").read_text())
     assert data["inputs"]["coactivation_ends"] == "relaxed_start"
     assert data["solver"]["criterion"] == "muscle_inputs" and data["success"]

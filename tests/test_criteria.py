@@ -51,7 +51,7 @@ def _integral(program):
 
 
 #: A coarser grid than the default: the builds are the test's cost.
-INTERVALS = 50
+INTERVALS = 40
 
 
 @pytest.fixture(scope="module")
