@@ -273,6 +273,7 @@ class MotorProgramNode(Node):
         params = model_parameters_of(self, changes)
         movement = MovementRequest(request.p0, request.pf, request.p_h,
                                    None if request.duration == 0.0 else request.duration,
+                                   request.coactivation_ends or "rest",
                                    initial_state=tuple(request.initial_state) or None)
         self.planning.warm_start_last = self._value("warm_start")
         with self._solve_lock if self.planning.pool is None else _NO_LOCK:

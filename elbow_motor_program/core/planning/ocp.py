@@ -12,7 +12,15 @@ co-activation. ``MovementRequest.coactivation_ends`` chooses (:data:`COACTIVATIO
 ``"rest"`` (default) fixes both ends at rest with c = c_rest; ``"free_equal"`` leaves the
 co-activation free in [0, P_h] but equal at both ends, each end still a rest posture
 (theta_dot = 0, beta = theta, a_f = a_e = c / 2). The second has an NLP of its own (five more
-linear equalities, appended after those of the first), built on first use.
+linear equalities, appended after those of the first), built on first use. A pair (c(0), c(t_f))
+or a preset name (``COACTIVATION_PRESETS``) fixes each end at its own co-activation (the first
+NLP, other bounds); a pair (None, c(t_f)) lets the optimisation choose c(0) (the second NLP with
+its coupling c(0) = c(t_f) released).
+
+Criterion (``SolverOptions.criterion``, :mod:`~elbow_motor_program.core.planning.criteria`):
+the paper's J = integral of sigma beta_dot^2 by default; a rival replaces the integrand of the
+same transcription (same plant, constraints and boundary conditions), and "constant_stiffness"
+also holds N at the ends' co-activation by its bounds.
 
 The NLP is built once per number of intervals (:class:`MotorProgramPlanner`). Every model
 parameter, the duration t_f and the objective scale are NLP parameters; P0, Pf and P_h enter as
@@ -43,6 +51,7 @@ import numpy as np
 from elbow_motor_program.core.errors import InvalidInputError, check_range
 from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.core.model.parameters import ModelParameters, symbolic_parameters
+from elbow_motor_program.core.planning import criteria
 from elbow_motor_program.core.planning.compiled import cache_path, compile_solver
 from elbow_motor_program.core.planning.options import SOLVER_NAMES, SolverOptions, SolverReport
 from elbow_motor_program.core.planning.program import MotorProgram, describe_active_bounds, judge
@@ -70,7 +79,7 @@ class MotorProgramPlanner:
         self.options = options
         start = time.perf_counter()
         with model.BUILD_LOCK:
-            self._nlps = {"rest": self._build_nlp(self.intervals)}
+            self._nlps = {"rest": self._build_nlp(self.intervals, criterion=options.criterion)}
         self._solvers = {}
         self.compiled_solvers = set()  # keys of the solvers on compiled NLP functions
         self._solver(False)
@@ -78,7 +87,7 @@ class MotorProgramPlanner:
         self.build_time = time.perf_counter() - start
 
     @staticmethod
-    def _build_nlp(n, variant="rest"):
+    def _build_nlp(n, variant="rest", criterion="effort"):
         stages = casadi.SX.sym("w", 8, n)  # column k: [x_k; u_k]
         last = casadi.SX.sym("x_N", 6)
         duration = casadi.SX.sym("t_f")
@@ -88,15 +97,19 @@ class MotorProgramPlanner:
         x, u = casadi.SX.sym("x1", 6), casadi.SX.sym("u1", 2)
         h = casadi.SX.sym("h")
         x_next, effort = model.rk4_step(x, u, h, p)
+        if criterion != "effort" and criteria.RATES[criterion] is not model.effort_rate:
+            effort = criteria.rk4_cost(x, u, h, p, criterion)
         step = casadi.Function("rk4_step", [x, u, h, parameter_vector], [x_next, effort])
         states = stages[:6, :]
         next_states, efforts = step.map(n)(states, stages[6:, :], duration / n, parameter_vector)
         defects = casadi.horzcat(states[:, 1:], last) - next_states
         offsets = states[2, :] - states[0, :]
         constraints = [casadi.vec(casadi.vertcat(defects, offsets)), last[2] - last[0]]
+        weight_of = criteria.SCALES[criterion]  # the criterion's J to the effort's order
         decision, parameters, cost = (casadi.vertcat(casadi.vec(stages), last),
                                       casadi.vertcat(duration, parameter_vector, scale),
-                                      casadi.sum2(efforts))
+                                      casadi.sum2(efforts) if weight_of == 1.0
+                                      else weight_of * casadi.sum2(efforts))
         if variant == "free_equal":  # five linear equalities after the stage-wise ones
             first = states[:, 0]
             constraints.append(casadi.vertcat(first[5] - last[5], *(
@@ -124,7 +137,7 @@ class MotorProgramPlanner:
         solver_name, warm, ends = key
         if key not in self._solvers:
             if ends not in self._nlps:
-                self._nlps[ends] = self._build_nlp(self.intervals, ends)
+                self._nlps[ends] = self._build_nlp(self.intervals, ends, self.options.criterion)
             nlp = self._nlps[ends]
             name = f"motor_program_{solver_name}{'_warm' if warm else ''}"
             if solver_name == "fatrop":
@@ -167,24 +180,42 @@ class MotorProgramPlanner:
         state_low = np.tile([[params.theta_min], [-np.inf], [-np.inf], [0.0], [0.0], [0.0]], n + 1)
         state_high = np.tile([[params.theta_max], [np.inf], [np.inf], [1.0], [1.0], [1.0]], n + 1)
         state_low[:, 0] = state_high[:, 0] = request.start_state(params)
-        state_low[:, -1] = state_high[:, -1] = model.rest_state(request.pf, params)
+        state_low[:, -1] = state_high[:, -1] = request.end_state(params)
         if request.final_window is not None:  # a stop: rest anywhere in the window
             state_low[[0, 2], -1] = request.final_window[0], -np.inf
             state_high[[0, 2], -1] = request.final_window[1], np.inf
-        free_ends = request.coactivation_ends == "free_equal"
+        free_ends = request.variant == "free_equal"
+        chosen = request.end_coactivations(params) if request.initial_state is None else (0, 0)
         if free_ends:
-            # Rest postures at a co-activation the optimisation chooses (equal at both ends,
-            # tied to a_f and a_e by the extra equalities); a rest at c needs N = c <= P_h.
-            for node in (0, -1):
-                state_low[3:, node] = 0.0
-                state_high[3:, node] = [0.5 * request.p_h, 0.5 * request.p_h, request.p_h]
+            # Rest postures at a co-activation the optimisation chooses (equal at both ends, or
+            # the start's alone, tied to a_f and a_e by the extra equalities); a rest at c
+            # needs N = c <= P_h.
+            for node, c in zip((0, -1), chosen):
+                if c is None:
+                    state_low[3:, node] = 0.0
+                    state_high[3:, node] = [0.5 * request.p_h, 0.5 * request.p_h, request.p_h]
         control_low = np.tile([[-np.inf], [0.0]], n)
         control_high = np.tile([[np.inf], [request.p_h]], n)
+        if criteria.holds_stiffness(self.options.criterion):
+            # Constant stiffness: N held at the ends' co-activation (c and sigma constant).
+            start, end = request.end_coactivations(params)
+            if request.initial_state is not None or start is None or start != end:
+                raise InvalidInputError(
+                    "criterion = 'constant_stiffness' holds N(t) at the boundary co-activation: "
+                    f"it needs equal, fixed co-activations at both ends (coactivation_ends = "
+                    f"{request.coactivation_ends!r}{', an initial state' if request.initial_state else ''})")
+            if start > request.p_h:
+                raise InvalidInputError(
+                    f"criterion = 'constant_stiffness' holds N(t) = c = {start:g}, above P_h = "
+                    f"{request.p_h:g}: raise P_h to at least {start:g}")
+            control_low[1, :] = control_high[1, :] = start
         lbx = join_decision(state_low, control_low)
         ubx = join_decision(state_high, control_high)
         stage_low = np.append(np.zeros(6), params.beta_offset_min)
         stage_high = np.append(np.zeros(6), params.beta_offset_max)
-        extra_low = extra_high = np.zeros(5 if free_ends else 0)
+        extra_low, extra_high = np.zeros(5 if free_ends else 0), np.zeros(5 if free_ends else 0)
+        if free_ends and chosen[1] is not None:  # the start's alone: c(0) = c(t_f) released
+            extra_low[0], extra_high[0] = -np.inf, np.inf
         # x_N's constraint (10); a stop's free final posture is at rest: beta - theta = the rest
         # offset there (0 for symmetric muscles)
         end = ((model.rest_offset(params),) * 2 if request.final_window is not None
@@ -247,7 +278,8 @@ class MotorProgramPlanner:
         report = SolverReport(status=outcome["status"], converged=outcome["converged"],
                               iterations=outcome["iterations"], wall_s=outcome["wall"],
                               warm_started=warm, solver=outcome["solver"],
-                              fallback_from=outcome.get("fallback_from", ""))
+                              fallback_from=outcome.get("fallback_from", ""),
+                              criterion=self.options.criterion)
         program = _assemble(request, params, n, outcome["decision"], outcome["cost"], report, verify)
         program.multipliers = outcome["multipliers"]
         return program
@@ -267,6 +299,7 @@ class MotorProgramPlanner:
         cost = float(solution["f"]) / self.options.objective_scale
         if ends == "stop":  # J is the effort; the slack's penalty is reported as the excursion
             cost -= STOP_EXCURSION_WEIGHT * float(np.sum(decision[-2:] ** 2))
+        cost /= criteria.SCALES[self.options.criterion]
         if converged:
             decision, clipped = _clip_to_bounds(decision, arguments["lbx"], arguments["ubx"],
                                                 self.options.tolerance)
