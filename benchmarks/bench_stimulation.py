@@ -1,21 +1,33 @@
-"""Timing of the fes_stimulation node at 40 Hz under planner load.
+"""fes_stimulation at 40 Hz while replans arrive: where the conversion runs, and what it costs.
 
-The node runs in a process of its own, spun as it ships (``ros.main.run_node``: a
-SingleThreadedExecutor, one one-shot timer per pulse), while another process solves the paper's
-OCP back to back (planner load). This process publishes a 4 s program and records when each
-StimulationCommand arrives. Printed: the period between arrivals and the lateness of each
-arrival behind its stamp (the pulse instant), p50 / p99 / max, and the same for the naive
-reference measured in the same run: the node spun by a MultiThreadedExecutor (see
-/work/shared/ROS-ON-PIP.md on its message rates).
+Part 1, conversion cost (this process): each program converted with the period-mean design
+(the reference), the matched design with CasADi's exact Jacobians (as shipped) and with finite
+differences (the former design), with numpy's BLAS on one thread (as the node runs it) and, for
+the matched design, on OpenBLAS's default threads; medians of ``--repeats``, ratios of the same
+run.
 
-    python benchmarks/bench_stimulation.py [--duration 4]
+Part 2, pulse timing: the node in a process of its own, as it ships (``ros.main.run_node``, a
+SingleThreadedExecutor, one one-shot timer per pulse), while ``--load`` other processes solve
+the paper's OCP back to back (both cores busy with the default 2). This process publishes a 4 s
+program, then, while its pulses and its hold run, a 0.5 s replan and a 1.5 s replan (each
+stamped 0.3 s ahead, spliced in), and records when each StimulationCommand arrives. Printed per
+variant: the lateness of each arrival behind its stamp (the pulse instant; ``publish_lead`` 0),
+p50 / p99 / max over the run and the max from each replan's publication to the end of its
+conversion (+ 50 ms), and the conversion times the node logged (the base program's first).
+Variants: ``conversion`` = process, thread, executor (on the pulse executor: the reference),
+and executor on a MultiThreadedExecutor (the program subscription in a callback group of its
+own).
+
+    python benchmarks/bench_stimulation.py [--load 2] [--rounds 1] [--repeats 5]
 """
 
 import argparse
 import math
 import os
+import re
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,14 +35,15 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 CALIBRATION = REPO / "config" / "fes_calibration.yaml"
+FREQUENCY = 40.0
 
 NODE = """
 import sys
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
-from rclpy.parameter import Parameter
 from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode, main
-overrides = ["--ros-args", "-p", "calibration_file:={calibration}", "-p", "watchdog_timeout:=10.0"]
+overrides = ["--ros-args", "-p", "calibration_file:={calibration}", "-p", "watchdog_timeout:=10.0",
+             "-p", "armed:=true", "-p", "conversion:={conversion}"]
 if "{executor}" == "single":
     sys.exit(main(overrides))
 rclpy.init(args=overrides)
@@ -53,8 +66,76 @@ while True:
     planner.plan(MovementRequest(math.radians(80), math.radians(80 + 10 + k % 40), 1.0, 0.4))
 """
 
+#: (label, conversion, executor) of the pulse-timing variants.
+VARIANTS = (("thread (shipped)", "thread", "single"), ("process", "process", "single"),
+            ("executor (reference)", "executor", "single"),
+            ("executor, MultiThreadedExecutor", "executor", "multi"))
+#: The scenario [s]: the base program's start after publication, when each replan is
+#: published (from the base program's start), how far ahead it is stamped, how long after a
+#: replan's publication its pulses count as "during the conversion", and the run's end.
+BASE_LEAD, REPLAN_AT, REPLAN_LEAD, WINDOW, END = 3.0, (1.0, 2.5), 0.3, 0.3, 5.0
+#: Pulses stamped up to this long after a replan's conversion ended count as "during" it [s].
+MARGIN = 0.05
 
-def measure(executor_kind, program, duration, domain):
+
+def plan_programs():
+    """The 4 s program (10 ms intervals: on 100 the RK4 steps leave the re-simulation 1.9 deg
+    off), a 0.5 s replan from its state at 1.3 s and a 1.5 s one from the 0.5 s one's final
+    posture (rest), as a closed loop would send them; and Fig. 2."""
+    from elbow_motor_program import MotorProgramPlanner, MovementRequest
+    from elbow_motor_program.core.outputs.trajectory import states_of
+    D = math.radians
+    base = MotorProgramPlanner(400).plan(MovementRequest(D(80), D(116), 1.0, 4.0))
+    assert base.success, base.message
+    k = int(round((REPLAN_AT[0] + REPLAN_LEAD) / 4.0 * 400))
+    short = MotorProgramPlanner(100).plan(
+        MovementRequest.from_state(states_of(base)[:, k], D(110), 1.0, 0.5), verify=False)
+    long = MotorProgramPlanner(150).plan(
+        MovementRequest.from_state(states_of(short)[:, -1], D(95), 1.0, 1.5), verify=False)
+    assert short.success and long.success, (short.message, long.message)
+    fig2 = MotorProgramPlanner(100).plan(MovementRequest(D(80), D(116), 1.0, 0.25))
+    return base, short, long, fig2
+
+
+# -- part 1: conversion cost ------------------------------------------------------------------
+def conversion_costs(programs, repeats):
+    from threadpoolctl import threadpool_limits
+
+    from elbow_motor_program.core.outputs.stimulation import load_calibration, stimulation_schedule
+    from elbow_motor_program.core.outputs.trajectory import states_of
+    calibration = load_calibration(CALIBRATION)
+
+    def median_ms(program, **options):
+        samples = []
+        for _ in range(repeats):
+            begin = time.perf_counter()
+            stimulation_schedule(program.commands(), states_of(program), program.parameters,
+                                 calibration, FREQUENCY, **options)
+            samples.append(time.perf_counter() - begin)
+        return 1e3 * float(np.median(samples))
+
+    columns = ("period_mean", "exact", "finite differences", "exact, BLAS default threads")
+    print("\nConversion (ms, median of %d; BLAS on 1 thread as in the node unless said)" % repeats)
+    print("| program | " + " | ".join(columns) + " | FD / exact | exact / period_mean "
+          "| BLAS default / 1 thread |")
+    print("|---|" + "---|" * (len(columns) + 3))
+    rows = {}
+    for label, program in programs:
+        times = {"exact, BLAS default threads": median_ms(program)}
+        with threadpool_limits(limits=1, user_api="blas"):
+            times["period_mean"] = median_ms(program, design="period_mean")
+            times["exact"] = median_ms(program)
+            times["finite differences"] = median_ms(program, jacobian="finite_differences")
+        rows[label] = times
+        print(f"| {label} | " + " | ".join(f"{times[c]:.1f}" for c in columns)
+              + f" | {times['finite differences'] / times['exact']:.2f}"
+              f" | {times['exact'] / times['period_mean']:.1f}"
+              f" | {times['exact, BLAS default threads'] / times['exact']:.2f} |")
+    return rows
+
+
+# -- part 2: pulse timing -----------------------------------------------------------------------
+def measure(variant, programs, domain, log_path):
     import rclpy
     from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand
     from rclpy.executors import SingleThreadedExecutor
@@ -63,14 +144,16 @@ def measure(executor_kind, program, duration, domain):
     from elbow_motor_program.ros.conversions import program_message
     from elbow_motor_program.ros.qos import PROGRAM_QOS
 
+    _, conversion, executor_kind = variant
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    node = subprocess.Popen([sys.executable, "-c", NODE.format(calibration=CALIBRATION,
-                                                              executor=executor_kind)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with open(log_path, "w") as log:
+        node = subprocess.Popen([sys.executable, "-c", NODE.format(
+            calibration=CALIBRATION, conversion=conversion, executor=executor_kind)],
+            env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
     context = rclpy.context.Context()
     rclpy.init(context=context, domain_id=domain)
     probe = rclpy.create_node("bench_probe", context=context)
-    arrivals, stamps = [], []
+    arrivals, stamps, published = [], [], []
 
     def on_command(message):
         arrivals.append(probe.get_clock().now().nanoseconds)
@@ -80,87 +163,93 @@ def measure(executor_kind, program, duration, domain):
     publisher = probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(probe)
+
+    def spin_until(instant_ns):
+        while probe.get_clock().now().nanoseconds < instant_ns:
+            executor.spin_once(timeout_sec=0.005)
+
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         while probe.count_subscribers(PROGRAM_TOPIC) < 1 or probe.count_publishers(
-                STIMULATION_TOPIC) < 1:
+                STIMULATION_TOPIC) < 1 or "ready:" not in Path(log_path).read_text():
             if time.monotonic() > deadline or node.poll() is not None:
-                raise RuntimeError("fes_stimulation did not come up")
+                raise RuntimeError(f"fes_stimulation did not come up:\n{Path(log_path).read_text()}")
             executor.spin_once(timeout_sec=0.05)
-        start = probe.get_clock().now().nanoseconds + 2_000_000_000  # conversion fits before
-        publisher.publish(program_message(program, "elbow", start))
-        end = time.monotonic() + duration + 2.0
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+        base, short, long, _ = programs
+        start = probe.get_clock().now().nanoseconds + int(BASE_LEAD * 1e9)
+        publisher.publish(program_message(base, "elbow", start))
+        for at, replan in zip(REPLAN_AT, (short, long)):
+            spin_until(start + int(at * 1e9))
+            published.append(probe.get_clock().now().nanoseconds)
+            publisher.publish(program_message(replan, "elbow",
+                                              published[-1] + int(REPLAN_LEAD * 1e9)))
+        spin_until(start + int(END * 1e9))
     finally:
         executor.shutdown()
         probe.destroy_node()
         rclpy.shutdown(context=context)
         node.terminate()
         node.wait(timeout=10)
-    arrivals, stamps = np.array(arrivals) * 1e-9, np.array(stamps) * 1e-9
-    return np.diff(arrivals), arrivals - stamps
+    text = Path(log_path).read_text()
+    converted = [float(x) for x in re.findall(r"converted in ([0-9.]+) ms", text)]
+    refused = re.findall(r"refused[^\n]*", text)
+    arrivals, stamps = np.array(arrivals), np.array(stamps)
+    during = np.zeros(len(stamps), dtype=bool)
+    for number, instant in enumerate(published):  # from publication to the end of conversion
+        length = converted[number + 1] * 1e-3 if number + 1 < len(converted) else WINDOW
+        during |= (stamps >= instant) & (stamps <= instant + (length + MARGIN) * 1e9)
+    return (arrivals - stamps) * 1e-9, during, converted, refused
 
 
-def summary(label, periods, lateness):
-    p = 1e3 * np.percentile(np.abs(periods - 0.025), [50, 99])
-    late = 1e3 * np.percentile(lateness, [50, 99])
-    print(f"{label:<28} {len(periods) + 1:4d} pulses  period jitter |T - 25 ms| p50 {p[0]:6.2f} "
-          f"p99 {p[1]:6.2f} max {1e3 * np.abs(periods - 0.025).max():6.2f} ms; lateness p50 "
-          f"{late[0]:6.2f} p99 {late[1]:6.2f} ms")
-    return p
-
-
-def conversion(programs, repeats=5):
-    """Median time to convert each program with each drive design (period mean: the reference)."""
-    from elbow_motor_program.core.outputs.stimulation import (DRIVE_DESIGNS, load_calibration,
-                                                              stimulation_schedule)
-    from elbow_motor_program.core.outputs.trajectory import program_states
-    calibration = load_calibration(CALIBRATION)
-    print("\n| program | " + " | ".join(f"{d} conversion (ms)" for d in DRIVE_DESIGNS)
-          + " | ratio matched / period_mean |\n|---|---|---|---|")
-    for label, program in programs:
-        commands = program.commands()
-        states = program_states(commands, program.parameters)
-        times = {}
-        for design in DRIVE_DESIGNS:
-            samples = []
-            for _ in range(repeats):
-                begin = time.perf_counter()
-                stimulation_schedule(commands, states, program.parameters, calibration, 40.0,
-                                     design=design)
-                samples.append(time.perf_counter() - begin)
-            times[design] = 1e3 * float(np.median(samples))
-        print(f"| {label} | " + " | ".join(f"{times[d]:.1f}" for d in DRIVE_DESIGNS)
-              + f" | {times['matched'] / times['period_mean']:.1f} |")
+def summary(label, lateness, during, converted, refused):
+    late = 1e3 * lateness
+    p50, p99 = np.percentile(late, [50, 99])
+    print(f"| {label} | {len(late)} | {p50:.2f} | {p99:.2f} | {late.max():.2f} | "
+          f"{late[during].max() if during.any() else math.nan:.2f} | "
+          f"{', '.join(f'{c:.0f}' for c in converted)} |"
+          + (f" refused: {'; '.join(refused)}" if refused else ""))
+    return p99, late.max(), late[during].max() if during.any() else math.nan
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=4.0, help="program length [s]")
+    parser.add_argument("--load", type=int, default=2, help="OCP-solving load processes")
+    parser.add_argument("--rounds", type=int, default=1, help="runs of every variant")
+    parser.add_argument("--repeats", type=int, default=5, help="conversions per median")
+    parser.add_argument("--skip-timing", action="store_true", help="part 1 only")
     args = parser.parse_args(argv)
-    from elbow_motor_program import MotorProgramPlanner, MovementRequest
-    # 10 ms intervals: on 100 intervals a 4 s program's RK4 steps (40 ms, tau_N = 29 ms) leave
-    # the independent re-simulation 1.9 deg off the plan and the planner reports a failure
-    intervals = max(100, int(math.ceil(args.duration / 0.01)))
-    program = MotorProgramPlanner(intervals).plan(MovementRequest(
-        math.radians(80), math.radians(116), 1.0, args.duration))
-    assert program.success, program.message
-    fig2 = MotorProgramPlanner(100).plan(MovementRequest(math.radians(80), math.radians(116), 1.0,
-                                                         0.25))
-    conversion([("Fig. 2 (0.25 s)", fig2), (f"80->116 deg in {args.duration:g} s", program)])
+    programs = plan_programs()
+    base, short, long, fig2 = programs
+    conversion_costs([("Fig. 2 (0.25 s)", fig2), ("replan 0.5 s", short),
+                      ("replan 1.5 s", long), ("80->116 deg in 4 s", base)], args.repeats)
+    if args.skip_timing:
+        return
     domain = 1 + (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 50) % 101
-    load = subprocess.Popen([sys.executable, "-c", LOAD], stdout=subprocess.DEVNULL)
+    loads = [subprocess.Popen([sys.executable, "-c", LOAD], stdout=subprocess.DEVNULL)
+             for _ in range(args.load)]
+    results = {}
     try:
-        time.sleep(1.0)  # the load process builds its planner first
-        shipped = summary("SingleThreadedExecutor", *measure("single", program, args.duration,
-                                                             domain))
-        naive = summary("MultiThreadedExecutor (ref)", *measure("multi", program, args.duration,
-                                                                domain))
+        time.sleep(2.0)  # the load processes build their planners first
+        print(f"\nPulse timing at 40 Hz, lateness behind the stamps (ms), {args.load} load "
+              f"processes, load average {os.getloadavg()[0]:.1f} at the start")
+        print("| variant | pulses | p50 | p99 | max | max within 0.3 s of a replan | "
+              "conversions (ms) |\n|---|---|---|---|---|---|---|")
+        with tempfile.TemporaryDirectory() as folder:
+            for round_ in range(args.rounds):
+                for number, variant in enumerate(VARIANTS):
+                    log = Path(folder) / f"node_{round_}_{number}.log"
+                    results.setdefault(variant[0], []).append(
+                        summary(variant[0], *measure(variant, programs, domain, log)))
     finally:
-        load.terminate()
-        load.wait(timeout=10)
-    print(f"p99 jitter ratio reference / shipped: {naive[1] / shipped[1]:.2f}")
+        for load in loads:
+            load.terminate()
+            load.wait(timeout=10)
+    reference = np.array(results[VARIANTS[2][0]])
+    for label, values in results.items():
+        if label != VARIANTS[2][0]:
+            ratio = reference / np.array(values)
+            print(f"{label}: reference / this, p99 {np.mean(ratio[:, 0]):.2f}, max "
+                  f"{np.mean(ratio[:, 1]):.2f}, max during conversions {np.mean(ratio[:, 2]):.2f}")
 
 
 if __name__ == "__main__":

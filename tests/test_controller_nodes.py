@@ -8,7 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
-from elbow_motor_program_interfaces.msg import ImpedanceTrajectory, MotorProgram, StimulationCommand
+from elbow_motor_program_interfaces.msg import (
+    ImpedanceTrajectory,
+    MotorProgram,
+    StimulationCommand,
+    StimulationStatus,
+)
 from elbow_motor_program_interfaces.srv import PlanMovement
 from rclpy.parameter import Parameter
 from ros_helpers import call, spin_until, spinning
@@ -237,6 +242,67 @@ def test_watchdog_ramps_down_when_upstream_falls_silent(stimulation, fig2):
     assert "watchdog" in ramp[0].message
     silence = (_stamp_ns(ramp[0].header.stamp) - published_ns) * 1e-9
     assert StimulationOptions.watchdog_timeout <= silence <= StimulationOptions.watchdog_timeout + 2 * PERIOD
+
+
+def test_hold_updates_of_the_closed_loop_are_not_stimulated(ros_context, fig2):
+    """After a movement the closed loop sends hold updates (purpose HOLD, about 100 a second):
+    the final posture's pulses go on unchanged (the stimulated limb holds on its own), none is
+    converted, refused or started, and they feed the watchdog (no heartbeat here)."""
+    harness = Stimulation(ros_context, [Parameter("hold_after_end", value=0.0)])
+    with spinning(ros_context, harness.node, harness.probe, threads=1) as executor:
+        harness.ready(executor)
+        harness.program.publish(program_message(fig2, "elbow",
+                                                harness.node.get_clock().now().nanoseconds))
+        holding = lambda: [c for c in harness.commands if c.state == StimulationCommand.HOLDING]  # noqa: E731
+        assert harness.until(executor, lambda: len(holding()) >= 2)
+        before = len(holding())
+        update = planner_hold(fig2)
+        deadline = harness.node.get_clock().now().nanoseconds + 1_000_000_000  # 2 watchdogs
+        while harness.node.get_clock().now().nanoseconds < deadline:
+            update.header.stamp = time_message(harness.node.get_clock().now().nanoseconds)
+            harness.program.publish(update)
+            spin_until(executor, lambda: False, timeout=0.01, step=0.005)
+        assert harness.node.holds_ignored >= 20
+    held = holding()[before - 1:]
+    assert len(held) >= 30  # 1 s at 40 Hz, nothing but the hold
+    assert all(c.state == StimulationCommand.HOLDING for c in harness.commands[-30:])
+    assert all(list(c.pulse_width) == list(held[0].pulse_width) for c in held)
+    assert len(harness.node.conversion_times) == 1 and not harness.node.refusals
+    assert [s.event for s in harness.node.statuses].count(StimulationStatus.STARTED) == 1
+
+
+def planner_hold(program):
+    """A hold update as the closed loop sends one: the final posture for 0.1 s, purpose HOLD."""
+    message = program_message(program, "elbow", 0, purpose=MotorProgram.HOLD)
+    count = 5
+    for name in ("beta", "n", "theta", "theta_dot", "a_f", "a_e", "c"):
+        setattr(message, name, [getattr(message, name)[-1]] * count)
+    message.t = [0.025 * k for k in range(count)]
+    return message
+
+
+def test_a_program_without_a_start_stamp_is_refused(stimulation, fig2):
+    s = stimulation
+    s.ready(s.executor)
+    s.program.publish(program_message(fig2, "elbow", 0))
+    assert s.until(s.executor, lambda: s.node.refusals)
+    assert "no start stamp" in s.node.refusals[0]
+    spin_until(s.executor, lambda: s.commands, timeout=0.3)  # nothing is expected to come
+    assert not s.commands
+
+
+def test_a_program_converting_across_a_stop_is_dropped(stimulation, planner):
+    """A stop while a program converts (off the pulse executor): the program never starts."""
+    s = stimulation
+    long = planner.plan(MovementRequest(D(80), D(110), 1.0, 4.0), verify=False)  # ~0.3 s to convert
+    s.ready(s.executor)
+    s.program.publish(program_message(long, "elbow",
+                                      s.node.get_clock().now().nanoseconds + 500_000_000))
+    assert call(s.executor, s.stop, Trigger.Request()).success
+    assert s.until(s.executor, lambda: s.node.refusals, timeout=10)
+    assert "a stop came during its conversion" in s.node.refusals[0], s.node.refusals
+    spin_until(s.executor, lambda: s.commands, timeout=0.8)  # past its start
+    assert not s.commands
 
 
 def test_program_beyond_the_limits_is_refused_whole(ros_context, fig2):

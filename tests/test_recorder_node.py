@@ -53,7 +53,7 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     stimulation = FesStimulationNode(context=ros_context, parameter_overrides=[Parameter(
         "calibration_file", value=str(Path(__file__).resolve().parents[1] / "config"
                                       / "fes_calibration.yaml")),
-        Parameter("armed", value=True), Parameter("accept_unstamped", value=True)])
+        Parameter("armed", value=True)])
     probe = Node("probe", context=ros_context)
     command = probe.create_publisher(Float64MultiArray, "/spinal_plant/descending_command", 10)
     torque = probe.create_publisher(Float64, "/spinal_plant/external_torque", 10)

@@ -45,9 +45,8 @@ def start_chain(out, p0):
         "motor_program_server": [],
         "spinal_plant": ["-p", f"initial_position:={p0}"],
         "motor_program_recorder": ["-p", f"output_dir:={out / 'bags'}"],
-        # the installed example calibration; armed, and the service's programs (stamped 0 until
-        # they carry their start) taken on arrival
-        "fes_stimulation": ["-p", "armed:=true", "-p", "accept_unstamped:=true"],
+        # the installed example calibration, armed (the service stamps its programs' start)
+        "fes_stimulation": ["-p", "armed:=true"],
     }
     processes = {}
     for name in EXECUTABLES:

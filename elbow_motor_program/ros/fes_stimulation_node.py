@@ -39,10 +39,12 @@ on a SingleThreadedExecutor (see the README's FES section for the measured perio
 
 import threading
 import time
-
+from collections import deque
+from dataclasses import dataclass
 
 from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand, StimulationStatus
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import Header
 from std_srvs.srv import SetBool, Trigger
@@ -58,9 +60,9 @@ from elbow_motor_program.core.outputs.stimulation import (
     Stimulator,
     calibration_to_dict,
     load_calibration,
-    stimulation_schedule,
     with_overrides,
 )
+from elbow_motor_program.core.outputs.stimulation.conversion import CONVERSIONS, Converter
 from elbow_motor_program.ros.main import run_node
 from elbow_motor_program.ros.parameters import declare_model_parameters, model_parameters_of
 from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
@@ -107,10 +109,25 @@ PARAMETERS = (
                   "start armed (otherwise nothing is stimulated before ~/arm with data: true)"),
     ParameterSpec("calibration_file", str, "", "", None, None,
                   "YAML calibration of the channels (empty: the installed example)"),
-    ParameterSpec("accept_unstamped", bool, False, "", None, None,
-                  "transition aid until every publisher stamps its programs: take a zero stamp "
-                  "as 'on arrival' instead of refusing it"),
+    ParameterSpec("conversion", str, CONVERSIONS[0], "", None, None,
+                  "where programs are converted to pulses while others are stimulated: "
+                  "'thread' (a worker thread), 'process' (a worker process) or 'executor' (on "
+                  "the pulse executor: a conversion delays the pulses due meanwhile)"),
 )
+
+
+@dataclass(frozen=True)
+class _Job:
+    """A program handed to the converter: its id, t = 0 and arrival (stimulator time), length,
+    model hashes (the program's and this node's) and the stop generation it arrived in."""
+
+    program_id: str
+    start: float
+    arrival: float
+    duration: float
+    model_hash: str
+    digest: str
+    generation: int
 
 
 class FesStimulationNode(Node):
@@ -127,7 +144,6 @@ class FesStimulationNode(Node):
             raise InvalidInputError(f"drive_design = {self.drive_design!r} is not one of "
                                     f"{', '.join(map(repr, DRIVE_DESIGNS))}")
         self.publish_lead = values["publish_lead"]
-        self._accept_unstamped = values["accept_unstamped"]
         if not 0.0 <= self.publish_lead < self.options.period:
             raise InvalidInputError(
                 f"publish_lead = {self.publish_lead:g} s must lie in [0, {self.options.period:g}) s "
@@ -141,6 +157,14 @@ class FesStimulationNode(Node):
         self.refusals = []  # sentences
         self._origin_ns = self.get_clock().now().nanoseconds  # t = 0 of the stimulator's clock
         self._pulse_timer = None
+        self.conversion_times = []  # s per program converted
+        self.holds_ignored = 0  # hold updates of the closed loop (purpose HOLD)
+        self._ignoring_holds = False
+        self._generation = 0  # counts stops: a program converting across one is dropped
+        self._done = deque()  # (job, schedule or error, seconds) converted, to be loaded
+        self._conversion_done = self.create_guard_condition(self._load_converted)
+        self._converter = Converter(values["conversion"], model_parameters_of(self),
+                                    self.options.frequency)
 
         declared = names.declared
         self._publisher = self.create_publisher(StimulationCommand, declared("stimulation_command"),
@@ -151,8 +175,10 @@ class FesStimulationNode(Node):
         self._status = self.create_publisher(StimulationStatus, declared("stimulation_status"),
                                              STATUS_QOS)
         self.create_service(SetBool, declared("stimulation_arm"), self._on_arm)
+        # a group of its own: on a MultiThreadedExecutor (the benchmark's variant) a conversion
+        # on the executor ("executor") then runs beside the pulse timer
         self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
-                                 PROGRAM_QOS)
+                                 PROGRAM_QOS, callback_group=MutuallyExclusiveCallbackGroup())
         self.create_subscription(Header, names.relative("heartbeat"), self._on_heartbeat, 10)
         self.create_service(Trigger, declared("stimulation_stop"), self._on_stop)
         self.get_logger().info(
@@ -203,9 +229,14 @@ class FesStimulationNode(Node):
             self.stimulator.feed(self._now())
 
     def _on_program(self, message):
-        """Convert the program whole and load it (refused with a sentence if it cannot be
-        stimulated). The conversion runs on this node's executor (with the CasADi design a
-        replan of the closed loop's size converts in a few ms; see the README)."""
+        """Check the program (arm, stamp, joint, freshness) and hand it to the converter
+        (``conversion``): the running program's pulses go on meanwhile; :meth:`_load_converted`
+        loads the schedule on this executor. A hold update of the closed loop (purpose HOLD) is
+        not stimulated: the final posture's pulses hold the limb on their own."""
+        if message.purpose == MotorProgram.HOLD:
+            self._on_hold(message)
+            return
+        self._ignoring_holds = False
         with self._lock:
             if self._closing:
                 return
@@ -214,11 +245,8 @@ class FesStimulationNode(Node):
             stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
             start = (stamp_ns - self._origin_ns) * 1e-9
             program_id = message.program_id
-            refused = self.stimulator.refused
             try:
-                if stamp_ns == 0 and self._accept_unstamped:
-                    start = now
-                elif stamp_ns == 0:
+                if stamp_ns == 0:
                     raise InvalidInputError("program has no start stamp (header.stamp = 0): every "
                                             "program for execution must say when its t = 0 is")
                 if message.joint_name and message.joint_name != self.joint_name:
@@ -227,29 +255,81 @@ class FesStimulationNode(Node):
                 self.stimulator.check_start(start, now)
                 params = model_parameters_of(self)
                 commands = program_commands(message)
-                schedule = stimulation_schedule(commands, program_states(message), params,
-                                                self.calibration, self.options.frequency,
-                                                self.stimulator.values_before(start),
-                                                design=self.drive_design)
-                # staleness is judged at arrival; a program that is late (or converted after its
-                # t = 0) starts late, never in its middle, as the plant does
-                self.stimulator.load(schedule, start, now, earliest=self._now() + self.publish_lead,
-                                     program_id=program_id)
+                states = program_states(message)
             except InvalidInputError as error:
-                if self.stimulator.refused == refused:  # not refused by the stimulator itself
-                    self.stimulator.refuse(now, str(error), program_id)
+                self.stimulator.refuse(now, str(error), program_id)
                 self._refuse(error)
                 return
-            if message.model_hash and message.model_hash != params.digest():
-                self.get_logger().warning(
-                    f"program planned with other model parameters (model_hash "
-                    f"{message.model_hash} vs {params.digest()}): its drives are derived with "
-                    f"this node's parameters")
+            job = _Job(program_id, start, now, float(commands[0, -1] - commands[0, 0]),
+                       message.model_hash, params.digest(), self._generation)
+            previous = self.stimulator.values_before(start)
+        self._converter.submit(job, self._converted, commands=commands, states=states,
+                               params=params, calibration=self.calibration,
+                               frequency=self.options.frequency, previous=previous,
+                               design=self.drive_design)
+        if self._converter.mode == "executor":
+            self._load_converted()
+
+    def _on_hold(self, message):
+        """A hold update of the closed loop: upstream is alive (the watchdog is fed), nothing
+        else changes (logged once per run of them)."""
+        if message.joint_name and message.joint_name != self.joint_name:
+            return
+        with self._lock:
+            self.stimulator.feed(self._now())
+        self.holds_ignored += 1
+        if not self._ignoring_holds:
+            self._ignoring_holds = True
+            first = message.program_id or "(no id)"
             self.get_logger().info(
-                f"stimulating program {program_id or '(no id)'} of {commands[0, -1]:.3f} s: "
-                f"{schedule.values.shape[1]} pulses from t = {max(start, now):.4f} s")
-            self._align(self.stimulator.next_time())
-        self._report()
+                f"hold updates of the closed loop (purpose HOLD, first {first}) are not "
+                f"stimulated: the final posture's pulses hold the limb")
+
+    def _converted(self, job, result, seconds):
+        """A conversion finished (in the converter's thread): to the executor."""
+        self._done.append((job, result, seconds))
+        if self._converter.mode != "executor":
+            self._conversion_done.trigger()
+
+    def _load_converted(self):
+        """Load each converted program (on the executor): refused with a sentence if it cannot be
+        stimulated, dropped if a stop, a disarm or the shutdown came during its conversion."""
+        while self._done:
+            job, result, seconds = self._done.popleft()
+            self.conversion_times.append(seconds)
+            with self._lock:
+                if self._closing:
+                    return
+                now = self._now()
+                refused = self.stimulator.refused
+                try:
+                    if job.generation != self._generation:
+                        self.stimulator.refuse(now, "a stop came during its conversion: not "
+                                                    "stimulated", job.program_id, stop=False)
+                        raise InvalidInputError("a stop came during its conversion")
+                    if isinstance(result, InvalidInputError):
+                        raise result
+                    # staleness is judged at arrival; a program that is late (or converted after
+                    # its t = 0) starts late, never in its middle, as the plant does
+                    self.stimulator.load(result, job.start, job.arrival,
+                                         earliest=now + self.publish_lead,
+                                         program_id=job.program_id)
+                except InvalidInputError as error:
+                    if self.stimulator.refused == refused:  # not refused by the stimulator itself
+                        self.stimulator.refuse(now, str(error), job.program_id)
+                    self._refuse(error)
+                    continue
+                if job.model_hash and job.model_hash != job.digest:
+                    self.get_logger().warning(
+                        f"program planned with other model parameters (model_hash "
+                        f"{job.model_hash} vs {job.digest}): its drives are derived with "
+                        f"this node's parameters")
+                self.get_logger().info(
+                    f"stimulating program {job.program_id or '(no id)'} of {job.duration:.3f} s: "
+                    f"{result.values.shape[1]} pulses from t = {max(job.start, now):.4f} s "
+                    f"(converted in {1e3 * seconds:.1f} ms, {self._converter.mode})")
+                self._align(self.stimulator.next_time())
+            self._report()
 
     def _refuse(self, error):
         self.refusals.append(str(error))
@@ -258,6 +338,7 @@ class FesStimulationNode(Node):
 
     def _on_stop(self, _request, response):
         with self._lock:
+            self._generation += 1
             self.stimulator.stop(self._now(), "stop requested")
             self._align(self.stimulator.next_time())
             response.success = True
@@ -273,6 +354,7 @@ class FesStimulationNode(Node):
                 self.stimulator.arm(self._now())
                 response.message = "armed: programs are stimulated from now on"
             else:
+                self._generation += 1
                 self.stimulator.disarm(self._now(), "disarmed (~/arm data: false)")
                 self._align(self.stimulator.next_time())
                 response.message = "disarmed: every channel ramps to zero; programs are refused"
@@ -345,6 +427,8 @@ class FesStimulationNode(Node):
         sent and logged (run_node calls this while the publishers still work)."""
         with self._lock:
             self._closing = True
+            self._generation += 1
+            self._converter.close()
             if self._pulse_timer is not None:
                 self.destroy_timer(self._pulse_timer)
                 self._pulse_timer = None
@@ -361,6 +445,12 @@ class FesStimulationNode(Node):
             self._send(self.stimulator.zero(self._now(), reason))
             self.get_logger().info(f"every channel at zero: explicit zero command sent ({reason})")
         self._report()
+
+
+    def destroy_node(self):
+        if getattr(self, "_converter", None) is not None:
+            self._converter.close()
+        return super().destroy_node()
 
 
 def main(args=None):

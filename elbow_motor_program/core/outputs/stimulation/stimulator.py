@@ -248,12 +248,14 @@ class Stimulator:
         self.state, self.message, self._ramp = "running", "", None
         self.program_id = program_id
 
-    def refuse(self, now, reason, program_id=""):
+    def refuse(self, now, reason, program_id="", stop=True):
         """A program refused (by this logic or its conversion): a "refused" event, and a ramp to
-        zero if stimulating."""
+        zero if stimulating (unless ``stop`` is false: a program dropped after a stop, while a
+        later one may run)."""
         self.refused += 1
         self._event("refused", f"program refused: {reason}", program_id)
-        self.stop(now, f"program refused: {reason}")
+        if stop:
+            self.stop(now, f"program refused: {reason}")
 
     def stop(self, now, reason):
         """Ramp every channel to zero within ramp_down_time (nothing to do while idle)."""
