@@ -3,7 +3,11 @@ pulse's current and width equal to the command within the device's resolution, n
 limits), a stop on each stop path, refusals that send nothing, recovery after a disconnect with
 stimulation off until a new program, a keep-alive that never lapses."""
 
+import json
 import math
+import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -215,6 +219,59 @@ def test_the_keep_alive_never_lapses_while_stimulating(emulator, calibration):
     assert len([p for p in emulator.pulses if p.channel == 1]) == 3
     assert not emulator.lapses and bridge.counters["keep_alives"] >= 6
     bridge.shutdown()
+
+
+#: The bridge's timing on the wire against the commands' stamps at 40 Hz, both channels: the
+#: 99th percentile of the lateness over 8 s of pulses, as the emulator (a process of its own,
+#: as a device is) receives them. The bridge's thread sleeps up to 2 ms, then polls every 0.5 ms
+#: until a stamp; on two busy cores the scheduler's wake-ups of both processes add a few ms
+#: (measured: README, the device bridge).
+WIRE_LATENESS_P99 = 0.010  # s
+TIMING_SECONDS = 8.0
+#: The commands are submitted this far ahead of their stamps (within max_lead), so that this
+#: test's own thread, late on busy cores, never makes a command late.
+SUBMIT_AHEAD = 0.2  # s
+
+
+@pytest.mark.realtime
+def test_pulses_reach_the_wire_at_their_stamps(tmp_path, calibration):
+    link, record = tmp_path / "p24", tmp_path / "pulses.jsonl"
+    device = subprocess.Popen([sys.executable, "-m", "elbow_motor_program.devices.emulator",
+                               "--link", str(link), "--record", str(record)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert "P24 emulator on" in device.stdout.readline()
+        bridge = ScienceModeBridge(str(link), calibration, parse_channel_map(MAP, calibration),
+                                   # the emulator's answers are not timed here: on busy cores
+                                   # they come late, which is no lost link
+                                   BridgeOptions(watchdog_timeout=1.0, ack_timeout=2.0)).start()
+        assert bridge.connected, bridge.last_error
+        count = int(TIMING_SECONDS / PERIOD)
+        start = time.time() + SUBMIT_AHEAD + 0.05
+        stamps = start + PERIOD * np.arange(count)
+        for k, stamp in enumerate(stamps):
+            time.sleep(max(0.0, stamp - SUBMIT_AHEAD - time.time()))
+            bridge.submit(Command(stamp, ["biceps", "triceps"], [150e-6 + 1e-6 * (k % 20), 130e-6],
+                                  [0.03, 0.035], 40.0, "t" * 32))
+        time.sleep(max(0.0, stamps[-1] + 0.1 - time.time()))
+        written = bridge.take_sent()
+        assert bridge.shutdown()
+    finally:
+        device.send_signal(signal.SIGINT)
+        device.communicate(timeout=10)
+    pulses = [json.loads(line) for line in record.read_text().splitlines()]
+    lateness = []
+    for channel in (1, 6):
+        times = np.array([p["time"] for p in pulses if p["channel"] == channel])
+        assert len(times) == count
+        lateness.append(times - stamps)
+    lateness = np.concatenate(lateness)
+    p50, p99 = np.percentile(lateness, [50, 99])
+    writes = np.array([sent[0] for sent in written]) - stamps
+    print(f"wire lateness behind the stamps, {len(lateness)} pulses: p50 {1e3 * p50:.2f} ms, "
+          f"p99 {1e3 * p99:.2f} ms, max {1e3 * lateness.max():.2f} ms (the bridge's writes: "
+          f"p50 {1e3 * np.median(writes):.2f} ms, p99 {1e3 * np.percentile(writes, 99):.2f} ms)")
+    assert p99 < WIRE_LATENESS_P99, f"p99 {1e3 * p99:.2f} ms"
 
 
 def test_the_mid_level_runs_the_pattern_on_the_device_clock(emulator, calibration):

@@ -9,16 +9,18 @@ acknowledgements of a command (``inject_error``), a delay before answering (``de
 (``silent``: reads but never answers), a disconnect and a reconnect (the pseudo-terminal closed
 and opened again behind the same ``link`` path, as udev re-creates /dev/ttyACM0).
 
-    python -m elbow_motor_program.devices.emulator --link /tmp/p24   # a dry run: fes_device port:=/tmp/p24
+    fes_device_emulator --link /tmp/p24 [--record pulses.jsonl]   # a dry run: fes_device port:=/tmp/p24
 """
 
 import argparse
+import dataclasses
+import json
 import os
 import select
+import signal
 import threading
 import time
 import tty
-from dataclasses import dataclass
 
 from science_mode_4.protocol.commands import Commands
 from science_mode_4.protocol.types import ResultAndError, StimStatus
@@ -38,7 +40,7 @@ FIRMWARE = (1, 0, 23)
 SCIENCE_MODE = (4, 0, 0)
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class WirePulse:
     """A pulse the emulated device fired: when (time.time(), s), device channel, positive
     phase current [A] and width [s], the layer ("low_level" or "mid_level")."""
@@ -146,8 +148,8 @@ class P24Emulator:
             if master is None:
                 time.sleep(0.005)
                 continue
-            try:
-                ready, _, _ = select.select([master], [], [], 0.002)
+            try:  # asleep until the host writes (or the next pattern pulse, the keep-alive check)
+                ready, _, _ = select.select([master], [], [], self._timeout())
                 data = os.read(master, 4096) if ready else b""
             except OSError:
                 time.sleep(0.005)
@@ -158,6 +160,14 @@ class P24Emulator:
                 self._handle(now, command, number, payload)
             self._run_pattern(now)
             self._check_keep_alive(now)
+
+    def _timeout(self):
+        """How long the serving thread may sleep [s]: until the next mid-level pulse, at most
+        0.02 s (the disconnect and keep-alive checks)."""
+        if self.status == StimStatus.MID_LEVEL_RUNNING and self._pattern:
+            due = min(entry[3] for entry in self._pattern.values())
+            return min(max(due - time.time(), 0.0), 0.02)
+        return 0.02
 
     def _check_keep_alive(self, now):
         stimulating = self.status in (StimStatus.LOW_LEVEL_INITIALIZED, StimStatus.MID_LEVEL_RUNNING)
@@ -255,14 +265,22 @@ def main(argv=None):
                                                  "pseudo-terminal, for dry runs of fes_device.")
     parser.add_argument("--link", default="/tmp/p24", help="path of the port (a symlink to the "
                                                            "pseudo-terminal; default /tmp/p24)")
+    parser.add_argument("--record", metavar="FILE",
+                        help="append every pulse fired to FILE, one JSON object a line: time "
+                             "[s, wall clock], channel (1-8), current [A], width [s], layer "
+                             "(written every second and at the end)")
     args = parser.parse_args(argv)
+    # SIGTERM (a launch's or a test's stop) ends the loop as Ctrl-C does: the last pulses are
+    # recorded, the link removed
+    signal.signal(signal.SIGTERM, _interrupt)
     emulator = P24Emulator(link=args.link).start()
     print(f"P24 emulator on {emulator.port} (-> {emulator._slave_name}); Ctrl-C stops it",
           flush=True)
-    count = 0
+    count = recorded = 0
     try:
         while True:
             time.sleep(1.0)
+            recorded = _record(args.record, emulator.pulses, recorded)
             if len(emulator.pulses) != count:
                 count = len(emulator.pulses)
                 last = emulator.pulses[-1]
@@ -272,7 +290,26 @@ def main(argv=None):
         pass
     finally:
         emulator.close()
+        _record(args.record, emulator.pulses, recorded)
+        print(f"P24 emulator closed: {len(emulator.pulses)} pulses, {len(emulator.stops)} stops",
+              flush=True)
     return 0
+
+
+def _interrupt(*_):
+    raise KeyboardInterrupt
+
+
+def _record(path, pulses, done):
+    """Append ``pulses[done:]`` to ``path`` (JSON lines); the new count."""
+    if path is None:
+        return len(pulses)
+    new = pulses[done:]
+    if new:
+        with open(path, "a") as stream:
+            for pulse in new:
+                stream.write(json.dumps(dataclasses.asdict(pulse)) + "\n")
+    return done + len(new)
 
 
 if __name__ == "__main__":

@@ -67,7 +67,13 @@ OPTION_RANGES = {
     "reconnect_period": ("s", 0.05, 60.0),
 }
 FREQUENCY_RANGE = (1.0, 100.0)  # Hz
-_POLL = 0.0005  # s, the device thread's shortest wait
+_POLL = 0.0005  # s, how often an acknowledgement awaited in turn is looked for
+#: The device thread: idle, it looks at the device (acknowledgements, errors, keep-alive,
+#: watchdog) at least every _LOOK; before a command it sleeps at most _CHUNK at a time and
+#: spins the last _SPIN [s].
+_LOOK = 0.02
+_CHUNK = 0.002
+_SPIN = 0.0005
 
 
 @dataclass(frozen=True)
@@ -159,6 +165,7 @@ class ScienceModeBridge:
         self._last_command = None  # clock time of the last command accepted
         self._last_values = {name: 0.0 for name in self.channel_map}  # modulated q last sent
         self._initialised = False  # the layer is initialised on the device (stimulating)
+        self._prepared = None  # (command, [(name, packet, frame)]): the next pulse, encoded
         self._pattern = {}  # mid level: device channel -> (current, width)
         self._stimulating = False
         self._blocked_program = None  # the program running when the link was lost
@@ -321,16 +328,18 @@ class ScienceModeBridge:
                 self._lose(str(error))
 
     def _service(self):
+        self._wake.clear()  # before the queue is read: a command submitted from now on wakes us
         now = self.clock()
         self._read()
         with self._lock:
             reason, self._stop_request = self._stop_request, None
             due = []
-            while self._queue and self._queue[0].stamp <= now + _POLL:
+            while self._queue and self._queue[0].stamp <= now:
                 due.append(self._queue.popleft())
-            following = self._queue[0].stamp if self._queue else None
+            head = self._queue[0] if self._queue else None
             silent = (self._stimulating and self._last_command is not None
                       and now - self._last_command > self.options.watchdog_timeout)
+        following = None if head is None else head.stamp
         if reason is not None:
             self._stop_device(reason, self.options.ack_timeout)
         elif silent:
@@ -339,15 +348,22 @@ class ScienceModeBridge:
                               self.options.ack_timeout)
         for command in due:
             self._apply(command)
+        if head is not None and self.options.layer == "low_level" and (
+                self._prepared is None or self._prepared[0] is not head):
+            self._prepare(head)
         if self.clock() - self._last_write > self.options.keep_alive_period:
             self._keep_alive()
         self._check_outstanding()
-        wait = _POLL if following is None else max(0.0, min(following - self.clock(), 0.002))
+        # idle: asleep until a command (or the next look at the device); a command pending:
+        # sleeps of at most _CHUNK (a stop is seen within one), the last _SPIN spun, so that it
+        # is written at its stamp (measured on busy cores: one Event.wait to the stamp overshot
+        # by p99 5.7 ms, time.sleep by 0.8 ms, these sleeps and the spin by 0.9 ms)
         if following is None:
-            self._wake.wait(0.002)
-            self._wake.clear()
-        elif wait > _POLL:
-            time.sleep(wait - _POLL)
+            self._wake.wait(_LOOK)
+        else:
+            wait = following - self.clock()
+            if wait > _SPIN:
+                time.sleep(min(wait - _SPIN, _CHUNK))
 
     def _apply(self, command):
         values = {name: (w, c) for name, w, c in zip(command.channels, command.pulse_width,
@@ -362,13 +378,12 @@ class ScienceModeBridge:
             self._initialise()
         sent = {}
         if self.options.layer == "low_level":
-            for name, (width, current) in active.items():
-                connector, channel = device_address(self.channel_map[name])
-                packet = PacketLowLevelChannelConfig()
-                packet.execute_stimulation = True
-                packet.channel, packet.connector = Channel(channel), Connector(connector)
-                packet.points = biphasic_points(width, current)
-                self._write(packet, expect=True)
+            if self._prepared is None or self._prepared[0] is not command:
+                self._prepare(command)
+            frames = self._prepared[1]
+            self._prepared = None
+            self._write_frames(frames)  # both channels in one write
+            for name, packet, _ in frames:
                 sent[name] = _encoded(packet.points)
                 self.counters["pulses_sent"] += 1
         else:
@@ -390,7 +405,36 @@ class ScienceModeBridge:
             with self._lock:
                 self._sent.append((self.clock(), command.program_id, sent, self.options.layer))
 
+    def _prepare(self, command):
+        """Encode a low-level command's packets ahead of its stamp (about 0.3 ms a packet in
+        Python: written at the stamp, they would make each pulse that much late), and
+        initialise the layer if needed, while the command waits for its stamp."""
+        frames = []
+        for name, width, current in zip(command.channels, command.pulse_width, command.current):
+            if command.off or not (width > 0.0 and current > 0.0):
+                continue
+            connector, channel = device_address(self.channel_map[name])
+            packet = PacketLowLevelChannelConfig()
+            packet.execute_stimulation = True
+            packet.channel, packet.connector = Channel(channel), Connector(connector)
+            packet.points = biphasic_points(width, current)
+            packet.number = self._numbers.get_next_number()
+            frames.append((name, packet, frame(packet)))
+        self._prepared = (command, frames)
+        if frames and not self._initialised:
+            self._initialise()
+
     # -- protocol --------------------------------------------------------------------------------
+    def _write_frames(self, frames):
+        """Write encoded (name, packet, frame) in one write, each acknowledgement awaited."""
+        try:
+            self._serial.write(b"".join(data for _, _, data in frames))
+        except (serial.SerialException, OSError) as error:
+            raise LinkLost(f"writing to {self.port} failed: {error}") from None
+        self._last_write = self.clock()
+        for _, packet, _ in frames:
+            self._outstanding[(int(packet.command) + 1, packet.number)] = self._last_write
+
     def _write(self, packet, expect=False):
         packet.number = self._numbers.get_next_number()
         data = frame(packet)
