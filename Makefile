@@ -1,7 +1,8 @@
 # Two commands do everything on a fresh machine (Debian 12, Python 3.11, pip, gcc, cmake):
 #   make demo   -- the main job on the embedded default
 #   make test   -- the test suite
-#   make nodes  -- server, plant and recorder started by hand (Ctrl-C stops them)
+#   make nodes  -- server, plant and recorder started by hand (Ctrl-C stops them);
+#                  STIMULATION=1 [ARMED=1] [DEVICE=1]: with the stimulation chain
 # Each creates what it needs when missing: the venv in .venv/ (pinned by
 # requirements/constraints.txt) and the colcon build in install/.
 
@@ -14,7 +15,13 @@ STAMP_BUILD := install/.built
 ROS_DOMAIN_ID ?= 42
 RUN := source tools/ros_env.sh && export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) MPLBACKEND=Agg &&
 
-.PHONY: demo test nodes bench reproduce venv build link clean
+.PHONY: demo test nodes bench reproduce venv build link clean ros2-tools
+
+# Jazzy's `ros2` CLI and `launch` for the tests (tests/test_launch.py), installed beside the venv
+# from the shared folder next to the repository when it is there (never a package dependency:
+# a ROS installation has them).
+ROS2_TOOLS_SOURCE ?= ../shared/ros2-tools
+ROS2_TOOLS := build/ros2-tools/setup.bash
 
 $(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -37,12 +44,18 @@ link: $(STAMP_BUILD)
 demo: link
 	$(RUN) python -m elbow_motor_program.apps.demo
 
-test: link
+$(ROS2_TOOLS): $(STAMP_VENV)
+	$(ROS2_TOOLS_SOURCE)/install.sh $(VENV) build/ros2-tools
+ros2-tools: $(ROS2_TOOLS)
+
+test: link $(if $(wildcard $(ROS2_TOOLS_SOURCE)/install.sh),ros2-tools)
 	$(RUN) ruff check elbow_motor_program tests benchmarks
 	$(RUN) python -m pytest -q tests
 
+# make nodes STIMULATION=1 [ARMED=1] [DEVICE=1]: with the stimulation chain (tools/run_nodes.sh)
 nodes: link
-	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/run_nodes.sh
+	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/run_nodes.sh $(if $(STIMULATION),--stimulation) \
+	    $(if $(ARMED),--armed) $(if $(DEVICE),--device)
 
 bench: $(STAMP_BUILD)
 	$(RUN) python benchmarks/bench_planner.py

@@ -67,7 +67,7 @@ while True:
 """
 
 #: (label, conversion, executor) of the pulse-timing variants.
-VARIANTS = (("thread (shipped)", "thread", "single"), ("process", "process", "single"),
+VARIANTS = (("process (shipped)", "process", "single"), ("thread", "thread", "single"),
             ("executor (reference)", "executor", "single"),
             ("executor, MultiThreadedExecutor", "executor", "multi"))
 #: The scenario [s]: the base program's start after publication, when each replan is
@@ -232,7 +232,7 @@ def main(argv=None):
         time.sleep(2.0)  # the load processes build their planners first
         print(f"\nPulse timing at 40 Hz, lateness behind the stamps (ms), {args.load} load "
               f"processes, load average {os.getloadavg()[0]:.1f} at the start")
-        print("| variant | pulses | p50 | p99 | max | max within 0.3 s of a replan | "
+        print("| variant | pulses | p50 | p99 | max | max during a replan's conversion | "
               "conversions (ms) |\n|---|---|---|---|---|---|---|")
         with tempfile.TemporaryDirectory() as folder:
             for round_ in range(args.rounds):

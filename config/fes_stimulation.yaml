@@ -14,7 +14,7 @@ fes_stimulation:
     max_start_ahead: 5.0       # a program whose t = 0 lies further ahead is refused [s] (read-only)
     max_lateness: 0.1          # ramp when a pulse is this late [s] (read-only)
     drive_design: matched      # pulse drives: matched (follow the plan in the model) or period_mean (read-only)
-    conversion: thread         # where programs are converted while others are stimulated: thread, process or executor (read-only)
+    conversion: process        # where programs are converted while others are stimulated: process, thread or executor (read-only)
     armed: false               # start armed; otherwise nothing is stimulated before ~/arm data: true (read-only)
     publish_lead: 0.0          # send pulses this early (stamp = instant): > 0 for receivers acting at the stamp [s] (read-only)
     # the model, to derive the muscle drives of a program (Table 1 and documented defaults)

@@ -14,7 +14,15 @@ Fixtures:
 * ``motor_program_server_parameters`` / ``spinal_plant_parameters``: the parameter overrides
   (lists of rclpy ``Parameter``) of those nodes, empty by default: override them in a test
   module or conftest.py;
-* ``spin``: spin nodes of your own in the background until the test ends (``spin(node)``).
+* ``spin``: spin nodes of your own in the background until the test ends (``spin(node)``);
+* ``fes_chain``: the stimulation chain (:class:`FesChain`): the plant with stimulated muscles
+  (``muscles: stimulated``: programs reach the limb only as pulses) and ``fes_stimulation``
+  (armed, ``publish_lead`` 0.02 s), each in a background SingleThreadedExecutor, one calibration
+  (the installed example); with ``fes_chain_device`` true also ``fes_device`` on the P24
+  emulator (a pseudo-terminal speaking ScienceMode 4; ``chain.emulator.pulses`` is what reached
+  the wire);
+* ``fes_chain_parameters`` (dict: node name -> parameter overrides, for ``spinal_plant``,
+  ``fes_stimulation`` and ``fes_device``) and ``fes_chain_device`` (False): override them.
 
 Helpers: :func:`wait_for` (a predicate becomes true, bounded), :func:`call_service` (a service
 call answered within a timeout), :func:`spinning_in_background`, :func:`next_domain`.
@@ -148,3 +156,72 @@ def spinal_plant(ros_context, spin, spinal_plant_parameters):
     node = SpinalPlantNode(context=ros_context, parameter_overrides=list(spinal_plant_parameters))
     spin(node)
     return node
+
+
+#: What the fes_chain fixture's nodes share: fes_stimulation sends each pulse this long before
+#: its stamp; the stimulated plant and fes_device act at the stamp [s].
+FES_PUBLISH_LEAD = 0.02
+
+
+class FesChain:
+    """The nodes of the ``fes_chain`` fixture: ``plant`` (SpinalPlantNode, stimulated muscles),
+    ``stimulation`` (FesStimulationNode), ``device`` (FesDeviceNode or None) and ``emulator``
+    (the P24Emulator behind it, or None), ``calibration_file``."""
+
+    def __init__(self, plant, stimulation, device=None, emulator=None, calibration_file=""):
+        self.plant, self.stimulation = plant, stimulation
+        self.device, self.emulator = device, emulator
+        self.calibration_file = calibration_file
+
+
+@pytest.fixture
+def fes_chain_parameters():
+    """Parameter overrides of the ``fes_chain`` fixture's nodes (override this fixture):
+    {"spinal_plant": [...], "fes_stimulation": [...], "fes_device": [...]}."""
+    return {}
+
+
+@pytest.fixture
+def fes_chain_device():
+    """Whether ``fes_chain`` includes fes_device on the P24 emulator (override this fixture)."""
+    return False
+
+
+@pytest.fixture
+def fes_chain(ros_context, tmp_path, fes_chain_parameters, fes_chain_device):
+    """The stimulation chain (see :class:`FesChain`), spinning until the test ends; then the
+    nodes are destroyed, the device's first (the emulator closes last)."""
+    from rclpy.parameter import Parameter
+
+    from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
+    from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
+    from elbow_motor_program.ros.stimulation_common import example_calibration
+    overrides = {name: list(values) for name, values in fes_chain_parameters.items()}
+    unknown = set(overrides) - {"spinal_plant", "fes_stimulation", "fes_device"}
+    assert not unknown, f"fes_chain_parameters: no node {', '.join(sorted(unknown))} in the chain"
+    given = {p.name: p.value for p in overrides.get("fes_stimulation", [])}
+    calibration = given.get("calibration_file") or str(example_calibration())
+
+    def with_defaults(name, defaults):
+        names = {p.name for p in overrides.get(name, [])}
+        return [Parameter(key, value=value) for key, value in defaults.items()
+                if key not in names] + overrides.get(name, [])
+
+    with contextlib.ExitStack() as stack:
+        emulator = device = None
+        if fes_chain_device:
+            from elbow_motor_program.devices.emulator import P24Emulator
+            emulator = stack.enter_context(P24Emulator(link=str(tmp_path / "p24")))
+        plant = SpinalPlantNode(context=ros_context, parameter_overrides=with_defaults(
+            "spinal_plant", {"muscles": "stimulated", "calibration_file": calibration}))
+        stack.enter_context(spinning_in_background(ros_context, plant))
+        stimulation = FesStimulationNode(context=ros_context, parameter_overrides=with_defaults(
+            "fes_stimulation", {"calibration_file": calibration, "armed": True,
+                                "publish_lead": FES_PUBLISH_LEAD}))
+        stack.enter_context(spinning_in_background(ros_context, stimulation))
+        if fes_chain_device:
+            from elbow_motor_program.ros.fes_device_node import FesDeviceNode
+            device = FesDeviceNode(context=ros_context, parameter_overrides=with_defaults(
+                "fes_device", {"port": emulator.port, "calibration_file": calibration}))
+            stack.enter_context(spinning_in_background(ros_context, device))
+        yield FesChain(plant, stimulation, device, emulator, calibration)

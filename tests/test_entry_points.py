@@ -96,7 +96,13 @@ def test_the_launch_file_is_installed_and_names_what_is_installed():
                  for t in n.targets if isinstance(n.value, ast.Constant)}
     executables = [k.value.value for n in ast.walk(tree) if isinstance(n, ast.Call)
                    for k in n.keywords if k.arg == "executable"]
-    assert sorted(executables) == sorted(EXECUTABLES[1:])
+    # the stimulation chain's, and the emulator (a process, not a node: its installed path)
+    processes = [n.args[-1].value for n in ast.walk(tree) if isinstance(n, ast.Call)
+                 and getattr(n.func, "attr", None) == "join" and n.args
+                 and isinstance(n.args[-1], ast.Constant) and n.args[-1].value.startswith("fes_")]
+    assert sorted(executables) == sorted(EXECUTABLES[1:] + ("fes_stimulation", "fes_device"))
+    assert processes == ["fes_device_emulator"]
+    executables += processes
     for executable in executables:
         assert os.access(installed_executable(executable), os.X_OK), executable
     assert constants["PACKAGE"] == "elbow_motor_program"

@@ -16,6 +16,7 @@ import rclpy
 from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand, StimulationStatus
 from rclpy.parameter import Parameter
 from ros_helpers import spin_until, spinning
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from std_srvs.srv import SetBool
 
@@ -23,6 +24,7 @@ from elbow_motor_program import MovementRequest
 from elbow_motor_program.core.names import (
     DEVICE_SENT_TOPIC,
     HEARTBEAT_TOPIC,
+    JOINT_STATES_TOPIC,
     PROGRAM_TOPIC,
     STIMULATION_ARM_SERVICE,
     STIMULATION_STATUS_TOPIC,
@@ -104,6 +106,30 @@ def test_program_to_wire_through_both_nodes(ros_context, tmp_path, fig2):
         print(f"program -> wire: {len(biceps)} biceps pulses, lateness behind the stamps p50 "
               f"{1e3 * np.median(lateness):.2f} ms, p99 {1e3 * np.percentile(lateness, 99):.2f} ms")
         assert sent and not emulator.lapses
+
+
+@pytest.mark.parametrize("fes_chain_device", [False, True], ids=["plant", "plant+device"])
+def test_the_fes_chain_fixture_moves_the_stimulated_limb(ros_context, fes_chain, spin, fig2):
+    """The plugin's fes_chain: a program moves the plant's joint through stimulation alone (its
+    muscles driven by the pulses), and with the device the pulses reach the emulator's wire."""
+    probe = rclpy.create_node("probe", context=ros_context)
+    states = []
+    probe.create_subscription(JointState, JOINT_STATES_TOPIC, states.append, 100)
+    program = probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
+    heartbeat = probe.create_publisher(Header, HEARTBEAT_TOPIC, 10)
+    spin(probe)
+    assert wait_for(lambda: states and probe.count_subscribers(PROGRAM_TOPIC) >= 1
+                    and (fes_chain.device is None or fes_chain.device.bridge.connected), 20.0)
+    program.publish(program_message(fig2, "elbow", probe.get_clock().now().nanoseconds
+                                    + 300_000_000))
+
+    def there():
+        heartbeat.publish(Header())
+        return abs(states[-1].position[0] - D(116)) < D(1) and (
+            fes_chain.emulator is None or len(fes_chain.emulator.pulses) >= 20)
+    assert wait_for(there, 10.0), f"joint at {math.degrees(states[-1].position[0]):.1f} deg"
+    assert fes_chain.plant.late_pulses <= 2 and fes_chain.plant.rejected_messages == 0
+    assert not fes_chain.stimulation.refusals
 
 
 def _wait_line(process, text, timeout=20.0):

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import time
 
+import numpy as np
 import pytest
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -26,11 +27,25 @@ from elbow_motor_program.ros.qos import PARAMETERS_QOS
 from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 from elbow_motor_program.recording.export import export_csv, run_figure
-from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PARAMETERS_TOPIC,
-                                            PLAN_RESPONSE_TOPIC, PLAN_SERVICE, TORQUE_TOPIC, resolve)
+from elbow_motor_program.core.names import (COMMAND_TOPIC, DEVICE_SENT_TOPIC, DEVICE_STATUS_TOPIC,
+                                            HEARTBEAT_TOPIC, JOINT_STATES_TOPIC, PARAMETERS_TOPIC,
+                                            PLAN_RESPONSE_TOPIC, PLAN_SERVICE, PROGRAM_TOPIC,
+                                            STIMULATION_STATUS_TOPIC, STIMULATION_STOP_SERVICE,
+                                            STIMULATION_TOPIC, TORQUE_TOPIC, resolve)
+from elbow_motor_program_interfaces.msg import MotorProgram, StimulationStatus
 from elbow_motor_program_interfaces.srv import PlanMovement
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+
+from elbow_motor_program import MovementRequest
+from elbow_motor_program.core.arrays import stamp_seconds
+from elbow_motor_program.devices.protocol import CURRENT_STEP, WIDTH_STEP
+from elbow_motor_program.ros.conversions import program_message
+from elbow_motor_program.ros.qos import PROGRAM_QOS
 
 from ros_helpers import call, matched, spin_until, spinning
+
+from elbow_motor_program.testing import spinning_in_background
 from test_bag import assert_same
 
 
@@ -60,10 +75,13 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     client = probe.create_client(PlanMovement, PLAN_SERVICE)
     snapshots = []
     probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
-    with spinning(ros_context, recorder, server, plant, stimulation, probe, threads=1) as executor:
-        assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in DEFAULT_TOPICS),
+    # the server in an executor of its own: its execute=true answer waits for the plant's report
+    with spinning_in_background(ros_context, server, threads=2), \
+            spinning(ros_context, recorder, plant, stimulation, probe, threads=1) as executor:
+        chain = [t for t in DEFAULT_TOPICS if not t.startswith("fes_device/")]  # no device here
+        assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in chain),
                           timeout=15)
-        assert spin_until(executor, lambda: len(snapshots) == 2, timeout=10)
+        assert spin_until(executor, lambda: len(snapshots) == 3, timeout=10)
         # every recorded publisher matched with the recorder (and the plant, where it listens)
         assert matched(executor, (server._program_publisher, 2), (server._planned_publisher, 1),
                        (server._request_publisher, 1), (server._response_publisher, 1),
@@ -133,14 +151,84 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         "pulse width (µs)", "damping (N·m·s/rad)"]
     planned = next(line for line in figure.axes[0].lines if line.get_label().startswith("planned"))
     t = planned.get_xdata()
-    arrival = messages["/motor_program/joint_trajectory"][0].log_time
-    assert t[0] == pytest.approx((arrival - reader.start_time) * 1e-9, abs=ON_AXIS)  # stamp zero
+    arrival = (messages["/motor_program/joint_trajectory"][0].log_time - reader.start_time) * 1e-9
+    # stamped to start execute_lead after its plan on the plant clock, published at once
+    lead = snapshots["/motor_program"]["execute_lead"]
+    assert 0.0 < t[0] - arrival <= lead + RECEPTION_JITTER, (t[0], arrival)
     end = trajectory.points[-1].time_from_start
     assert t[-1] - t[0] == pytest.approx(end.sec + 1e-9 * end.nanosec, abs=RECEPTION_JITTER)
     assert planned.get_ydata()[-1] == trajectory.points[-1].positions[0]
     labelled = {line.get_label() for line in figure.axes[5].lines}  # "_..." : the arrival
     assert {label for label in labelled if not label.startswith("_")} == {
         "biceps pulse width", "triceps pulse width"}
+
+
+@pytest.mark.parametrize("fes_chain_device", [True])
+def test_the_stimulation_chain_is_recorded_and_plotted(ros_context, fes_chain, tmp_path, planner):
+    """The bridge's topics in a recorded bag (fes_device/sent, fes_device/status,
+    fes_stimulation/status, and both nodes' parameters), and on its plot what fes_device wrote to
+    the stimulator beside what fes_stimulation commanded, pulse width and current per channel."""
+    recorder = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter("output_dir", value=str(tmp_path)), Parameter("max_chunk_duration", value=0.1)])
+    probe = Node("probe", context=ros_context)
+    program = probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
+    heartbeat = probe.create_publisher(Header, HEARTBEAT_TOPIC, 10)
+    stop = probe.create_client(Trigger, STIMULATION_STOP_SERVICE)
+    wanted = [STIMULATION_TOPIC, STIMULATION_STATUS_TOPIC, DEVICE_SENT_TOPIC, DEVICE_STATUS_TOPIC,
+              JOINT_STATES_TOPIC]
+    fig2 = planner.plan(MovementRequest(math.radians(80), math.radians(116), 1.0, 0.25))
+    emulator = fes_chain.emulator
+    with spinning(ros_context, recorder, probe, threads=1) as executor:
+        assert spin_until(executor, lambda: all(recorder.bag.topic(t) for t in wanted)
+                          and fes_chain.device.bridge.connected, timeout=20)
+        spin_until(executor, lambda: False, timeout=0.5)  # the recorder's subscriptions match
+        program.publish(program_message(fig2, "elbow", probe.get_clock().now().nanoseconds
+                                        + 300_000_000, program_id="f" * 32))
+
+        def beating(condition):
+            def check():
+                heartbeat.publish(Header())
+                return condition()
+            return check
+        assert spin_until(executor, beating(lambda: len(emulator.pulses) >= 40), timeout=10)
+        assert call(executor, stop, Trigger.Request()).success
+        assert spin_until(executor, beating(lambda: emulator.stops), timeout=5)
+        assert spin_until(executor, lambda: recorder.bag.topic_message_count(
+            DEVICE_STATUS_TOPIC) >= 2, timeout=5)
+        spin_until(executor, lambda: False, timeout=0.3)
+    reader = BagReader(recorder.bag.path)
+    decoded = {topic: [reader.decode(m) for m in reader.messages([topic])] for topic in wanted}
+    sent, commanded = decoded[DEVICE_SENT_TOPIC], decoded[STIMULATION_TOPIC]
+    active = [c for c in commanded if c.program_id == "f" * 32 and any(c.pulse_width)]
+    assert len(sent) >= 30 and len(sent) == len(active)
+    for command, written in zip(active, sent):  # as encoded: within the device's resolution
+        assert list(written.channels) == ["biceps", "triceps"]
+        assert np.allclose(written.pulse_width, command.pulse_width, atol=WIDTH_STEP / 2 + 1e-12)
+        assert np.allclose(written.current, command.current, atol=CURRENT_STEP / 2 + 1e-12)
+        delay = stamp_seconds(written.header.stamp) - stamp_seconds(command.header.stamp)
+        assert -0.001 < delay < 0.1  # written at (after) the pulse's instant
+    events = [s.event for s in decoded[DEVICE_STATUS_TOPIC]]
+    assert StimulationStatus.STOPPED in events and StimulationStatus.OFF in events
+    assert StimulationStatus.STARTED in [s.event for s in decoded[STIMULATION_STATUS_TOPIC]]
+    snapshots = {e.node: {p.name: parameter_value(p.value) for p in e.new_parameters}
+                 for e in (reader.decode(m) for m in reader.messages([PARAMETERS_TOPIC]))}
+    assert snapshots["/fes_stimulation"]["calibration.biceps.max_pulse_width"] == 400e-6
+    assert snapshots["/fes_device"]["layer"] == "low_level"
+    # the plot: commanded pulses as steps, what was sent as markers at the instants written
+    figure = run_figure(recorder.bag.path)
+    labels = [axis.get_ylabel() for axis in figure.axes]
+    assert labels[-2:] == ["pulse width (µs)", "current (mA)"], labels
+    widths, currents = figure.axes[-2:]
+    lines = {line.get_label(): line for line in widths.lines + currents.lines}
+    for channel in ("biceps", "triceps"):
+        marks = lines[f"{channel} pulse width sent to the device"]
+        steps = lines[f"{channel} pulse width"]
+        assert len(marks.get_xdata()) == len(sent) and marks.get_linestyle() == "None"
+        assert np.allclose(sorted(marks.get_ydata()), sorted(
+            1e6 * w.pulse_width[["biceps", "triceps"].index(channel)] for w in sent))
+        assert min(marks.get_xdata()) >= min(steps.get_xdata()) - 0.01
+        assert lines[f"{channel} current sent to the device"].get_ydata() == pytest.approx(
+            1e3 * np.array([w.current[["biceps", "triceps"].index(channel)] for w in sent]))
 
 
 def lookup_failing_for(monkeypatch, name, failing_type):

@@ -270,24 +270,26 @@ def main(argv=None):
                              "[s, wall clock], channel (1-8), current [A], width [s], layer "
                              "(written every second and at the end)")
     args = parser.parse_args(argv)
-    # SIGTERM (a launch's or a test's stop) ends the loop as Ctrl-C does: the last pulses are
-    # recorded, the link removed
-    signal.signal(signal.SIGTERM, _interrupt)
+    stop = _Stop()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, stop.handle)
     emulator = P24Emulator(link=args.link).start()
     print(f"P24 emulator on {emulator.port} (-> {emulator._slave_name}); Ctrl-C stops it",
           flush=True)
     count = recorded = 0
+    next_report = time.monotonic() + 1.0
     try:
-        while True:
-            time.sleep(1.0)
+        while not stop.done():
+            time.sleep(0.05)
+            if time.monotonic() < next_report:
+                continue
+            next_report += 1.0
             recorded = _record(args.record, emulator.pulses, recorded)
             if len(emulator.pulses) != count:
                 count = len(emulator.pulses)
                 last = emulator.pulses[-1]
                 print(f"{count} pulses; last: channel {last.channel}, {last.current * 1e3:.1f} mA, "
                       f"{last.width * 1e6:.0f} us", flush=True)
-    except KeyboardInterrupt:
-        pass
     finally:
         emulator.close()
         _record(args.record, emulator.pulses, recorded)
@@ -296,8 +298,28 @@ def main(argv=None):
     return 0
 
 
-def _interrupt(*_):
-    raise KeyboardInterrupt
+class _Stop:
+    """SIGINT or SIGTERM: the device keeps answering for CLOSE_GRACE (a host stopped by the same
+    Ctrl-C still gets its stop acknowledged, as from a real device), then closes; a signal
+    within REPEAT_GRACE of the first is the same request (Ctrl-C reaches the process group and a
+    launch forwards it), a later one closes at once."""
+
+    CLOSE_GRACE = 1.0  # s
+    REPEAT_GRACE = 0.5  # s
+
+    def __init__(self):
+        self.since = None
+        self.now = False
+
+    def handle(self, _signum, _frame):
+        if self.since is None:
+            self.since = time.monotonic()
+        elif time.monotonic() - self.since > self.REPEAT_GRACE:
+            self.now = True
+
+    def done(self):
+        return self.now or (self.since is not None
+                            and time.monotonic() - self.since >= self.CLOSE_GRACE)
 
 
 def _record(path, pulses, done):

@@ -10,8 +10,10 @@ message); the figure's folder is created if missing. If the bag holds them, the 
 outputs are drawn too: the planned joint trajectory over the joint angle and the planned
 feedforward torque over the torques (each point at header.stamp + time_from_start), an axis of
 the impedance schedules (stiffness, damping) and one of the stimulation pulses (pulse width per
-channel, and current where it varies), every header stamp placed on the log-time axis through
-the joint states' stamps (:func:`run_figure`). Long exports report progress through a callback.
+channel, and current where it varies; with the device bridge's ``fes_device/sent``, what was
+written to the stimulator beside what was commanded: pulse width and current per channel, each
+pulse when it was written), every header stamp placed on the log-time axis through the joint
+states' stamps (:func:`run_figure`). Long exports report progress through a callback.
 """
 
 import csv
@@ -22,7 +24,8 @@ import numpy as np
 
 from elbow_motor_program.core.arrays import multiarray_to_matrix, stamp_seconds
 from elbow_motor_program.core.errors import InvalidInputError, LogError
-from elbow_motor_program.core.names import (COMMAND_TOPIC, IMPEDANCE_TOPIC, JOINT_NAME,
+from elbow_motor_program.core.names import (COMMAND_TOPIC, DEVICE_SENT_TOPIC, IMPEDANCE_TOPIC,
+                                            JOINT_NAME,
                                             JOINT_STATES_TOPIC, JOINT_TRAJECTORY_TOPIC,
                                             PROGRAM_TOPIC, STATE_TOPIC, STIMULATION_TOPIC,
                                             TORQUE_TOPIC, UNITS)
@@ -239,7 +242,7 @@ def export_plot(bag, path, start=None, end=None, progress=None, every=PROGRESS_E
 
 #: What the plot reads.
 PLOT_TOPICS = (JOINT_STATES_TOPIC, STATE_TOPIC, TORQUE_TOPIC, PROGRAM_TOPIC, JOINT_TRAJECTORY_TOPIC,
-               IMPEDANCE_TOPIC, STIMULATION_TOPIC)
+               IMPEDANCE_TOPIC, STIMULATION_TOPIC, DEVICE_SENT_TOPIC)
 #: Schedules published ahead of their samples: read from before the window on.
 _SCHEDULES = (JOINT_TRAJECTORY_TOPIC, IMPEDANCE_TOPIC)
 
@@ -301,10 +304,11 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
             series.setdefault("impedance", []).append((
                 decoded.header.stamp, seconds, list(map(_seconds, decoded.time_from_start)),
                 decoded.stiffness, decoded.damping, decoded.feedforward_torque))
-        elif message.topic == STIMULATION_TOPIC:
+        elif message.topic in (STIMULATION_TOPIC, DEVICE_SENT_TOPIC):
+            key = "stimulation" if message.topic == STIMULATION_TOPIC else "sent"
             for channel, width, current in zip(decoded.channels, decoded.pulse_width,
                                                decoded.current):
-                series.setdefault("stimulation", {}).setdefault(channel, []).append((
+                series.setdefault(key, {}).setdefault(channel, []).append((
                     _nanoseconds(decoded.header.stamp), seconds, width, current))
     window = "" if (start, end) == (None, None) else f" between {low:g} s and {high:g} s"
     if "joint" not in series:
@@ -332,6 +336,8 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
             parts.append(np.full((len(columns) + 1, 1), math.nan))
         return np.hstack(parts)[:, :-1] if parts else None
 
+    if "sent" in series:
+        series.setdefault("stimulation", {})
     extra = [key for key in ("impedance", "stimulation") if key in series]
     figure, axes = subplots(4 + len(extra), 1, figsize=(10, 10 + 2.5 * len(extra)), sharex=True)
     t, theta, theta_dot, effort = np.array(series["joint"]).T
@@ -369,19 +375,36 @@ def run_figure(bag, start=None, end=None, progress=None, every=PROGRESS_EVERY):
         axis.legend(*(a + b for a, b in zip(axis.get_legend_handles_labels(),
                                             twin.get_legend_handles_labels())), fontsize=8)
     if "stimulation" in series:
-        axis, currents = axes[-1], []
-        for channel, pulses in series["stimulation"].items():
+        axis, currents, sent, colors = axes[-1], [], [], {}
+
+        def pulses_on_axis(pulses):
             stamps, arrivals, widths, amplitudes = (np.array(column) for column in zip(*pulses))
             # a pulse stamped zero (no instant given) is placed at its reception
             placed = np.where(stamps != 0, on_axis((stamps - zero) * 1e-9), arrivals)
-            pulse_t, widths, amplitudes = inside(placed, widths, amplitudes)
-            axis.step(pulse_t, widths * 1e6, where="post", label=f"{channel} pulse width")
+            return inside(placed, widths, amplitudes)
+
+        for channel, pulses in series["stimulation"].items():
+            pulse_t, widths, amplitudes = pulses_on_axis(pulses)
+            line, = axis.step(pulse_t, widths * 1e6, where="post", label=f"{channel} pulse width")
+            colors[channel] = line.get_color()
             currents.append((channel, pulse_t, amplitudes))
+        # what fes_device wrote to the stimulator, each pulse when it was written, beside what
+        # was commanded
+        for channel, pulses in series.get("sent", {}).items():
+            pulse_t, widths, amplitudes = pulses_on_axis(pulses)
+            line, = axis.plot(pulse_t, widths * 1e6, "x", markersize=4, color=colors.get(channel),
+                              label=f"{channel} pulse width sent to the device")
+            colors.setdefault(channel, line.get_color())
+            sent.append((channel, pulse_t, amplitudes))
         axis.set_ylabel("pulse width (µs)")
-        if any(np.ptp(amplitudes) > 0 for _, _, amplitudes in currents if len(amplitudes)):
+        if sent or any(np.ptp(amplitudes) > 0 for _, _, amplitudes in currents if len(amplitudes)):
             twin = axis.twinx()
             for channel, pulse_t, amplitudes in currents:
-                twin.step(pulse_t, amplitudes * 1e3, ":", where="post", label=f"{channel} current")
+                twin.step(pulse_t, amplitudes * 1e3, ":", where="post", color=colors[channel],
+                          label=f"{channel} current")
+            for channel, pulse_t, amplitudes in sent:
+                twin.plot(pulse_t, amplitudes * 1e3, "+", markersize=4, color=colors[channel],
+                          label=f"{channel} current sent to the device")
             twin.set_ylabel("current (mA)")
             twin.legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel(f"time from the first message (s), {reader.path.name}")

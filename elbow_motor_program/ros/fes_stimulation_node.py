@@ -111,8 +111,9 @@ PARAMETERS = (
                   "YAML calibration of the channels (empty: the installed example)"),
     ParameterSpec("conversion", str, CONVERSIONS[0], "", None, None,
                   "where programs are converted to pulses while others are stimulated: "
-                  "'thread' (a worker thread), 'process' (a worker process) or 'executor' (on "
-                  "the pulse executor: a conversion delays the pulses due meanwhile)"),
+                  "'process' (a worker process, warmed up at start), 'thread' (a worker thread) "
+                  "or 'executor' (on the pulse executor: a conversion delays the pulses due "
+                  "meanwhile)"),
 )
 
 

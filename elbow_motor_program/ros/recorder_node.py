@@ -36,8 +36,10 @@ from elbow_motor_program.core import names
 DEFAULT_TOPICS = [names.relative(key) for key in (
     "plan_request", "plan_response", "program", "planned", "joint_states", "plant_state",
     "plant_status", "descending_command", "external_torque", "parameter_events",
-    "recorder_parameters", "joint_trajectory", "impedance", "stimulation_command")]
-DEFAULT_PARAMETER_NODES = [names.PLANNER_NODE, names.PLANT_NODE]
+    "recorder_parameters", "joint_trajectory", "impedance", "stimulation_command",
+    "stimulation_status", "device_sent", "device_status")]
+DEFAULT_PARAMETER_NODES = [names.PLANNER_NODE, names.PLANT_NODE, names.STIMULATION_NODE,
+                           names.DEVICE_NODE]
 DISCOVERY_PERIOD = 0.1  # s
 _SEQUENCE_MASK = 0xFFFFFFFF  # MCAP sequence numbers are 32 bits
 

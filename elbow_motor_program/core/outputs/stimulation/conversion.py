@@ -1,10 +1,13 @@
 """Where a program's conversion (:func:`.design.stimulation_schedule`) runs, so that the running
 program's pulses keep their time meanwhile (:data:`CONVERSIONS`):
 
-* ``"thread"`` (the default, by measurement: README, FES section): one worker thread of the
-  node's process; the pulse thread takes the GIL back within the interpreter's switch interval;
-* ``"process"``: one worker process, spawned (not forked: a node has DDS and executor threads)
-  and warmed up at start (its imports and the design's CasADi function);
+* ``"process"`` (the default, by measurement: README, FES section): one worker process,
+  spawned (not forked: a node has DDS and executor threads) and warmed up at start (its imports
+  and the design's CasADi function, about 1 s of CPU once); the pulse thread never waits for a
+  conversion's GIL;
+* ``"thread"``: one worker thread of the node's process; the pulse thread takes the GIL back
+  within the interpreter's switch interval, or later when the worker, holding it, waits for a
+  busy core;
 * ``"executor"``: in the caller's thread, at once (the former design; the benchmark's
   reference: a conversion delays the pulses due meanwhile by its whole duration).
 
@@ -21,6 +24,7 @@ OpenBLAS's two threads and in 0.19 s with one (``numpy.linalg.lstsq``: 0.40 s ->
 
 import multiprocessing
 import os
+import signal
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
@@ -31,7 +35,7 @@ from threadpoolctl import threadpool_limits
 from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.outputs.stimulation.design import pulse_function, stimulation_schedule
 
-CONVERSIONS = ("thread", "process", "executor")
+CONVERSIONS = ("process", "thread", "executor")
 #: How long a worker process may take to start (its imports) [s].
 WARM_UP_TIMEOUT = 60.0
 
@@ -49,6 +53,12 @@ def _convert(arguments):
 def limit_blas_threads():
     """One BLAS thread in this process (see the module docstring)."""
     threadpool_limits(limits=1, user_api="blas")
+
+
+def _worker_start():
+    """A worker process ignores SIGINT: Ctrl-C reaches the whole process group, and the node
+    (its parent) stops it; it ends with its parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _warm(params, period):
@@ -89,7 +99,8 @@ class Converter:
         # one BLAS thread (the child inherits the environment; more would contend)
         for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(name, "1")
-        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_worker_start)
         warm = pool.submit(_warm, *self._warm_arguments)
         if not wait:
             return pool
