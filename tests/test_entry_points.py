@@ -12,12 +12,14 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from elbow_motor_program_interfaces.msg import StimulationCommand
 from elbow_motor_program_interfaces.srv import PlanMovement
 from process_helpers import installed_executable
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 
 from elbow_motor_program.core import names
-from elbow_motor_program.testing import call_service, spinning_in_background
+from elbow_motor_program.testing import call_service, spinning_in_background, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 EXECUTABLES = ("elbow-motor-program", "motor_program_server", "spinal_plant",
@@ -137,11 +139,50 @@ def test_make_nodes_starts_the_chain_and_ctrl_c_stops_it(ros_context):
     assert "closed " in output and "Traceback" not in output, output
 
 
+def test_make_nodes_starts_the_stimulation_chain(ros_context, tmp_path):
+    """tools/run_nodes.sh --stimulation --armed --device (make nodes STIMULATION=1 ARMED=1
+    DEVICE=1): a movement asked of the service moves the joint through stimulation, the pulses
+    reach the emulator, Ctrl-C stops every process (the device's stop acknowledged)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_context.get_domain_id()),
+               EMULATOR_LINK=str(tmp_path / "p24"))
+    process = subprocess.Popen([str(REPO / "tools" / "run_nodes.sh"), "--stimulation", "--armed",
+                                "--device"], env=env, start_new_session=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    states, sent = [], []
+    try:
+        client_node = Node("make_nodes_client", context=ros_context)
+        client_node.create_subscription(JointState, names.JOINT_STATES_TOPIC, states.append, 100)
+        client_node.create_subscription(StimulationCommand, names.DEVICE_SENT_TOPIC, sent.append,
+                                        100)
+        with spinning_in_background(ros_context, client_node):
+            client = client_node.create_client(PlanMovement, names.PLAN_SERVICE)
+            assert wait_for(lambda: states and client_node.count_subscribers(
+                names.STIMULATION_TOPIC) >= 2 and client_node.count_publishers(
+                names.DEVICE_SENT_TOPIC) >= 1, 60.0)
+            answer = call_service(client, PlanMovement.Request(
+                p0=states[-1].position[0], pf=2.0, p_h=1.0, duration=0.3, execute=True),
+                timeout=60)
+            assert answer.success, answer.message
+            assert wait_for(lambda: abs(states[-1].position[0] - 2.0) < 0.03 and sent, 10.0), \
+                states[-1].position[0]
+    finally:
+        os.killpg(process.pid, signal.SIGINT)
+        try:
+            output, _ = process.communicate(timeout=STOP_LIMIT + 3.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            output, _ = process.communicate()
+            raise
+    assert process.returncode == 0, output
+    assert "Traceback" not in output and "device stop acknowledged, port closed" in output, output
+
+
 def test_the_plugin_works_in_a_users_project(tmp_path):
     """The pytest11 entry point: a test in a folder of its own (not this repository) gets the
     fixtures from the installed package."""
     (tmp_path / "test_mine.py").write_text(textwrap.dedent('''
         from rclpy.node import Node
+from sensor_msgs.msg import JointState
         from elbow_motor_program.testing import wait_for
 
         def test_plant_publishes(ros_context, spinal_plant, spin):
