@@ -192,7 +192,8 @@ def measure(variant, programs, domain, log_path):
         node.wait(timeout=10)
     text = Path(log_path).read_text()
     converted = [float(x) for x in re.findall(r"converted in ([0-9.]+) ms", text)]
-    refused = re.findall(r"refused[^\n]*", text)
+    refused = [line for line in re.findall(r"(?:refused|stopped) [0-9a-f]+: [^\n]*", text)
+               if "superseded" not in line and "shutting down" not in line]  # ramps and refusals
     arrivals, stamps = np.array(arrivals), np.array(stamps)
     during = np.zeros(len(stamps), dtype=bool)
     for number, instant in enumerate(published):  # from publication to the end of conversion
@@ -207,7 +208,7 @@ def summary(label, lateness, during, converted, refused):
     print(f"| {label} | {len(late)} | {p50:.2f} | {p99:.2f} | {late.max():.2f} | "
           f"{late[during].max() if during.any() else math.nan:.2f} | "
           f"{', '.join(f'{c:.0f}' for c in converted)} |"
-          + (f" refused: {'; '.join(refused)}" if refused else ""))
+          + (f" {'; '.join(refused)}" if refused else ""))
     return p99, late.max(), late[during].max() if during.any() else math.nan
 
 
