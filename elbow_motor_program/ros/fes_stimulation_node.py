@@ -13,7 +13,11 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
   after its t = 0 starts late, never in its middle; one stamped after the next pulse of a running
   program, such as a closed-loop replan, is spliced in); refused whole, with the reason in the
   log and on ``~/status``, if a pulse would exceed a limit or a step bound, if it is stale, for
-  another joint, or while not armed;
+  another joint, or while not armed. The conversion runs off the pulse executor (``conversion``:
+  a worker process by default, :mod:`~elbow_motor_program.core.outputs.stimulation.conversion`),
+  so the running program's pulses keep their time; a program that a stop overtakes during its
+  conversion is dropped. Hold updates of the closed loop (``purpose`` HOLD) are not stimulated
+  (the final posture's pulses hold the limb); they feed the watchdog;
 * subscribes ``motor_program/heartbeat`` (std_msgs/Header): feeds the watchdog;
 * service ``~/arm`` (std_srvs/SetBool): nothing is stimulated before ``data: true`` (or the
   parameter ``armed``); ``data: false`` ramps every channel to zero and refuses programs;
@@ -34,7 +38,7 @@ Parameters: :data:`PARAMETERS` (one table; the model parameters as every node ha
 calibration from ``calibration_file`` (YAML, see config/fes_calibration.yaml; empty: the
 installed example) with read-only parameters ``calibration.<channel>.<field>`` that override it.
 Invalid calibrations stop the node at start with a sentence naming the field and its unit. Runs
-on a SingleThreadedExecutor (see the README's FES section for the measured period jitter).
+on a SingleThreadedExecutor (see the README's FES section for the measured pulse timing).
 """
 
 import threading
