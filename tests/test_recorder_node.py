@@ -44,8 +44,6 @@ from elbow_motor_program.ros.conversions import program_message
 from elbow_motor_program.ros.qos import PROGRAM_QOS
 
 from ros_helpers import call, matched, spin_until, spinning
-
-from elbow_motor_program.testing import spinning_in_background
 from test_bag import assert_same
 
 
@@ -75,9 +73,9 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     client = probe.create_client(PlanMovement, PLAN_SERVICE)
     snapshots = []
     probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
-    # the server in an executor of its own: its execute=true answer waits for the plant's report
-    with spinning_in_background(ros_context, server, threads=2), \
-            spinning(ros_context, recorder, plant, stimulation, probe, threads=1) as executor:
+    # several threads: the execute=true answer waits for the plant's report, which the plant
+    # sends from the same executor
+    with spinning(ros_context, recorder, server, plant, stimulation, probe, threads=4) as executor:
         chain = [t for t in DEFAULT_TOPICS if not t.startswith("fes_device/")]  # no device here
         assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in chain),
                           timeout=15)
@@ -92,6 +90,8 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         assert response.success
         assert spin_until(executor, lambda: plant.programs_executed == 1
                           and plant.plant.mode == "hold", timeout=10)
+        assert spin_until(executor, lambda: len(stimulation.lateness) >= 12, timeout=10), \
+            "the program's pulses sent"
         plant.set_parameters([Parameter("command_timeout", value=0.2)])
         torque.publish(Float64(data=0.5))
         for beta in (2.0, 2.05, 2.1):
@@ -151,10 +151,9 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         "pulse width (µs)", "damping (N·m·s/rad)"]
     planned = next(line for line in figure.axes[0].lines if line.get_label().startswith("planned"))
     t = planned.get_xdata()
-    arrival = (messages["/motor_program/joint_trajectory"][0].log_time - reader.start_time) * 1e-9
-    # stamped to start execute_lead after its plan on the plant clock, published at once
-    lead = snapshots["/motor_program"]["execute_lead"]
-    assert 0.0 < t[0] - arrival <= lead + RECEPTION_JITTER, (t[0], arrival)
+    arrival = messages["/motor_program/joint_trajectory"][0].log_time
+    # stamped ahead of its arrival by the server's execute_lead (0.05 s), placed at its stamp
+    assert 0.0 < t[0] - (arrival - reader.start_time) * 1e-9 < 0.1
     end = trajectory.points[-1].time_from_start
     assert t[-1] - t[0] == pytest.approx(end.sec + 1e-9 * end.nanosec, abs=RECEPTION_JITTER)
     assert planned.get_ydata()[-1] == trajectory.points[-1].positions[0]

@@ -20,13 +20,14 @@ import argparse
 import json
 import math
 from pathlib import Path
+import signal
 import sys
+import threading
 
-import yaml
 
 from elbow_motor_program.core.errors import (ElbowMotorProgramError, InvalidInputError, LogError,
                                              check_range)
-from elbow_motor_program.core.names import JOINT_NAME, PLANNER_NODE, UNITS
+from elbow_motor_program.core.names import PLANNER_NODE, UNITS
 from elbow_motor_program.core.model.parameters import PARAMETER_SPECS, ModelParameters
 from elbow_motor_program.core.planning.ocp import MAX_INTERVALS, MIN_INTERVALS
 from elbow_motor_program.core.planning.options import SOLVERS, SolverOptions
@@ -41,16 +42,9 @@ from elbow_motor_program.reproduction import reproduce as reproduction
 FIG2 = {"p0_deg": 80.0, "pf_deg": 116.0, "p_h": 1.0, "duration": 0.25}
 DEFAULT_INTERVALS = 100
 #: Settings of the motor_program node that a --params-file may hold besides the model
-#: parameters: the ones the CLI uses (with the flag that overrides them) and the ones it ignores.
+#: parameters and the CLI uses (with the flag that overrides them); the node's other settings
+#: are reported as ignored where they differ from their defaults (its parameter table).
 FILE_SETTINGS_USED = {"intervals": "--intervals", "solver": "--solver"}
-#: The node's other settings, with their defaults (a note names those that differ):
-#: tests/test_cli.py checks that every parameter the node declares is in one of the tables.
-FILE_SETTINGS_IGNORED = {"tolerance": SolverOptions.tolerance,
-                         "max_iterations": SolverOptions.max_iterations,
-                         "max_wall_time": SolverOptions.max_wall_time, "warm_start": False,
-                         "joint_name": JOINT_NAME, "service_introspection": "off",
-                         "execute_ack_timeout": 1.0, "trajectory_point_spacing": 0.0,
-                         "heartbeat_rate": 10.0, "solver_pool": 0, "library": ""}
 #: Messages between two progress lines of a long export (on stderr).
 PROGRESS_EVERY = 50_000
 
@@ -121,44 +115,53 @@ def _assignment(text):
 
 
 def _read_params_file(path):
-    """({name: value} of the model parameters, {setting: value} of the node's other settings) in
-    a ROS 2 parameter file; one-sentence InvalidInputError naming the file otherwise."""
+    """({name: value} of the model parameters, {setting: value} of the node's other settings) of
+    the motor_program node in a ROS 2 parameter file, read as the node reads it (rcl's parser,
+    through an rclpy node of that name that is never spun: sections ``/**``, ``motor_program``,
+    the node's winning), checked against the node's parameter table: a one-sentence
+    InvalidInputError naming the file otherwise (an unknown key with the nearest known name)."""
+    import difflib
+
+    import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    from elbow_motor_program.ros.motor_program_node import SCHEMA
     where = f"--params-file {path}"
+    if not Path(path).is_file():
+        raise InvalidInputError(f"{where}: cannot read it: No such file or directory")
+    context = rclpy.context.Context()
     try:
-        document = yaml.safe_load(Path(path).read_text())
-    except OSError as error:
-        raise InvalidInputError(f"{where}: cannot read it: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(error, "problem", None) or "malformed"
-        raise InvalidInputError(f"{where}: not valid YAML{at}: {problem}") from None
-    node = PLANNER_NODE.lstrip("/")
-    keys = ("/**", node, PLANNER_NODE)  # later sections override earlier ones
-    if not isinstance(document, dict) or not any(key in document for key in keys):
+        rclpy.init(context=context, args=["--ros-args", "--params-file", str(path)],
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as error:
+        first = str(error).strip().splitlines()[0].split(", at /")[0]
+        raise InvalidInputError(f"{where}: not a ROS 2 parameter file ({first})") from None
+    try:
+        node = Node(PLANNER_NODE, context=context, start_parameter_services=False,
+                    enable_rosout=False)
+        parameters = {name: p.value for name, p in node._parameter_overrides.items()}
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
+    if not parameters:
         raise InvalidInputError(
-            f"{where}: no '{node}:' or '/**:' section (a ROS 2 parameter file holds "
-            f"'{node}: {{ros__parameters: {{name: value}}}}')")
-    values = {}
-    for key in keys:
-        section = document.get(key)
-        if section is None:
-            continue
-        parameters = section.get("ros__parameters") if isinstance(section, dict) else None
-        if not isinstance(parameters, dict):
-            raise InvalidInputError(f"{where}: section '{key}' has no 'ros__parameters:' mapping")
-        values.update(parameters)
+            f"{where}: no parameters for '{PLANNER_NODE}' (a ROS 2 parameter file holds "
+            f"'{PLANNER_NODE}: {{ros__parameters: {{name: value}}}}' or '/**: ...')")
     model, settings = {}, {}
-    for name, value in values.items():
-        if name in PARAMETER_SPECS:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise InvalidInputError(f"{where}: {name} = {value!r} is not a number")
-            model[name] = value
-        elif name in FILE_SETTINGS_USED or name in FILE_SETTINGS_IGNORED:
-            settings[name] = value
-        else:
-            raise InvalidInputError(f"{where}: {_unknown_parameter(str(name))} (and the node's "
-                                    f"settings {', '.join([*FILE_SETTINGS_USED, *FILE_SETTINGS_IGNORED])})")
+    for name, value in parameters.items():
+        entry = SCHEMA.by_name.get(name)
+        if entry is None:
+            near = difflib.get_close_matches(name, SCHEMA.by_name, n=1)
+            raise InvalidInputError(
+                f"{where}: {PLANNER_NODE} has no parameter {name!r}"
+                + (f"; did you mean {near[0]!r}?" if near else ""))
+        try:
+            value = entry.check(value)
+        except InvalidInputError as error:
+            raise InvalidInputError(f"{where}: {error}") from None
+        (model if name in PARAMETER_SPECS else settings)[name] = value
     return model, settings
 
 
@@ -240,8 +243,11 @@ def _output_folder(path):
 
 def _run_plan(args):
     params, sources, settings = model_parameters(args)
-    ignored = [f"{name} = {settings[name]!r}" for name, value in FILE_SETTINGS_IGNORED.items()
-               if name in settings and settings[name] != value]
+    ignored = []
+    if settings:
+        from elbow_motor_program.ros.motor_program_node import SCHEMA
+        ignored = [f"{name} = {value!r}" for name, value in settings.items()
+                   if name not in FILE_SETTINGS_USED and value != SCHEMA.by_name[name].default]
     intervals = _intervals(args, settings)
     request = _checked_request(args, params)
     _output_folder(args.out)
@@ -334,10 +340,12 @@ def _run_replay(args):
     for name, default in own.items():
         if getattr(args, name) is None:
             setattr(args, name, default)
+    damaged = _damage_warning(args.bag, "replay")
     if not args.offline:
         from elbow_motor_program.ros.bag_player_node import main as play
-        return play(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
+        code = play(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
                     delay=args.delay, wait_for=args.wait_for or ())
+        return code or (1 if damaged else 0)
     report = replay_offline(args.bag)
     inputs = ", ".join(f"{kind} {count}" for kind, count in report.inputs.items())
     rejected = ", ".join(f"{kind} {count}" for kind, count in report.rejected.items())
@@ -360,7 +368,94 @@ def _run_replay(args):
     ok = report.max_theta_error <= args.tolerance
     print("matches the recording" if ok else
           f"DIFFERS from the recording by more than {args.tolerance:g} rad")
-    return 0 if ok else 1
+    return 0 if ok and not damaged else 1
+
+
+def _config_files():
+    """{path in the repository: text} of the parameter files generated from the nodes' tables."""
+    from elbow_motor_program.ros.motor_program_node import SCHEMA as PLANNER
+    from elbow_motor_program.ros.parameter_schema import chain_file, node_file
+    from elbow_motor_program.ros.recorder_node import SCHEMA as RECORDER
+    from elbow_motor_program.ros.spinal_plant_node import SCHEMA as PLANT
+    return {"config/motor_program.yaml": node_file(PLANNER, "motor_program_server"),
+            "config/spinal_plant.yaml": node_file(PLANT, "spinal_plant"),
+            "config/elbow.yaml": chain_file([PLANNER, PLANT, RECORDER])}
+
+
+def _readme_tables(text):
+    """README.md with each node's parameter table (between its markers) made from its table."""
+    from elbow_motor_program.ros.motor_program_node import SCHEMA as PLANNER
+    from elbow_motor_program.ros.recorder_node import SCHEMA as RECORDER
+    from elbow_motor_program.ros.spinal_plant_node import SCHEMA as PLANT
+    for schema in (PLANNER, PLANT, RECORDER):
+        begin = f"<!-- parameters of {schema.node}: generated by `elbow-motor-program config` -->"
+        end = f"<!-- end of the parameters of {schema.node} -->"
+        if begin in text and end in text:
+            head, rest = text.split(begin, 1)
+            text = head + begin + "\n" + schema.markdown() + "\n" + end + rest.split(end, 1)[1]
+    return text
+
+
+def _add_config(subparsers):
+    parser = subparsers.add_parser(
+        "config", help="write the parameter files config/*.yaml from the nodes' tables",
+        description="Generate config/motor_program.yaml, config/spinal_plant.yaml and "
+                    "config/elbow.yaml from the nodes' parameter tables (their defaults, units, "
+                    "ranges), or with --check say whether the files in --root agree.")
+    parser.add_argument("--root", type=Path, default=Path("."),
+                        help="the repository (default: the current folder)")
+    parser.add_argument("--check", action="store_true", help="compare only; exit 1 if they differ")
+    parser.set_defaults(run=_run_config)
+
+
+def _run_config(args):
+    stale = []
+    readme = args.root / "README.md"
+    files = dict(_config_files())
+    if readme.is_file():
+        files["README.md"] = _readme_tables(readme.read_text())
+    for relative, text in files.items():
+        path = args.root / relative
+        if args.check:
+            if not path.is_file() or path.read_text() != text:
+                stale.append(relative)
+        else:
+            path.write_text(text)
+            print(f"wrote {path}")
+    if stale:
+        print("differ from the nodes' tables: " + ", ".join(stale) + " (run elbow-motor-program "
+              "config)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _add_identify(subparsers):
+    parser = subparsers.add_parser(
+        "identify", help="fit what differed from the model to a recorded run",
+        description="Estimate the flexor and extensor strength (kappa_f, kappa_e), the inertia, "
+                    "the viscosity (viscosity_ratio) and an external torque from the joint "
+                    "states of a bag (theta, theta_dot and the net muscle torque, effort), with "
+                    "the closed loop's moving-horizon estimator; prints each with its standard "
+                    "deviation. The other model parameters are the nominal ones "
+                    "(--params-file, --param).")
+    parser.add_argument("bag", help="bag folder (or its .mcap file)")
+    parser.add_argument("--no-torque", action="store_true",
+                        help="ignore the measured torque (then the inertia is not identifiable: "
+                             "it is held at its nominal value)")
+    _add_parameter_options(parser)
+    parser.set_defaults(run=_run_identify)
+
+
+def _run_identify(args):
+    from elbow_motor_program.recording.identify import identify_bag
+    params, _, _ = model_parameters(args)
+    damaged = _damage_warning(args.bag, "identify")
+    result = identify_bag(args.bag, params, use_torque=not args.no_torque)
+    print(f"identified from {result.samples} residuals of {args.bag} "
+          f"({'theta, theta_dot and torque' if result.used_torque else 'theta and theta_dot'}):")
+    for line in result.lines():
+        print("  " + line)
+    return 1 if damaged else 0
 
 
 def _add_replay(subparsers):
@@ -412,6 +507,15 @@ def _run_reindex(args):
               f"definition in the file")
     return 0
 
+def _damage_warning(bag, command):
+    """Print what is missing from ``bag`` (a sentence on stderr); whether it is damaged."""
+    from elbow_motor_program.recording.bag import BagReader
+    damage = BagReader(bag).damage()
+    if damage:
+        print(f"elbow-motor-program {command}: warning: {damage}", file=sys.stderr)
+    return damage is not None
+
+
 def _run_export(args):
     if args.csv is None and args.plot is None:
         raise LogError("nothing to export: give --csv DIR and/or --plot FILE")
@@ -431,13 +535,14 @@ def _run_export(args):
     def progress(line):
         print(f"export: {line}", file=sys.stderr, flush=True)
 
+    damaged = _damage_warning(args.bag, "export")
     if args.csv is not None:
         written = export_csv(args.bag, args.csv, progress=progress, every=PROGRESS_EVERY)
         print(f"wrote {len(written)} topic files to {args.csv}")
     if args.plot is not None:
         print("wrote " + str(export_plot(args.bag, args.plot, start=args.start, end=args.end,
                                          progress=progress, every=PROGRESS_EVERY)))
-    return 0
+    return 1 if damaged else 0
 
 
 def _add_export_options(parser):
@@ -630,6 +735,8 @@ def build_parser():
     _add_bag_commands(subparsers)
     _add_library(subparsers)
     _add_compile(subparsers)
+    _add_identify(subparsers)
+    _add_config(subparsers)
     _add_export_options(subparsers.choices["export"])
     _add_stimulation(subparsers)
     return parser
@@ -646,24 +753,36 @@ def _add_compile(subparsers):
                         help=f"transcription intervals (default {DEFAULT_INTERVALS})")
     parser.add_argument("--solver", choices=SOLVERS, nargs="+", default=[SolverOptions.solver],
                         help=f"NLP solvers (default {SolverOptions.solver})")
+    parser.add_argument("--variants", nargs="+", default=["rest"],
+                        help="OCP variants: rest (movements), free_equal, stop (the closed loop's "
+                             "planned stops); default rest")
     parser.set_defaults(run=_run_compile)
 
 
 def _run_compile(args):
     from elbow_motor_program.core.planning.ocp import precompile
     intervals = int(check_range("--intervals", args.intervals, MIN_INTERVALS, MAX_INTERVALS))
-    for solver, library, seconds, state in precompile(intervals, tuple(args.solver)):
-        print(f"{solver} on {intervals} intervals: {state} in {seconds:.1f} s ({library})")
+    for solver, variant, library, seconds, state in precompile(
+            intervals, tuple(args.solver), variants=tuple(args.variants)):
+        print(f"{solver} {variant} on {intervals} intervals: {state} in {seconds:.1f} s ({library})")
     return 0
 
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
+    previous = None
+    if args.command in ("plan", "compile") and threading.current_thread() is threading.main_thread():
+        # nothing to keep: Ctrl-C ends at once, even inside CasADi's C code (a Python handler
+        # would wait for it: 8.8 s while an NLP is built), without a traceback
+        previous = signal.signal(signal.SIGINT, signal.SIG_DFL)
     try:
         return args.run(args)
     except ElbowMotorProgramError as error:
         print(f"elbow-motor-program {args.command}: error: {error}", file=sys.stderr)
         return 2
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":

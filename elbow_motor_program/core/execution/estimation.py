@@ -45,15 +45,19 @@ WALK_RELATIVE_STD = {"kappa_f": 0.02, "kappa_e": 0.02, "inertia": 0.01, "viscosi
 WALK_TORQUE_STD = 2.0
 #: Measurement noise assumed for the weights: theta [rad], theta_dot [rad/s], torque [N*m].
 NOISE = (1e-3, 2e-2, 0.1)
-#: Rollout step of the windows [s].
+#: Rollout step of the windows [s], and the rollout points of one window: one compiled
+#: function serves every window (shorter ones pad with zero-length steps; a longer one, after a
+#: gap in the measurements, is not used).
 ROLLOUT_STEP = 0.001
+WINDOW_STEPS = 64
 
 
 @dataclass(frozen=True)
 class Samples:
     """Measured time series: ``t`` [s], ``theta`` [rad], ``theta_dot`` [rad/s], ``torque``
     [N*m] (the net muscle torque; None if not measured), and the observer's ``a_f``, ``a_e``
-    at the same instants."""
+    at the same instants; ``known_torque``: an external torque known to act meanwhile (it is
+    not estimated)."""
 
     t: np.ndarray
     theta: np.ndarray
@@ -61,6 +65,7 @@ class Samples:
     a_f: np.ndarray
     a_e: np.ndarray
     torque: np.ndarray = None
+    known_torque: float = 0.0  # an external torque known to act (a recorded input) [N*m]
 
 
 @dataclass(frozen=True)
@@ -111,21 +116,22 @@ def prior(nominal):
 @functools.lru_cache(maxsize=32)
 def _window_function(steps):
     """CasADi function (x0 = [theta, theta_dot], activations 2 x (steps + 1) at the rollout
-    points, q = the estimated parameters, fixed = [m_f, m_e, b_f - b_e], h = the steps' lengths)
+    points, q = the estimated parameters, fixed = [m_f, m_e, b_f - b_e, a known external
+    torque], h = the steps' lengths)
     -> (theta, theta_dot and torque at every rollout point, their Jacobian wrt q)."""
     x0 = casadi.SX.sym("x0", 2)
     activations = casadi.SX.sym("a", 2, steps + 1)
     q = casadi.SX.sym("q", len(ESTIMATED))
-    fixed = casadi.SX.sym("fixed", 3)
+    fixed = casadi.SX.sym("fixed", 4)
     h = casadi.SX.sym("h", steps)
     kappa_f, kappa_e, inertia, viscosity, torque_ext = (q[i] for i in range(5))
-    m_f, m_e, offset = fixed[0], fixed[1], fixed[2]
+    m_f, m_e, offset, known = fixed[0], fixed[1], fixed[2], fixed[3]
 
     def rates(x, a_f, a_e):
         velocity = x[1]
         muscle = m_f * kappa_f * a_f - m_e * kappa_e * a_e + offset
         viscous = viscosity * (kappa_f * a_f + kappa_e * a_e) * velocity
-        return casadi.vertcat(velocity, (muscle - viscous + torque_ext) / inertia)
+        return casadi.vertcat(velocity, (muscle - viscous + torque_ext + known) / inertia)
 
     x, outputs = x0, []
     for k in range(steps + 1):
@@ -161,9 +167,10 @@ class WindowFit:
     ``nominal``; ``use_torque`` weighs the measured torque (else inertia stays at its prior:
     its column is dropped, see the module docstring)."""
 
-    def __init__(self, nominal, use_torque=False):
+    def __init__(self, nominal, use_torque=False, walk=True):
         self.nominal = nominal
         self.use_torque = use_torque
+        self.walk = walk  # online: the parameters may drift (a push starts); offline: constant
         self.mean, self.std = prior(nominal)
         self.estimate = self.mean.copy()
         self._information = np.diag(1.0 / self.std ** 2)
@@ -175,10 +182,15 @@ class WindowFit:
         """Weighted residuals and Jacobian of one window at ``q``."""
         t = np.asarray(samples.t, dtype=float)
         fine, indices = _rollout_grid(t)
+        steps = np.diff(fine)
+        pad = WINDOW_STEPS - len(steps)
+        fine = np.append(fine, np.full(pad, fine[-1]))
+        steps = np.append(steps, np.zeros(pad))
         activations = np.vstack([np.interp(fine, t, samples.a_f), np.interp(fine, t, samples.a_e)])
-        fixed = [self.nominal.m_f, self.nominal.m_e, self.nominal.b_f - self.nominal.b_e]
-        y, jacobian = _window_function(len(fine) - 1)(
-            [samples.theta[0], samples.theta_dot[0]], activations, q, fixed, np.diff(fine))
+        fixed = [self.nominal.m_f, self.nominal.m_e, self.nominal.b_f - self.nominal.b_e,
+                 samples.known_torque]
+        y, jacobian = _window_function(WINDOW_STEPS)(
+            [samples.theta[0], samples.theta_dot[0]], activations, q, fixed, steps)
         rows = (3 * indices[:, None] + np.arange(3)[None, :]).ravel()
         y, jacobian = np.asarray(y).ravel()[rows], np.asarray(jacobian)[rows]
         measured = np.column_stack([samples.theta, samples.theta_dot,
@@ -199,13 +211,18 @@ class WindowFit:
         self._information = np.linalg.inv(covariance)
         self._gradient = self._information @ self.estimate
 
+    @staticmethod
+    def fits(samples):
+        """Whether a window of these sample instants fits the rollout (no long gap)."""
+        return len(_rollout_grid(np.asarray(samples.t, dtype=float))[0]) - 1 <= WINDOW_STEPS
+
     def add(self, samples, iterations=1):
         """Add a window (at least two samples) and update the estimate by ``iterations``
         Gauss-Newton steps on everything added so far (older windows stay linearised where
         they were added, their information fading by the random walk)."""
-        if len(samples.t) < 2:
+        if len(samples.t) < 2 or not self.fits(samples):
             return self.estimate
-        if self._last_time is not None:
+        if self._last_time is not None and self.walk:
             self._walk(samples.t[-1] - self._last_time)
         self._last_time = float(samples.t[-1])
         information, gradient = self._information.copy(), self._gradient.copy()
