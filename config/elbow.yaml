@@ -61,8 +61,8 @@ spinal_plant:
 motor_program_recorder:
   ros__parameters:
     output_dir: "bags"  # folder in which each run gets a bag folder of its own (read-only)
-    topics: ["motor_program/plan/request", "motor_program/plan/response", "motor_program/program", "motor_program/planned", "joint_states", "spinal_plant/state", "spinal_plant/status", "spinal_plant/descending_command", "spinal_plant/external_torque", "/parameter_events", "motor_program_recorder/parameters", "motor_program/joint_trajectory", "motor_program/impedance", "fes_stimulation/command"]  # topics to record, relative to this node's namespace or absolute (subscribed when a publisher appears) (read-only)
-    parameter_nodes: ["motor_program", "spinal_plant"]  # nodes whose parameters are snapshotted on ~/parameters, relative to this node's namespace or absolute (read-only)
+    topics: ["motor_program/plan/request", "motor_program/plan/response", "motor_program/program", "motor_program/planned", "joint_states", "spinal_plant/state", "spinal_plant/status", "spinal_plant/descending_command", "spinal_plant/external_torque", "/parameter_events", "motor_program_recorder/parameters", "motor_program/joint_trajectory", "motor_program/impedance", "fes_stimulation/command", "fes_stimulation/status", "fes_device/sent", "fes_device/status"]  # topics to record, relative to this node's namespace or absolute (subscribed when a publisher appears) (read-only)
+    parameter_nodes: ["motor_program", "spinal_plant", "fes_stimulation", "fes_device"]  # nodes whose parameters are snapshotted on ~/parameters, relative to this node's namespace or absolute (read-only)
     max_chunk_duration: 0.5  # longest time a message waits in memory before its chunk is written [s] (read-only)
     chunk_size: 786432  # largest uncompressed chunk [bytes] (read-only)
     compression: "none"  # chunk compression (read-only)
