@@ -52,7 +52,9 @@ def _chain(context):
     actions = [
         Node(package=PACKAGE, executable="motor_program_server", namespace=namespace,
              parameters=[parameters], output="screen"),
-        Node(package=PACKAGE, executable="spinal_plant", namespace=namespace,
+        # named: launch_ros then writes the dict under the node's name, which overrides the
+        # node's section of the parameter file (a /** dict would not)
+        Node(package=PACKAGE, executable="spinal_plant", name="spinal_plant", namespace=namespace,
              parameters=[parameters, plant], output="screen"),
         Node(package=PACKAGE, executable="motor_program_recorder", namespace=namespace,
              parameters=[parameters], output="screen",
@@ -61,7 +63,8 @@ def _chain(context):
     if not stimulation:
         return actions
     actions.append(Node(
-        package=PACKAGE, executable="fes_stimulation", namespace=namespace, output="screen",
+        package=PACKAGE, executable="fes_stimulation", name="fes_stimulation", namespace=namespace,
+        output="screen",
         parameters=[parameters, {"calibration_file": calibration, "publish_lead": PUBLISH_LEAD,
                                  "armed": _flag("armed", context)}]))
     if not _flag("device", context):
@@ -73,7 +76,8 @@ def _chain(context):
         actions.append(ExecuteProcess(cmd=[emulator, "--link", port], output="screen",
                                       name="fes_device_emulator"))
     actions.append(Node(
-        package=PACKAGE, executable="fes_device", namespace=namespace, output="screen",
+        package=PACKAGE, executable="fes_device", name="fes_device", namespace=namespace,
+        output="screen",
         parameters=[{"port": port, "calibration_file": calibration}]))
     return actions
 

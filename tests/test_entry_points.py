@@ -182,7 +182,6 @@ def test_the_plugin_works_in_a_users_project(tmp_path):
     fixtures from the installed package."""
     (tmp_path / "test_mine.py").write_text(textwrap.dedent('''
         from rclpy.node import Node
-from sensor_msgs.msg import JointState
         from elbow_motor_program.testing import wait_for
 
         def test_plant_publishes(ros_context, spinal_plant, spin):

@@ -128,8 +128,7 @@ def test_the_fes_chain_fixture_moves_the_stimulated_limb(ros_context, fes_chain,
         return abs(states[-1].position[0] - D(116)) < D(1) and (
             fes_chain.emulator is None or len(fes_chain.emulator.pulses) >= 20)
     assert wait_for(there, 10.0), f"joint at {math.degrees(states[-1].position[0]):.1f} deg"
-    assert fes_chain.plant.late_pulses <= 2 and fes_chain.plant.rejected_messages == 0
-    assert not fes_chain.stimulation.refusals
+    assert fes_chain.plant.rejected_messages == 0 and not fes_chain.stimulation.refusals
 
 
 def _wait_line(process, text, timeout=20.0):

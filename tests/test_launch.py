@@ -82,6 +82,10 @@ class Launch:
     def output(self):
         return "".join(self.lines)
 
+    def tail(self, characters=4000):
+        """The output's end without the plant's late-tick warnings (for assertion messages)."""
+        return "".join(line for line in self.lines if "late tick" not in line)[-characters:]
+
 
 def test_the_stimulation_chain_launches_and_moves_the_limb(ros_context, tmp_path):
     link = tmp_path / "p24"
@@ -97,9 +101,9 @@ def test_the_stimulation_chain_launches_and_moves_the_limb(ros_context, tmp_path
             assert wait_for(lambda: launch.seen("P24 emulator on") and launch.seen(
                 "fes_device]: ready") and launch.seen("fes_stimulation]: ready") and states
                 and probe.count_subscribers(names.STIMULATION_TOPIC) >= 2, START_TIMEOUT), \
-                launch.output[-4000:]
+                launch.tail()
             assert wait_for(lambda: launch.seen("connected to"), 10.0) or launch.seen(
-                "ready: low_level on"), launch.output[-3000:]
+                "ready: low_level on"), launch.tail()
             theta0 = states[-1].position[0]
             answer = call_service(client, PlanMovement.Request(
                 p0=theta0, pf=D(116), p_h=1.0, duration=0.25, execute=True), timeout=60)
@@ -107,14 +111,14 @@ def test_the_stimulation_chain_launches_and_moves_the_limb(ros_context, tmp_path
             assert wait_for(lambda: abs(states[-1].position[0] - D(116)) < D(2), 10.0), \
                 f"joint at {math.degrees(states[-1].position[0]):.1f} deg"
             assert wait_for(lambda: sent and launch.seen(" pulses; last: channel"), 10.0), \
-                launch.output[-3000:]
+                launch.tail()
     finally:
         status = launch.stop()
     output = launch.output
     moved = math.degrees(max(abs(s.position[0] - theta0) for s in states))
     print(f"joint moved {moved:.1f} deg through stimulation; {len(sent)} pulses written")
     assert moved > 30.0
-    assert status == 0, output[-3000:]
-    assert "Traceback" not in output, output[-3000:]
+    assert status == 0, launch.tail()
+    assert "Traceback" not in output, launch.tail()
     # the emulator saw the stops of the shutdown: fes_device's acknowledged device stop
-    assert "device stop acknowledged, port closed" in output, output[-3000:]
+    assert "device stop acknowledged, port closed" in output, launch.tail()
