@@ -44,6 +44,8 @@ from elbow_motor_program.ros.conversions import program_message
 from elbow_motor_program.ros.qos import PROGRAM_QOS
 
 from ros_helpers import call, matched, spin_until, spinning
+
+from elbow_motor_program.testing import spinning_in_background
 from test_bag import assert_same
 
 
@@ -74,8 +76,10 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     snapshots = []
     probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
     # several threads: the execute=true answer waits for the plant's report, which the plant
-    # sends from the same executor
-    with spinning(ros_context, recorder, server, plant, stimulation, probe, threads=4) as executor:
+    # sends from the same executor; the stimulation on an executor of its own, as it runs (a
+    # pulse timer beside the solve in a loaded multi-threaded executor came 155 ms late)
+    with spinning_in_background(ros_context, stimulation), \
+            spinning(ros_context, recorder, server, plant, probe, threads=4) as executor:
         chain = [t for t in DEFAULT_TOPICS if not t.startswith("fes_device/")]  # no device here
         assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in chain),
                           timeout=15)

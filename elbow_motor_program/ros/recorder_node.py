@@ -78,12 +78,11 @@ class RecorderNode(Node):
             min_free_space=values["min_free_space"])
         self._parameter_publisher = self.create_publisher(
             ParameterEvent, names.declared("recorder_parameters"), PARAMETERS_QOS)
-        # Two clients per node, not rclpy's AsyncParameterClient (six): every client is in
-        # the executor's wait set, which is rebuilt for every message received.
-        self._parameter_clients = {
-            name: (self.create_client(ListParameters, f"{name}/list_parameters"),
-                   self.create_client(GetParameters, f"{name}/get_parameters"))
-            for name in nodes}
+        # Two clients per node, not rclpy's AsyncParameterClient (six), created when the node
+        # first appears in the graph (a chain without the FES nodes has none for them): every
+        # client is in the executor's wait set, which is rebuilt for every message received.
+        self._parameter_nodes = nodes
+        self._parameter_clients = {}
         self._snapshotted = set()
         self._unresolved = {}  # topic: advertised type without message class or definition
         self.create_timer(DISCOVERY_PERIOD, self._discover)
@@ -115,6 +114,14 @@ class RecorderNode(Node):
             self._pending.remove(topic)
             self._unresolved.pop(topic, None)
             self.get_logger().info(f"recording {topic} ({type_name})")
+        if len(self._parameter_clients) < len(self._parameter_nodes):
+            present = {names.resolve(node, namespace) for node, namespace in
+                       self.get_node_names_and_namespaces()}
+            for name in self._parameter_nodes:
+                if name in present and name not in self._parameter_clients:
+                    self._parameter_clients[name] = (
+                        self.create_client(ListParameters, f"{name}/list_parameters"),
+                        self.create_client(GetParameters, f"{name}/get_parameters"))
         for name, (lister, getter) in self._parameter_clients.items():
             if not (lister.service_is_ready() and getter.service_is_ready()):
                 self._snapshotted.discard(name)  # snapshot again when the node comes back
