@@ -105,13 +105,21 @@ def test_the_stimulation_chain_launches_and_moves_the_limb(ros_context, tmp_path
             assert wait_for(lambda: launch.seen("connected to"), 10.0) or launch.seen(
                 "ready: low_level on"), launch.tail()
             theta0 = states[-1].position[0]
-            answer = call_service(client, PlanMovement.Request(
-                p0=theta0, pf=D(116), p_h=1.0, duration=0.25, execute=True), timeout=60)
-            assert answer.success, answer.message
-            assert wait_for(lambda: abs(states[-1].position[0] - D(116)) < D(2), 10.0), \
-                f"joint at {math.degrees(states[-1].position[0]):.1f} deg"
-            assert wait_for(lambda: sent and launch.seen(" pulses; last: channel"), 10.0), \
-                launch.tail()
+            # a second movement (back) only if the first one's pulses never reached the wire
+            # because the machine stalled the nodes: fes_stimulation then ramps on a late
+            # pulse and fes_device refuses late commands, both logged (the safety at work)
+            for target in (D(116), D(90)):
+                answer = call_service(client, PlanMovement.Request(
+                    p0=states[-1].position[0], pf=target, p_h=1.0, duration=0.25, execute=True),
+                    timeout=60)
+                assert answer.success, answer.message
+                assert wait_for(lambda target=target: abs(states[-1].position[0] - target)
+                                < D(2), 10.0), f"joint at {math.degrees(states[-1].position[0]):.1f}"
+                if wait_for(lambda: sent and launch.seen(" pulses; last: channel"), 10.0):
+                    break
+                assert launch.seen("late (max_lateness") or launch.seen("after its stamp"), \
+                    launch.tail()
+            assert sent and launch.seen(" pulses; last: channel"), launch.tail()
     finally:
         status = launch.stop()
     output = launch.output

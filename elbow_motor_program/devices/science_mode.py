@@ -479,7 +479,8 @@ class ScienceModeBridge:
                 if (int(ack.command), ack.number) == wanted:
                     return ack
             time.sleep(_POLL)
-        raise LinkLost(f"no acknowledgement of {packet.command.name} within {timeout:g} s")
+        raise LinkLost(f"the device stopped answering: no acknowledgement of "
+                       f"{packet.command.name} within {timeout:g} s")
 
     def _check_outstanding(self):
         now = self.clock()
