@@ -7,6 +7,7 @@ import signal
 import subprocess
 import time
 
+import numpy as np
 import pytest
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -26,11 +27,25 @@ from elbow_motor_program.ros.qos import PARAMETERS_QOS
 from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
 from elbow_motor_program.recording.export import export_csv, run_figure
-from elbow_motor_program.core.names import (COMMAND_TOPIC, JOINT_STATES_TOPIC, PARAMETERS_TOPIC,
-                                            PLAN_RESPONSE_TOPIC, PLAN_SERVICE, TORQUE_TOPIC, resolve)
+from elbow_motor_program.core.names import (COMMAND_TOPIC, DEVICE_SENT_TOPIC, DEVICE_STATUS_TOPIC,
+                                            HEARTBEAT_TOPIC, JOINT_STATES_TOPIC, PARAMETERS_TOPIC,
+                                            PLAN_RESPONSE_TOPIC, PLAN_SERVICE, PROGRAM_TOPIC,
+                                            STIMULATION_STATUS_TOPIC, STIMULATION_STOP_SERVICE,
+                                            STIMULATION_TOPIC, TORQUE_TOPIC, resolve)
+from elbow_motor_program_interfaces.msg import MotorProgram, StimulationStatus
 from elbow_motor_program_interfaces.srv import PlanMovement
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+
+from elbow_motor_program import MovementRequest
+from elbow_motor_program.core.arrays import stamp_seconds
+from elbow_motor_program.devices.protocol import CURRENT_STEP, WIDTH_STEP
+from elbow_motor_program.ros.conversions import program_message
+from elbow_motor_program.ros.qos import PROGRAM_QOS
 
 from ros_helpers import call, matched, spin_until, spinning
+
+from elbow_motor_program.testing import spinning_in_background
 from test_bag import assert_same
 
 
@@ -53,7 +68,7 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     stimulation = FesStimulationNode(context=ros_context, parameter_overrides=[Parameter(
         "calibration_file", value=str(Path(__file__).resolve().parents[1] / "config"
                                       / "fes_calibration.yaml")),
-        Parameter("armed", value=True), Parameter("accept_unstamped", value=True)])
+        Parameter("armed", value=True)])
     probe = Node("probe", context=ros_context)
     command = probe.create_publisher(Float64MultiArray, "/spinal_plant/descending_command", 10)
     torque = probe.create_publisher(Float64, "/spinal_plant/external_torque", 10)
@@ -61,11 +76,14 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     snapshots = []
     probe.create_subscription(ParameterEvent, PARAMETERS_TOPIC, snapshots.append, PARAMETERS_QOS)
     # several threads: the execute=true answer waits for the plant's report, which the plant
-    # sends from the same executor
-    with spinning(ros_context, recorder, server, plant, stimulation, probe, threads=4) as executor:
-        assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in DEFAULT_TOPICS),
+    # sends from the same executor; the stimulation on an executor of its own, as it runs (a
+    # pulse timer beside the solve in a loaded multi-threaded executor came 155 ms late)
+    with spinning_in_background(ros_context, stimulation), \
+            spinning(ros_context, recorder, server, plant, probe, threads=4) as executor:
+        chain = [t for t in DEFAULT_TOPICS if not t.startswith("fes_device/")]  # no device here
+        assert spin_until(executor, lambda: all(recorder.bag.topic(resolve(t)) for t in chain),
                           timeout=15)
-        assert spin_until(executor, lambda: len(snapshots) == 2, timeout=10)
+        assert spin_until(executor, lambda: len(snapshots) == 3, timeout=10)
         # every recorded publisher matched with the recorder (and the plant, where it listens)
         assert matched(executor, (server._program_publisher, 2), (server._planned_publisher, 1),
                        (server._request_publisher, 1), (server._response_publisher, 1),
@@ -146,6 +164,81 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
     labelled = {line.get_label() for line in figure.axes[5].lines}  # "_..." : the arrival
     assert {label for label in labelled if not label.startswith("_")} == {
         "biceps pulse width", "triceps pulse width"}
+
+
+@pytest.mark.parametrize("fes_chain_device", [True])
+@pytest.mark.parametrize("fes_chain_parameters", [
+    {"fes_device": [Parameter("max_lateness", value=0.3)]}])
+def test_the_stimulation_chain_is_recorded_and_plotted(ros_context, fes_chain, tmp_path, planner):
+    """The bridge's topics in a recorded bag (fes_device/sent, fes_device/status,
+    fes_stimulation/status, and both nodes' parameters), and on its plot what fes_device wrote to
+    the stimulator beside what fes_stimulation commanded, pulse width and current per channel."""
+    recorder = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter("output_dir", value=str(tmp_path)), Parameter("max_chunk_duration", value=0.1)])
+    probe = Node("probe", context=ros_context)
+    program = probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
+    heartbeat = probe.create_publisher(Header, HEARTBEAT_TOPIC, 10)
+    stop = probe.create_client(Trigger, STIMULATION_STOP_SERVICE)
+    wanted = [STIMULATION_TOPIC, STIMULATION_STATUS_TOPIC, DEVICE_SENT_TOPIC, DEVICE_STATUS_TOPIC,
+              JOINT_STATES_TOPIC]
+    fig2 = planner.plan(MovementRequest(math.radians(80), math.radians(116), 1.0, 0.25))
+    emulator = fes_chain.emulator
+    with spinning(ros_context, recorder, probe, threads=1) as executor:
+        assert spin_until(executor, lambda: all(recorder.bag.topic(t) for t in wanted)
+                          and fes_chain.device.bridge.connected, timeout=20)
+        spin_until(executor, lambda: False, timeout=0.5)  # the recorder's subscriptions match
+        program.publish(program_message(fig2, "elbow", probe.get_clock().now().nanoseconds
+                                        + 300_000_000, program_id="f" * 32))
+
+        def beating(condition):
+            def check():
+                heartbeat.publish(Header())
+                return condition()
+            return check
+        assert spin_until(executor, beating(lambda: len(emulator.pulses) >= 40), timeout=10)
+        assert call(executor, stop, Trigger.Request()).success
+        assert spin_until(executor, beating(lambda: emulator.stops), timeout=5)
+        assert spin_until(executor, lambda: recorder.bag.topic_message_count(
+            DEVICE_STATUS_TOPIC) >= 2, timeout=5)
+        spin_until(executor, lambda: False, timeout=0.3)
+    reader = BagReader(recorder.bag.path)
+    decoded = {topic: [reader.decode(m) for m in reader.messages([topic])] for topic in wanted}
+    sent, commanded = decoded[DEVICE_SENT_TOPIC], decoded[STIMULATION_TOPIC]
+    active = [c for c in commanded if c.program_id == "f" * 32 and any(c.pulse_width)]
+    # every command written, in order, as encoded, at or after its instant (but those the bridge
+    # refused whole: here none, with max_lateness relaxed for four nodes in one loaded process)
+    refused = len(fes_chain.device.refusals)
+    assert len(sent) >= 20 and len(sent) >= len(active) - refused, fes_chain.device.refusals
+    remaining = iter(active)
+    for written in sent:
+        when = stamp_seconds(written.header.stamp)
+        assert list(written.channels) == ["biceps", "triceps"]
+        assert any(np.allclose(written.pulse_width, c.pulse_width, atol=WIDTH_STEP / 2 + 1e-12)
+                   and np.allclose(written.current, c.current, atol=CURRENT_STEP / 2 + 1e-12)
+                   and -0.001 < when - stamp_seconds(c.header.stamp) < 0.5
+                   for c in remaining), f"written pulse at {when:.4f} s matches no command"
+    events = [s.event for s in decoded[DEVICE_STATUS_TOPIC]]
+    assert StimulationStatus.STOPPED in events and StimulationStatus.OFF in events
+    assert StimulationStatus.STARTED in [s.event for s in decoded[STIMULATION_STATUS_TOPIC]]
+    snapshots = {e.node: {p.name: parameter_value(p.value) for p in e.new_parameters}
+                 for e in (reader.decode(m) for m in reader.messages([PARAMETERS_TOPIC]))}
+    assert snapshots["/fes_stimulation"]["calibration.biceps.max_pulse_width"] == 400e-6
+    assert snapshots["/fes_device"]["layer"] == "low_level"
+    # the plot: commanded pulses as steps, what was sent as markers at the instants written
+    figure = run_figure(recorder.bag.path)
+    labels = [axis.get_ylabel() for axis in figure.axes]
+    assert labels[-2:] == ["pulse width (µs)", "current (mA)"], labels
+    widths, currents = figure.axes[-2:]
+    lines = {line.get_label(): line for line in widths.lines + currents.lines}
+    for channel in ("biceps", "triceps"):
+        marks = lines[f"{channel} pulse width sent to the device"]
+        steps = lines[f"{channel} pulse width"]
+        assert len(marks.get_xdata()) == len(sent) and marks.get_linestyle() == "None"
+        assert np.allclose(sorted(marks.get_ydata()), sorted(
+            1e6 * w.pulse_width[["biceps", "triceps"].index(channel)] for w in sent))
+        assert min(marks.get_xdata()) >= min(steps.get_xdata()) - 0.01
+        assert lines[f"{channel} current sent to the device"].get_ydata() == pytest.approx(
+            1e3 * np.array([w.current[["biceps", "triceps"].index(channel)] for w in sent]))
 
 
 def lookup_failing_for(monkeypatch, name, failing_type):
