@@ -22,3 +22,15 @@ def planner():
     """One planner (100 intervals) for the whole session: building it costs about 0.4 s."""
     from elbow_motor_program import MotorProgramPlanner
     return MotorProgramPlanner(100)
+
+
+@pytest.fixture(autouse=True)
+def _collect_garbage_between_tests():
+    """Collect the previous tests' garbage (their nodes, executors, messages) and freeze what
+    lives on (the session's planners and modules) before a test starts: a full collection then
+    scans only the test's own objects. Measured: 50-80 ms pauses of the whole process (its
+    real-time nodes included) in the ROS tests without it."""
+    import gc
+    gc.collect()
+    gc.freeze()
+    yield

@@ -153,7 +153,9 @@ def _zeroed(commands):
 def test_stimulation_follows_a_program_at_40_hz_aligned_on_its_start(stimulation, fig2):
     s = stimulation
     s.ready(s.executor)
-    start_ns = s.node.get_clock().now().nanoseconds + 200_000_000  # 0.2 s ahead
+    # 0.5 s ahead: room for the conversion in a loaded suite (a program that arrives converted
+    # after its t = 0 starts from its arrival, and its first pulse is not at t = 0)
+    start_ns = s.node.get_clock().now().nanoseconds + 500_000_000
     s.program.publish(program_message(fig2, "elbow", start_ns))
     assert s.until(s.executor, lambda: _zeroed(s.commands), timeout=10)
     stamps = np.array([_stamp_ns(c.header.stamp) for c in s.commands])

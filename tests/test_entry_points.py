@@ -192,9 +192,11 @@ def test_the_plugin_works_in_a_users_project(tmp_path):
             spin(node)
             assert wait_for(lambda: len(seen) >= 5, timeout=20)
     '''))
+    # a user's pytest loads the installed plugins (make test turns autoloading off for itself)
+    env = {k: v for k, v in os.environ.items() if k != "PYTEST_DISABLE_PLUGIN_AUTOLOAD"}
     result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                              "test_mine.py"], cwd=tmp_path, capture_output=True, text=True,
-                            timeout=120, check=False)
+                            timeout=120, check=False, env=env)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "1 passed" in result.stdout
 

@@ -19,6 +19,9 @@ PLANT_START_DEG = 80.0
 #: How long the answer waits for the plant's report here: the default (1 s) with the plant in
 #: the same loaded test process was seen to pass before the report came.
 ACK = [Parameter("execute_ack_timeout", value=10.0)]
+#: The plant on simulated time (4 ms per tick at 100 Hz): a stall of this loaded test process
+#: stalls its clock too, so the program's freshness (max_start_delay) does not depend on load.
+SIMULATED = [Parameter("publish_rate", value=100.0), Parameter("simulated_time_per_tick", value=0.004)]
 
 
 def request(p0_deg, pf_deg=116.0):
@@ -27,7 +30,7 @@ def request(p0_deg, pf_deg=116.0):
 
 def test_a_program_the_plant_refuses_is_a_failure_with_its_reason(ros_context):
     server = MotorProgramNode(context=ros_context, parameter_overrides=ACK)
-    plant = SpinalPlantNode(context=ros_context)
+    plant = SpinalPlantNode(context=ros_context, parameter_overrides=SIMULATED)
     client_node = Node("execute_client", context=ros_context)
     with spinning(ros_context, server, plant, client_node) as executor:
         client = client_node.create_client(PlanMovement, PLAN_SERVICE)

@@ -338,3 +338,17 @@ def test_a_program_that_continues_another_is_refused_once_another_came_between(f
     with pytest.raises(InvalidInputError, match="a command stream or the hold came in between"):
         plant.load_program([[0.0, 0.01], [fig2.beta[-1]] * 2, [0.1, 0.1]], supersedes="service")
     plant.load_program([[0.0, 0.01], [fig2.beta[-1]] * 2, [0.1, 0.1]], program_id="any")
+
+
+def test_the_reported_excitation_is_the_one_integrated_at_a_program_start_on_a_step_end(fig2):
+    """A program stamped to start exactly where a step ends: during that step the hold's N is
+    integrated, and the state after it reports that N, not the program's (a rounding of its
+    start by 1e-16 s once flipped the report, and an offline replay of a run disagreed)."""
+    for offset in (0.0, 1e-16, -1e-16):
+        plant = PlantSimulator(theta=D(80))
+        plant.advance_to(0.1)
+        plant.load_program(fig2.commands(), start_time=0.101 + offset)
+        plant.step()
+        assert plant.state.N == pytest.approx(plant.params.c_rest), offset
+        plant.step()
+        assert plant.state.N == pytest.approx(fig2.N[0], abs=1e-6), offset

@@ -110,7 +110,7 @@ def test_offline_replay_reproduces_the_run(recorded_run, capsys):
     assert report.rejected == {"program": 1}  # as by the plant node
     assert report.parameters_source.startswith(PARAMETERS_TOPIC)
     assert report.max_theta_error < EXACT and report.first_unmatched is None
-    assert max(report.max_errors.values()) < 1e-9, report.max_errors
+    assert max(report.max_errors.values()) < 1e-9, str(report.max_errors)
     assert {"state.beta", "state.sigma", "state.torque", "theta_dot"} <= set(report.max_errors)
     assert len(report.programs) == 2
     # Each program is compared over its whole execution: at least the joint states recorded

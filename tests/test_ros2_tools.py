@@ -114,7 +114,9 @@ def test_send_goal_with_feedback_succeeds(chain):
 
 
 def test_ctrl_c_on_send_goal_cancels_and_the_limb_stops_at_rest(chain):
-    """The CLI cancels its goal on Ctrl-C: a planned stop, the result says where it rests."""
+    """Ctrl-C on the CLI: the goal ends with the limb at rest before the target. ros2cli sends
+    a cancel on SIGINT, but not always (seen: "Exception while canceling goal: None", or the
+    process gone first); then the server sees its caller leave the graph and stops the goal."""
     start = joint_angle()
     goal = background("ros2 action send_goal --feedback /motor_program/execute "
                       "elbow_motor_program_interfaces/action/ExecuteMovement "
@@ -128,11 +130,15 @@ def test_ctrl_c_on_send_goal_cancels_and_the_limb_stops_at_rest(chain):
         if "elapsed:" in line and float(line.split(":")[1]) > 0.3:
             break
     os.killpg(goal.pid, signal.SIGINT)
-    output = "".join(lines) + goal.communicate(timeout=30)[0]
-    assert "Canceling goal" in output or "CANCELED" in output, output[-2000:]
-    first = joint_angle()
-    assert wait_for(lambda: abs(joint_angle() - first) < 0.05 * D, 10), "at rest"
-    assert first < start + 40 * D - 2 * D, "it stopped before the target"
+    goal.communicate(timeout=30)
+    last = [joint_angle()]
+
+    def still():  # two readings in a row (about a second apart: each is a ros2 process) agree
+        angle = joint_angle()
+        moved, last[0] = abs(angle - last[0]), angle
+        return moved < 0.05 * D
+    assert wait_for(still, 20), "at rest"
+    assert last[0] < start + 40 * D - 2 * D, "it stopped before the target"
 
 
 def test_a_late_joiner_gets_the_last_plan(chain):

@@ -255,7 +255,12 @@ class ExecuteMovementServer:
                     self._supervisor.stop(self._now(), "the planner node stops", "aborted")
                 run.set()
         if self._run is not None and time.monotonic() - self._last_seen > MEASUREMENT_TIMEOUT:
-            self._end_run(None, f"no joint state for {MEASUREMENT_TIMEOUT:g} s")
+            # what arrived while the loop planned counts: only a plant that fell silent ends it
+            self._backlog.extend(self.measurements.take())
+            if any(kind == "joint" for kind, _ in self._backlog):
+                self._last_seen = time.monotonic()
+            else:
+                self._end_run(None, f"no joint state for {MEASUREMENT_TIMEOUT:g} s")
         self._watch_caller()
 
     def _watch_caller(self):

@@ -11,7 +11,6 @@ them when it runs, raw (only what it uses is decoded).
 
 import collections
 import threading
-import time
 
 from elbow_motor_program_interfaces.msg import MotorProgram, PlantStatus, StimulationStatus
 from rclpy.node import Node
@@ -21,6 +20,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from elbow_motor_program.core import names
+from elbow_motor_program.core.execution.plant_clock import PlantClock
 from elbow_motor_program.core.names import STATE_LAYOUT
 from elbow_motor_program.ros.qos import STATUS_QOS
 
@@ -29,6 +29,9 @@ JOINT_DEPTH = 200
 #: Offset of header.stamp in a serialised JointState (CDR encapsulation 4 bytes, then
 #: int32 sec, uint32 nanosec): the stamp is read without decoding the message.
 _STAMP = slice(4, 12)
+
+#: The hidden node's name (its subscriptions are the action's own, not an executor's).
+NODE_NAME = "_measurements"
 
 
 def _ignore(_message):
@@ -41,7 +44,7 @@ class PlantMeasurements:
     plant clock), :meth:`latest_state` the plant's last ``~/state`` as {name: value}."""
 
     def __init__(self, context, namespace, joint_name):
-        self.node = Node("_measurements", namespace=namespace or None, context=context)
+        self.node = Node(NODE_NAME, namespace=namespace or None, context=context)
         self.joint_name = joint_name
         self.plant_ns = None
         self._lock = threading.Lock()
@@ -62,9 +65,7 @@ class PlantMeasurements:
             QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
         self._recent_programs = collections.OrderedDict()  # program id -> MotorProgram
         self._last_state = None
-        self._seen = None  # (wall [s], stamp [ns]) of the latest joint state taken
-        self._rate = 1.0  # plant seconds per wall second, measured (1: a real-time plant)
-        self._offsets = collections.deque(maxlen=100)  # stamp - node clock at the take [ns]
+        self.clock = PlantClock()  # from the stamps and the node clock at their take
 
     @staticmethod
     def _take(subscription):
@@ -93,13 +94,7 @@ class PlantMeasurements:
                 stamp = joints[-1][_STAMP]
                 self.plant_ns = (int.from_bytes(stamp[:4], "little", signed=True) * 1_000_000_000
                                  + int.from_bytes(stamp[4:], "little"))
-                wall = time.monotonic()
-                self._offsets.append(self.plant_ns - self.node.get_clock().now().nanoseconds)
-                if self._seen is not None and wall - self._seen[0] > 0.05:
-                    rate = (self.plant_ns - self._seen[1]) * 1e-9 / (wall - self._seen[0])
-                    self._rate = min(max(0.8 * self._rate + 0.2 * rate, 0.0), 100.0)
-                if self._seen is None or wall - self._seen[0] > 0.05:
-                    self._seen = (wall, self.plant_ns)
+                self.clock.observe(self.node.get_clock().now().nanoseconds, self.plant_ns)
         out = [("status", status) for status in statuses]
         if latest_only and len(joints) > 1:
             out.append(("skipped", len(joints) - 1))
@@ -119,15 +114,10 @@ class PlantMeasurements:
         return self._recent_programs.get(program_id)
 
     def clock_ns(self):
-        """The plant clock now [ns] (None before any joint state). A plant in real time (its
-        clock runs at the node clock's rate, within 5 %) is at the node clock plus the offset
-        of its freshest stamps (messages of a starved plant come late, its clock does not);
-        a plant on simulated time: its latest stamp carried on at its measured rate."""
-        if self._seen is None:
-            return self.plant_ns
-        if abs(self._rate - 1.0) < 0.05 and self._offsets:
-            return self.node.get_clock().now().nanoseconds + max(self._offsets)
-        return self._seen[1] + int(self._rate * (time.monotonic() - self._seen[0]) * 1e9)
+        """The plant clock now [ns] (None before any joint state): see
+        :class:`~elbow_motor_program.core.execution.plant_clock.PlantClock`."""
+        with self._lock:
+            return self.clock.now(self.node.get_clock().now().nanoseconds)
 
     def latest_state(self):
         """The plant's last ``~/state`` as {name: value} (None if none arrived)."""

@@ -429,7 +429,10 @@ class PlantSimulator:
         if schedule.deadline_in(start, end):
             self.watchdog_timeouts += 1
         self._integrator.step(self._x, schedule, start, end, self._torque, self._pushes)
-        self._n_applied = schedule.piece(end - 2 * KNOT_TOLERANCE, end)[2]
+        # N of the last substep, taken where the integrator took it (its middle; a program
+        # starting at the step's end within KNOT_TOLERANCE is not in force during it)
+        knots = schedule.knots_inside(start, end)
+        self._n_applied = schedule.piece(knots[-1] if knots else start, end)[2]
         self._steps += 1
 
     def _step_stimulated(self, start, end):
