@@ -2,6 +2,7 @@
 ImpedanceTrajectory from motor_program, StimulationCommand from fes_stimulation (timing, stop,
 stale program, watchdog, refusals), and the plant driven by stimulation."""
 
+import contextlib
 import math
 from pathlib import Path
 
@@ -43,6 +44,7 @@ from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.motor_program_node import MotorProgramNode
 from elbow_motor_program.ros.qos import EXECUTION_QOS, PROGRAM_QOS
 from elbow_motor_program.ros.spinal_plant_node import SpinalPlantNode
+from elbow_motor_program.testing import spinning_in_background
 
 D = math.radians
 CALIBRATION = str(Path(__file__).resolve().parents[1] / "config" / "fes_calibration.yaml")
@@ -111,18 +113,32 @@ class Stimulation:
             Parameter("hold_after_end", value=HOLD), *overrides])
         self.probe = rclpy.create_node("probe", context=context)
         self.commands, self.arrivals = [], []
-        self.probe.create_subscription(StimulationCommand, STIMULATION_TOPIC, self._on_command, 100)
+        self._commands = self.probe.create_subscription(StimulationCommand, STIMULATION_TOPIC,
+                                                        self._on_command, 100)
         self.program = self.probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
         self.heartbeat = self.probe.create_publisher(Header, HEARTBEAT_TOPIC, 10)
         self.stop = self.probe.create_client(Trigger, STIMULATION_STOP_SERVICE)
+
+    @contextlib.contextmanager
+    def spinning(self, context, *others):
+        """The node (and each of ``others``) on an executor of its own in the background, the
+        probe on the test's executor (yielded): on one shared executor a loaded suite delayed
+        the node's program callback by up to 0.4 s."""
+        with contextlib.ExitStack() as stack:
+            for node in (self.node, *others):
+                stack.enter_context(spinning_in_background(context, node))
+            yield stack.enter_context(spinning(context, self.probe, threads=1))
 
     def _on_command(self, message):
         self.commands.append(message)
         self.arrivals.append(self.probe.get_clock().now().nanoseconds)
 
     def ready(self, executor):
-        assert spin_until(executor, lambda: self.probe.count_subscribers(PROGRAM_TOPIC) >= 1
-                          and self.probe.count_publishers(STIMULATION_TOPIC) >= 1)
+        """Until DDS has matched the probe's program publisher and command subscription with
+        the node (the graph alone knew of them up to 0.5 s earlier in a loaded suite, and a
+        program then arrived after its t = 0)."""
+        assert spin_until(executor, lambda: self.program.get_subscription_count() >= 1
+                          and self._commands.get_publisher_count() >= 1)
 
     def until(self, executor, condition, timeout=10.0, beat=True):
         """Spin (sending heartbeats every few spins if ``beat``) until ``condition()``."""
@@ -136,7 +152,7 @@ class Stimulation:
 @pytest.fixture
 def stimulation(ros_context):
     harness = Stimulation(ros_context)
-    with spinning(ros_context, harness.node, harness.probe, threads=1) as harness.executor:
+    with harness.spinning(ros_context) as harness.executor:
         yield harness
 
 
@@ -186,7 +202,7 @@ CONVERSION_LATENESS = 0.05
 def test_a_replan_is_spliced_in_without_a_gap(stimulation, planner):
     s = stimulation
     long = planner.plan(MovementRequest(D(60), D(120), 0.8, 1.0), verify=False)
-    k = len(long.t) // 2  # 0.5 s into the program: the splice, about 0.2 s after the replan
+    k = len(long.t) // 2  # 0.5 s into the program: the splice, about 0.4 s after the replan
     replan = planner.plan(MovementRequest.from_state(states_of(long)[:, k], D(118), 0.8, 0.5),
                           verify=False)
     s.ready(s.executor)
@@ -251,7 +267,7 @@ def test_hold_updates_of_the_closed_loop_are_not_stimulated(ros_context, fig2):
     the final posture's pulses go on unchanged (the stimulated limb holds on its own), none is
     converted, refused or started, and they feed the watchdog (no heartbeat here)."""
     harness = Stimulation(ros_context, [Parameter("hold_after_end", value=0.0)])
-    with spinning(ros_context, harness.node, harness.probe, threads=1) as executor:
+    with harness.spinning(ros_context) as executor:
         harness.ready(executor)
         harness.program.publish(program_message(fig2, "elbow",
                                                 harness.node.get_clock().now().nanoseconds))
@@ -311,7 +327,7 @@ def test_program_beyond_the_limits_is_refused_whole(ros_context, fig2):
     harness = Stimulation(ros_context, [Parameter("calibration.biceps.max_pulse_width",
                                                   value=150e-6),
                                         Parameter("calibration.biceps.max_step", value=140e-6)])
-    with spinning(ros_context, harness.node, harness.probe, threads=1) as executor:
+    with harness.spinning(ros_context) as executor:
         harness.ready(executor)
         harness.program.publish(program_message(fig2, "elbow",
                                                 harness.node.get_clock().now().nanoseconds))
@@ -324,7 +340,7 @@ def test_program_beyond_the_limits_is_refused_whole(ros_context, fig2):
 def test_pulses_go_out_publish_lead_before_their_stamps(ros_context, fig2):
     harness = Stimulation(ros_context, [Parameter("publish_lead", value=PUBLISH_LEAD),
                                         Parameter("drive_design", value="period_mean")])
-    with spinning(ros_context, harness.node, harness.probe, threads=1) as executor:
+    with harness.spinning(ros_context) as executor:
         harness.ready(executor)
         start_ns = harness.node.get_clock().now().nanoseconds + 200_000_000
         harness.program.publish(program_message(fig2, "elbow", start_ns))
@@ -362,7 +378,7 @@ def test_plant_with_stimulated_muscles_follows_the_stimulation(ros_context, fig2
         Parameter("initial_position", value=D(80))])
     joint_states = []
     harness.probe.create_subscription(JointState, JOINT_STATES_TOPIC, joint_states.append, 500)
-    with spinning(ros_context, harness.node, plant, harness.probe, threads=1) as executor:
+    with harness.spinning(ros_context, plant) as executor:
         harness.ready(executor)
         assert spin_until(executor, lambda: harness.probe.count_subscribers(STIMULATION_TOPIC) >= 2)
         harness.program.publish(program_message(fig2, "elbow",

@@ -69,7 +69,8 @@ def test_program_to_wire_through_both_nodes(ros_context, tmp_path, fig2):
         heartbeat = probe.create_publisher(Header, HEARTBEAT_TOPIC, 10)
         arm = probe.create_client(SetBool, STIMULATION_ARM_SERVICE)
         with spinning(ros_context, stimulation, device, probe, threads=1) as executor:
-            assert spin_until(executor, lambda: probe.count_subscribers(PROGRAM_TOPIC) >= 1
+            # matched by DDS, not only in the graph (a program would arrive late)
+            assert spin_until(executor, lambda: program.get_subscription_count() >= 1
                               and probe.count_subscribers(STIMULATION_TOPIC) >= 2)
             # not armed: the program is refused, nothing reaches the wire
             program.publish(program_message(fig2, "elbow", probe.get_clock().now().nanoseconds
@@ -118,7 +119,7 @@ def test_the_fes_chain_fixture_moves_the_stimulated_limb(ros_context, fes_chain,
     program = probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
     heartbeat = probe.create_publisher(Header, HEARTBEAT_TOPIC, 10)
     spin(probe)
-    assert wait_for(lambda: states and probe.count_subscribers(PROGRAM_TOPIC) >= 1
+    assert wait_for(lambda: states and program.get_subscription_count() >= 1
                     and (fes_chain.device is None or fes_chain.device.bridge.connected), 20.0)
     program.publish(program_message(fig2, "elbow", probe.get_clock().now().nanoseconds
                                     + 300_000_000))
@@ -189,7 +190,7 @@ def test_sigint_mid_program_ends_fes_stimulation_with_the_explicit_zero(ros_cont
     program = probe.create_publisher(MotorProgram, PROGRAM_TOPIC, PROGRAM_QOS)
     try:
         with spinning(ros_context, probe, threads=1) as executor:
-            assert spin_until(executor, lambda: probe.count_subscribers(PROGRAM_TOPIC) >= 1
+            assert spin_until(executor, lambda: program.get_subscription_count() >= 1
                               and probe.count_publishers(STIMULATION_TOPIC) >= 1, timeout=30)
             program.publish(program_message(fig2, "elbow", probe.get_clock().now().nanoseconds
                                             + 300_000_000))

@@ -250,15 +250,27 @@ def test_installed_like_ros2_run(ros_context):
         [str(executable), "--ros-args", "--params-file",
          str(prefix / "share" / "elbow_motor_program" / "config" / "motor_program.yaml")],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    response = None
     try:
         client_node = Node("ros2_run_client", context=ros_context)
         with spinning(ros_context, client_node) as executor:
             client = client_node.create_client(PlanMovement, PLAN_SERVICE)
-            response = call(executor, client, plan_request(), timeout=30)
-            assert response.success, response.message
+            assert client.wait_for_service(timeout_sec=60), f"{PLAN_SERVICE} not available"
+            # a client asks again when no answer comes: Fast DDS drops a response whose
+            # reader the server has not matched within 100 ms (ros2/rmw_fastrtps#390, #467),
+            # which happens to a process just started on two busy cores
+            for _attempt in range(3):
+                future = client.call_async(plan_request())
+                executor.spin_until_future_complete(future, timeout_sec=20)
+                if future.done():
+                    response = future.result()
+                    break
+                client.remove_pending_request(future)
     finally:
         process.send_signal(signal.SIGINT)
         output, _ = process.communicate(timeout=20)
+    assert response is not None, f"no answer from {PLAN_SERVICE} to 3 calls; the server:\n{output}"
+    assert response.success, response.message
     assert process.returncode == 0, output
     assert "plan p0=1.396 rad" in output and "Traceback" not in output
 

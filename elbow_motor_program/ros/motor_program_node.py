@@ -58,6 +58,7 @@ from elbow_motor_program.ros.conversions import (fill_response, impedance_messag
                                                  joint_trajectory_message, program_message)
 from elbow_motor_program.ros.execute_action import ExecuteMovementServer
 from elbow_motor_program.ros.main import run_node
+from elbow_motor_program.ros.measurements import NODE_NAME as MEASUREMENTS_NODE
 from elbow_motor_program.ros.parameter_schema import Entry, Schema, model_entries
 from elbow_motor_program.ros.parameters import model_parameters_of
 from elbow_motor_program.ros.qos import EXECUTION_QOS, PROGRAM_QOS, STATUS_QOS
@@ -303,6 +304,13 @@ class MotorProgramNode(Node):
             self._reports.append(status)
             self._plant_reports.notify_all()
 
+    def _program_executors(self):
+        """The subscriptions to the program topic other than the action's own listener
+        (:data:`.measurements.NODE_NAME`, in this node's namespace): who may execute it."""
+        own = (MEASUREMENTS_NODE, self.get_namespace())
+        return [info for info in self.get_subscriptions_info_by_topic(
+            self._program_publisher.topic_name) if (info.node_name, info.node_namespace) != own]
+
     def _execute(self, message, program, response):
         """Publish ``message`` for the plant (with its joint trajectory and impedance schedule)
         and put in ``response`` what the plant did with it: its report naming the program."""
@@ -310,7 +318,7 @@ class MotorProgramNode(Node):
         status_topic = self._status_subscription.topic_name
         self._publish_for_execution(message, program)
         timeout = self._value("execute_ack_timeout")
-        if self._program_publisher.get_subscription_count() == 0:
+        if not self._program_executors():
             note = f"published on {topic}, which nobody subscribes to: no plant executes it"
         elif self._status_subscription.get_publisher_count() == 0:
             note = f"published on {topic}; no plant reports on {status_topic}: execution unknown"
