@@ -209,6 +209,12 @@ def test_the_plugin_works_in_a_users_project(tmp_path):
     ("spinal_plant --ros-args --params-file {tmp}/int.yaml",
      "theta_max = 160 rad is outside the allowed range"),
     ("motor_program_recorder --ros-args -p compression:=gzip", "compression = 'gzip' is not one of"),
+    ("fes_stimulation --ros-args -p frequncy:=40.0",
+     "has no parameter 'frequncy'; did you mean 'frequency'?"),
+    ("fes_stimulation --ros-args -p frequency:=400.0",
+     "frequency = 400 Hz is outside the allowed range [1, 100] Hz"),
+    ("fes_device --ros-args -p port:=/dev/null -p layer:=high_level",
+     "layer = 'high_level' is not one of 'low_level', 'mid_level'"),
 ])
 def test_a_bad_parameter_at_start_is_one_sentence_and_exit_2(arguments, words, tmp_path):
     """What a new user types wrong: a value out of range, a misspelt name, a missing file, an

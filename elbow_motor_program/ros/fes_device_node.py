@@ -40,11 +40,10 @@ from elbow_motor_program.devices.science_mode import (
     parse_channel_map,
 )
 from elbow_motor_program.ros.main import run_node
+from elbow_motor_program.ros.parameter_schema import Entry, Schema
 from elbow_motor_program.ros.qos import STATUS_QOS
 from elbow_motor_program.ros.stimulation_common import (
     STATUS_EVENTS,
-    ParameterSpec,
-    declare_parameter_table,
     example_calibration,
     status_message,
 )
@@ -59,20 +58,20 @@ _DESCRIPTIONS = {
     "reconnect_period": "try to reopen the port this often after the link is lost",
 }
 #: The node's parameters, one table.
-PARAMETERS = (
-    ParameterSpec("port", str, "", "", None, None,
-                  "serial device of the P24/I24 (/dev/ttyACM0, or the emulator's link)"),
-    ParameterSpec("layer", str, "low_level", "", None, None,
-                  "ScienceMode layer: low_level (a pulse per command at its stamp) or mid_level "
-                  "(pattern updates; the device keeps the period)"),
-    ParameterSpec("channel_map", list, ["biceps=1", "triceps=2"], "", None, None,
-                  "command channel name = device channel 1-8"),
-    ParameterSpec("calibration_file", str, "", "", None, None,
-                  "the calibration fes_stimulation uses (limits per channel; empty: the "
-                  "installed example)"),
-    *(ParameterSpec(name, float, getattr(BridgeOptions, name), unit, low, high,
-                    _DESCRIPTIONS[name]) for name, (unit, low, high) in OPTION_RANGES.items()),
-)
+SCHEMA = Schema("fes_device", [
+    Entry("port", "", "serial device of the P24/I24 (/dev/ttyACM0, or the emulator's link)",
+          read_only=True),
+    Entry("layer", LAYERS[0],
+          "ScienceMode layer: low_level (a pulse per command at its stamp) or mid_level "
+          "(pattern updates; the device keeps the period)", read_only=True, choices=LAYERS),
+    Entry("channel_map", ["biceps=1", "triceps=2"],
+          "command channel name = device channel 1-8", read_only=True),
+    Entry("calibration_file", "",
+          "the calibration fes_stimulation uses (limits per channel; empty: the installed "
+          "example)", read_only=True),
+    *(Entry(name, float(getattr(BridgeOptions, name)), _DESCRIPTIONS[name], unit, low, high,
+            read_only=True) for name, (unit, low, high) in OPTION_RANGES.items()),
+])
 EVENT_POLL = 0.02  # s: events and sent pulses published this often
 
 
@@ -81,13 +80,10 @@ class FesDeviceNode(Node):
 
     def __init__(self, **node_options):
         super().__init__("fes_device", **node_options)
-        values = declare_parameter_table(self, PARAMETERS)
+        values = SCHEMA.declare(self)
         if not values["port"]:
             raise InvalidInputError("port is empty: the serial device of the stimulator is "
                                     "required (-p port:=/dev/ttyACM0)")
-        if values["layer"] not in LAYERS:
-            raise InvalidInputError(f"layer = {values['layer']!r} is not one of "
-                                    f"{', '.join(LAYERS)}")
         path = values["calibration_file"] or example_calibration()
         self.calibration = load_calibration(path)
         channel_map = parse_channel_map(values["channel_map"], self.calibration)

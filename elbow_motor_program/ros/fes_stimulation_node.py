@@ -34,7 +34,7 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
 * publishes ``~/status`` (StimulationStatus, reliable, transient local): ARMED, DISARMED,
   STARTED, ENDED, STOPPED, REFUSED, OFF with the program's id and a sentence.
 
-Parameters: :data:`PARAMETERS` (one table; the model parameters as every node has them) and the
+Parameters: :data:`SCHEMA` (one table; the model parameters as every node has them) and the
 calibration from ``calibration_file`` (YAML, see config/fes_calibration.yaml; empty: the
 installed example) with read-only parameters ``calibration.<channel>.<field>`` that override it.
 Invalid calibrations stop the node at start with a sentence naming the field and its unit. Runs
@@ -68,11 +68,10 @@ from elbow_motor_program.core.outputs.stimulation import (
 )
 from elbow_motor_program.core.outputs.stimulation.conversion import CONVERSIONS, Converter
 from elbow_motor_program.ros.main import run_node
-from elbow_motor_program.ros.parameters import declare_model_parameters, model_parameters_of
+from elbow_motor_program.ros.parameter_schema import Entry, Schema, model_entries
+from elbow_motor_program.ros.parameters import model_parameters_of
 from elbow_motor_program.ros.qos import PROGRAM_INPUT_QOS, STATUS_QOS
 from elbow_motor_program.ros.stimulation_common import (
-    ParameterSpec,
-    declare_parameter_table,
     example_calibration,
     status_message,
 )
@@ -96,29 +95,35 @@ _OPTION_DESCRIPTIONS = {
     "max_start_ahead": "a program whose t = 0 lies further ahead at arrival is refused",
     "max_lateness": "ramp down when a pulse is this late",
 }
-#: The node's parameters, one table (the model parameters come from core.model.parameters).
-PARAMETERS = (
-    ParameterSpec("joint_name", str, names.JOINT_NAME, "", None, None,
-                  "the joint stimulated; programs for other joints are refused"),
-    *(ParameterSpec(name, float, getattr(StimulationOptions, name), unit, low, high,
-                    _OPTION_DESCRIPTIONS[name]) for name, (unit, low, high) in OPTION_RANGES.items()),
-    ParameterSpec("drive_design", str, DRIVE_DESIGNS[0], "", None, None,
-                  "how pulse drives are chosen: 'matched' (period means corrected so that the "
-                  "model's stimulated muscles follow the planned movement) or 'period_mean'"),
-    ParameterSpec("publish_lead", float, 0.0, "s", 0.0, MAX_PUBLISH_LEAD,
-                  "send each pulse this long before its instant (its stamp): for receivers that "
-                  "act at the stamp, such as spinal_plant with stimulated muscles or fes_device; "
-                  "0: at the instant, for stimulators that fire on arrival"),
-    ParameterSpec("armed", bool, False, "", None, None,
-                  "start armed (otherwise nothing is stimulated before ~/arm with data: true)"),
-    ParameterSpec("calibration_file", str, "", "", None, None,
-                  "YAML calibration of the channels (empty: the installed example)"),
-    ParameterSpec("conversion", str, CONVERSIONS[0], "", None, None,
-                  "where programs are converted to pulses while others are stimulated: "
-                  "'process' (a worker process, warmed up at start), 'thread' (a worker thread) "
-                  "or 'executor' (on the pulse executor: a conversion delays the pulses due "
-                  "meanwhile)"),
-)
+#: The node's parameters, one table (the model's entries come from core.model.parameters).
+SCHEMA = Schema("fes_stimulation", [
+    *model_entries(),
+    Entry("joint_name", names.JOINT_NAME,
+          "the joint stimulated; programs for other joints are refused", read_only=True),
+    *(Entry(name, float(getattr(StimulationOptions, name)), _OPTION_DESCRIPTIONS[name], unit,
+            low, high, read_only=True) for name, (unit, low, high) in OPTION_RANGES.items()),
+    Entry("drive_design", DRIVE_DESIGNS[0],
+          "how pulse drives are chosen: matched (period means corrected so that the model's "
+          "stimulated muscles follow the planned movement) or period_mean", read_only=True,
+          choices=DRIVE_DESIGNS),
+    Entry("publish_lead", 0.0,
+          "send each pulse this long before its instant (its stamp): for receivers that act at "
+          "the stamp, such as spinal_plant with stimulated muscles or fes_device; 0: at the "
+          "instant, for stimulators that fire on arrival", "s", 0.0, MAX_PUBLISH_LEAD,
+          read_only=True),
+    Entry("armed", False,
+          "start armed (otherwise nothing is stimulated before ~/arm with data: true)",
+          read_only=True),
+    Entry("calibration_file", "",
+          "YAML calibration of the channels (empty: the installed example); each field of a "
+          "channel is also a read-only parameter calibration.<channel>.<field> that overrides "
+          "the file", read_only=True),
+    Entry("conversion", CONVERSIONS[0],
+          "where programs are converted to pulses while others are stimulated: process (a "
+          "worker process, warmed up at start), thread (a worker thread) or executor (on the "
+          "pulse executor: a conversion delays the pulses due meanwhile)", read_only=True,
+          choices=CONVERSIONS),
+], open_prefixes=("calibration.",))
 
 
 @dataclass(frozen=True)
@@ -140,14 +145,10 @@ class FesStimulationNode(Node):
 
     def __init__(self, **node_options):
         super().__init__("fes_stimulation", **node_options)
-        declare_model_parameters(self)
-        values = declare_parameter_table(self, PARAMETERS)
+        values = SCHEMA.declare(self)
         self.joint_name = values["joint_name"]
         self.options = StimulationOptions(**{name: values[name] for name in OPTION_RANGES})
         self.drive_design = values["drive_design"]
-        if self.drive_design not in DRIVE_DESIGNS:
-            raise InvalidInputError(f"drive_design = {self.drive_design!r} is not one of "
-                                    f"{', '.join(map(repr, DRIVE_DESIGNS))}")
         self.publish_lead = values["publish_lead"]
         if not 0.0 <= self.publish_lead < self.options.period:
             raise InvalidInputError(

@@ -30,8 +30,8 @@ STANDARD = ("use_sim_time", "start_type_description_service")
 NODE_TABLES = (("elbow_motor_program.ros.motor_program_node", "SCHEMA"),
                ("elbow_motor_program.ros.spinal_plant_node", "SCHEMA"),
                ("elbow_motor_program.ros.recorder_node", "SCHEMA"),
-               ("elbow_motor_program.ros.fes_stimulation_node", "PARAMETERS"),
-               ("elbow_motor_program.ros.fes_device_node", "PARAMETERS"))
+               ("elbow_motor_program.ros.fes_stimulation_node", "SCHEMA"),
+               ("elbow_motor_program.ros.fes_device_node", "SCHEMA"))
 
 
 def chain_parameter_names():
@@ -39,8 +39,7 @@ def chain_parameter_names():
     import importlib
     found = set(PARAMETER_SPECS)
     for module, attribute in NODE_TABLES:
-        table = getattr(importlib.import_module(module), attribute)
-        found |= set(table.by_name) if isinstance(table, Schema) else {e.name for e in table}
+        found |= set(getattr(importlib.import_module(module), attribute).by_name)
     return found
 
 
