@@ -209,7 +209,7 @@ def test_a_replan_is_spliced_in_without_a_gap(stimulation, planner):
     start_ns = s.node.get_clock().now().nanoseconds + 200_000_000
     splice_ns = start_ns + round(long.t[k] * 1e9)
     s.program.publish(program_message(long, "elbow", start_ns))
-    assert s.until(s.executor, lambda: len(s.commands) >= 12)  # 0.3 s into it
+    assert s.until(s.executor, lambda: len(s.commands) >= 4)  # 0.1 s into it
     s.program.publish(program_message(replan, "elbow", splice_ns))
     assert s.until(s.executor, lambda: len(s.commands) >= round((0.5 + 0.5) / PERIOD) + 5,
                    timeout=15)
@@ -222,6 +222,42 @@ def test_a_replan_is_spliced_in_without_a_gap(stimulation, planner):
     assert {c.state for c, stamp in zip(s.commands, stamps) if stamp < replan_end} == {
         StimulationCommand.RUNNING}
     assert max(s.node.lateness) < CONVERSION_LATENESS, max(s.node.lateness)
+
+
+def test_a_continuation_of_a_replaced_program_is_not_stimulated(stimulation, planner):
+    """A replan that continues program A (``supersedes``) after another source's program B
+    came in between is refused, and B's pulses go on (the plant does the same); one that
+    continues B is spliced in."""
+    s = stimulation
+    first = planner.plan(MovementRequest(D(60), D(100), 1.0, 1.0), verify=False)
+    other = planner.plan(MovementRequest(D(60), D(90), 1.0, 1.0), verify=False)
+    k = len(other.t) // 2
+    replan = planner.plan(MovementRequest.from_state(states_of(other)[:, k], D(95), 1.0, 0.5),
+                          verify=False)
+    s.ready(s.executor)
+    start_ns = s.node.get_clock().now().nanoseconds + 200_000_000
+    a = program_message(first, "elbow", start_ns)
+    b = program_message(other, "elbow", start_ns + 100_000_000)
+    s.program.publish(a)
+    s.program.publish(b)
+    splice_ns = start_ns + 100_000_000 + round(other.t[k] * 1e9)
+    stale = program_message(replan, "elbow", splice_ns)
+    stale.supersedes = a.program_id
+    s.program.publish(stale)
+    assert s.until(s.executor, lambda: s.node.refusals)
+    assert f"continues program {a.program_id!r}" in s.node.refusals[0]
+    assert b.program_id in s.node.refusals[0]
+    fresh = program_message(replan, "elbow", splice_ns)
+    fresh.supersedes = b.program_id
+    s.program.publish(fresh)
+    assert s.until(s.executor, lambda: len(s.commands) >= round((0.6 + 0.5) / PERIOD) + 5,
+                   timeout=15)
+    assert len(s.node.refusals) == 1
+    stamps = [_stamp_ns(c.header.stamp) for c in s.commands]
+    assert splice_ns in stamps  # the continuation of B starts at its t = 0
+    events = [(status.event, status.program_id) for status in s.node.statuses]
+    assert (StimulationStatus.STARTED, fresh.program_id) in events
+    assert (StimulationStatus.STOPPED, b.program_id) not in events  # no ramp for the refusal
 
 
 def test_stop_service_ramps_every_channel_to_zero(stimulation, fig2):

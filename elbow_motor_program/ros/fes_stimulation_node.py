@@ -165,6 +165,7 @@ class FesStimulationNode(Node):
         self._pulse_timer = None
         self.conversion_times = []  # s per program converted
         self.holds_ignored = 0  # hold updates of the closed loop (purpose HOLD)
+        self._latest_id = ""  # the last program taken (holds too): what a continuation names
         self._ignoring_holds = False
         self._generation = 0  # counts stops: a program converting across one is dropped
         self._done = deque()  # (job, schedule or error, seconds) converted, to be loaded
@@ -239,6 +240,9 @@ class FesStimulationNode(Node):
         (``conversion``): the running program's pulses go on meanwhile; :meth:`_load_converted`
         loads the schedule on this executor. A hold update of the closed loop (purpose HOLD) is
         not stimulated: the final posture's pulses hold the limb on their own."""
+        if message.supersedes and message.supersedes != self._latest_id:
+            self._refuse_continuation(message)
+            return
         if message.purpose == MotorProgram.HOLD:
             self._on_hold(message)
             return
@@ -266,6 +270,7 @@ class FesStimulationNode(Node):
                 self.stimulator.refuse(now, str(error), program_id)
                 self._refuse(error)
                 return
+            self._latest_id = program_id
             job = _Job(program_id, start, now, float(commands[0, -1] - commands[0, 0]),
                        message.model_hash, params.digest(), self._generation)
             previous = self.stimulator.values_before(start)
@@ -276,11 +281,25 @@ class FesStimulationNode(Node):
         if self._converter.mode == "executor":
             self._load_converted()
 
+    def _refuse_continuation(self, message):
+        """A program that continues one (``supersedes``) after another source's program came in
+        between: not stimulated, and what runs goes on (as the plant does); a hold update of
+        that kind is dropped without a word."""
+        if message.purpose == MotorProgram.HOLD:
+            return
+        reason = (f"program continues program {message.supersedes!r}, but the last program "
+                  f"taken here is {self._latest_id or '(none)'!r} (another source's came in "
+                  f"between, or that one was refused): not stimulated")
+        with self._lock:
+            self.stimulator.refuse(self._now(), reason, message.program_id, stop=False)
+            self._refuse(InvalidInputError(reason))
+
     def _on_hold(self, message):
         """A hold update of the closed loop: upstream is alive (the watchdog is fed), nothing
         else changes (logged once per run of them)."""
         if message.joint_name and message.joint_name != self.joint_name:
             return
+        self._latest_id = message.program_id
         with self._lock:
             self.stimulator.feed(self._now())
         self.holds_ignored += 1
