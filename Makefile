@@ -66,6 +66,8 @@ bench: $(STAMP_BUILD)
 	$(RUN) python benchmarks/bench_recording.py
 	$(RUN) python benchmarks/bench_stimulation.py
 	$(RUN) python benchmarks/bench_service.py
+	$(RUN) python benchmarks/bench_closed_loop.py
+	$(RUN) python benchmarks/bench_execute.py
 
 reproduce: $(STAMP_BUILD)
 	$(RUN) python -m elbow_motor_program.apps.cli reproduce --out docs --monte-carlo docs/monte_carlo.jsonl

@@ -152,13 +152,14 @@ def test_make_nodes_starts_the_stimulation_chain(ros_context, tmp_path):
     try:
         client_node = Node("make_nodes_client", context=ros_context)
         client_node.create_subscription(JointState, names.JOINT_STATES_TOPIC, states.append, 100)
-        client_node.create_subscription(StimulationCommand, names.DEVICE_SENT_TOPIC, sent.append,
-                                        100)
+        device_sent = client_node.create_subscription(StimulationCommand, names.DEVICE_SENT_TOPIC,
+                                                      sent.append, 100)
         with spinning_in_background(ros_context, client_node):
             client = client_node.create_client(PlanMovement, names.PLAN_SERVICE)
+            # the pulses' topic matched by DDS, not only seen in the graph: what the device
+            # sent before the match is not delivered (volatile)
             assert wait_for(lambda: states and client_node.count_subscribers(
-                names.STIMULATION_TOPIC) >= 2 and client_node.count_publishers(
-                names.DEVICE_SENT_TOPIC) >= 1, 60.0)
+                names.STIMULATION_TOPIC) >= 2 and device_sent.get_publisher_count() >= 1, 60.0)
             answer = call_service(client, PlanMovement.Request(
                 p0=states[-1].position[0], pf=2.0, p_h=1.0, duration=0.3, execute=True),
                 timeout=60)
