@@ -258,6 +258,16 @@ def test_a_continuation_of_a_replaced_program_is_not_stimulated(stimulation, pla
     events = [(status.event, status.program_id) for status in s.node.statuses]
     assert (StimulationStatus.STARTED, fresh.program_id) in events
     assert (StimulationStatus.STOPPED, b.program_id) not in events  # no ramp for the refusal
+    # a stop of the closed loop is stimulated whatever it continues (the stimulation must stop)
+    stop = program_message(replan, "elbow", s.node.get_clock().now().nanoseconds + 100_000_000,
+                           purpose=MotorProgram.STOP)
+    stop.supersedes = a.program_id
+    s.program.publish(stop)
+    assert s.until(s.executor, lambda: (StimulationStatus.STARTED, stop.program_id) in [
+        (status.event, status.program_id) for status in s.node.statuses]
+        or len(s.node.refusals) > 1)
+    # (converted and checked as any program: refused, if at all, for its pulses, not for this)
+    assert not any("continues program" in r for r in s.node.refusals[1:]), s.node.refusals
 
 
 def test_stop_service_ramps_every_channel_to_zero(stimulation, fig2):

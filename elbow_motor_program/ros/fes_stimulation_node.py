@@ -240,7 +240,9 @@ class FesStimulationNode(Node):
         (``conversion``): the running program's pulses go on meanwhile; :meth:`_load_converted`
         loads the schedule on this executor. A hold update of the closed loop (purpose HOLD) is
         not stimulated: the final posture's pulses hold the limb on their own."""
-        if message.supersedes and message.supersedes != self._latest_id:
+        # a stop is never refused for what it continues: the stimulation must stop
+        if (message.supersedes and message.purpose != MotorProgram.STOP
+                and message.supersedes != self._latest_id):
             self._refuse_continuation(message)
             return
         if message.purpose == MotorProgram.HOLD:
@@ -282,9 +284,9 @@ class FesStimulationNode(Node):
             self._load_converted()
 
     def _refuse_continuation(self, message):
-        """A program that continues one (``supersedes``) after another source's program came in
-        between: not stimulated, and what runs goes on (as the plant does); a hold update of
-        that kind is dropped without a word."""
+        """A replan that continues a program (``supersedes``) after another source's program
+        came in between: not stimulated, and what runs goes on (as the plant does); a hold
+        update of that kind is dropped without a word (heartbeats feed the watchdog)."""
         if message.purpose == MotorProgram.HOLD:
             return
         reason = (f"program continues program {message.supersedes!r}, but the last program "
