@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from elbow_motor_program.core.execution.closed_loop import Goal
-from elbow_motor_program.core.execution.loop_simulation import simulate
+from elbow_motor_program.core.execution.loop_simulation import mismatched_plants, simulate
 from elbow_motor_program.core.model.parameters import ModelParameters
 
 D = math.radians
@@ -29,16 +29,7 @@ NOMINAL = ModelParameters()
 FINAL = 0.5
 OVERSHOOT = 2.0
 HOLD_P2P = 0.3
-PLANTS = {
-    "nominal": (NOMINAL, None),
-    "flexor -30 %": (NOMINAL.replace(kappa_f=175.0), None),
-    "extensor -30 %": (NOMINAL.replace(kappa_e=175.0), None),
-    "inertia +50 %": (NOMINAL.replace(inertia=0.15), None),
-    "viscosity x2": (NOMINAL.replace(viscosity_ratio=0.06), None),
-    "push +2 N*m sustained": (NOMINAL, (2.0, 0.1, 30.0)),
-    "push -2 N*m sustained": (NOMINAL, (-2.0, 0.1, 30.0)),
-    "push 2 N*m for 100 ms": (NOMINAL, (2.0, 0.1, 0.1)),
-}
+PLANTS = mismatched_plants(NOMINAL)
 #: (amplitude [deg], duration [s]) of the fast movements; flexions start at 70 deg,
 #: extensions at 110 deg.
 FAST = ((20.0, 0.25), (40.0, 0.4), (60.0, 0.6))

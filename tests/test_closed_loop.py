@@ -11,7 +11,7 @@ from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.execution.closed_loop import ClosedLoopSettings, Goal, ramp_commands
 from elbow_motor_program.core.execution.commands import CommandProgram, CommandSchedule
 from elbow_motor_program.core.execution.hold import HoldGains, margins
-from elbow_motor_program.core.execution.loop_simulation import simulate
+from elbow_motor_program.core.execution.loop_simulation import mismatched_plants, simulate
 from elbow_motor_program.core.model.parameters import ModelParameters
 from elbow_motor_program.core.planning.request import MovementRequest
 
@@ -24,15 +24,8 @@ REACHED = D(0.5)
 #: a few mismatched cases exceed them (the table shows which), none exceeds these.
 OVERSHOOT = D(3.5)
 HOLD_P2P = D(1.0)
-MISMATCHES = {
-    "flexor -30 %": (NOMINAL.replace(kappa_f=175.0), None),
-    "extensor -30 %": (NOMINAL.replace(kappa_e=175.0), None),
-    "inertia +50 %": (NOMINAL.replace(inertia=0.15), None),
-    "viscosity x2": (NOMINAL.replace(viscosity_ratio=0.06), None),
-    "push +2 N*m sustained": (NOMINAL, (2.0, 0.1, 30.0)),
-    "push -2 N*m sustained": (NOMINAL, (-2.0, 0.1, 30.0)),
-    "push 2 N*m for 100 ms": (NOMINAL, (2.0, 0.1, 0.1)),
-}
+MISMATCHES = {name: plant for name, plant in mismatched_plants(NOMINAL).items()
+              if name != "nominal"}
 MOVEMENTS = {"flexion 80 -> 116 deg in 0.25 s": (80.0, 116.0, 0.25),
              "extension 111 -> 70 deg in 0.3 s": (111.0, 70.0, 0.3)}
 

@@ -13,6 +13,8 @@ import time
 
 import pytest
 
+from elbow_motor_program.testing import wait_for
+
 REPO = Path(__file__).resolve().parents[1]
 TOOLS = REPO / "build" / "ros2-tools" / "setup.bash"
 DOMAIN = "93"
@@ -61,15 +63,6 @@ ECHO_ANGLE = "ros2 topic echo /joint_states sensor_msgs/msg/JointState --once --
 def joint_angle():
     out = ros2(ECHO_ANGLE, timeout=30).stdout
     return float(re.findall(r"-?\d+\.\d+(?:e-?\d+)?", out)[0])
-
-
-def wait_for(predicate, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.2)
-    return predicate()
 
 
 @pytest.fixture(scope="module")

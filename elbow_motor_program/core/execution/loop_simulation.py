@@ -13,10 +13,28 @@ from elbow_motor_program.core.errors import InvalidInputError
 from elbow_motor_program.core.execution.closed_loop import ClosedLoopExecutor, ClosedLoopSettings
 from elbow_motor_program.core.execution.plant import PlantSimulator
 from elbow_motor_program.core.execution.tracker import LimbTracker
+from elbow_motor_program.core.model.parameters import ModelParameters
 from elbow_motor_program.core.planning.service import plan as plan_movement
 
 #: Plant time a plan takes in the simulation [s]: about a warm solve on the small grid here.
 LATENCY = 0.02
+
+
+def mismatched_plants(nominal=ModelParameters()):
+    """The plants of the closed-loop matrix (issue 19) against the planner's ``nominal`` model:
+    {name: (plant parameters, push)}, push = (torque [N*m], delay after the first program's
+    start [s], duration [s]) or None (``simulate``'s ``push``)."""
+    return {
+        "nominal": (nominal, None),
+        "flexor -30 %": (nominal.replace(kappa_f=round(0.7 * nominal.kappa_f, 9)), None),
+        "extensor -30 %": (nominal.replace(kappa_e=round(0.7 * nominal.kappa_e, 9)), None),
+        "inertia +50 %": (nominal.replace(inertia=round(1.5 * nominal.inertia, 9)), None),
+        "viscosity x2": (nominal.replace(viscosity_ratio=round(2 * nominal.viscosity_ratio, 9)),
+                         None),
+        "push +2 N*m sustained": (nominal, (2.0, 0.1, 30.0)),
+        "push -2 N*m sustained": (nominal, (-2.0, 0.1, 30.0)),
+        "push 2 N*m for 100 ms": (nominal, (2.0, 0.1, 0.1)),
+    }
 
 
 @dataclass
