@@ -13,13 +13,14 @@ closed to open loop's final error. Prints a Markdown table (the README's).
 """
 
 import argparse
+from dataclasses import replace
 import math
 import sys
 import time
 
 import numpy as np
 
-from elbow_motor_program.core.execution.closed_loop import Goal
+from elbow_motor_program.core.execution.closed_loop import ClosedLoopSettings, Goal
 from elbow_motor_program.core.execution.loop_simulation import mismatched_plants, simulate
 from elbow_motor_program.core.model.parameters import ModelParameters
 
@@ -59,10 +60,10 @@ def judge(run, p0, pf):
             math.degrees(rms), settling, math.degrees(float(np.ptp(hold))))
 
 
-def case(plant, push, p0, pf, duration, replan):
+def case(plant, push, p0, pf, duration, replan, settings=ClosedLoopSettings()):
     # long enough for every goal to end (ClosedLoopSettings.max_hold_time after the end)
-    run = simulate(Goal(D(pf), 1.0, duration, replan), NOMINAL, plant, theta0=D(p0), push=push,
-                   extra_time=3.5)
+    run = simulate(Goal(D(pf), 1.0, duration, replan), NOMINAL, plant, settings=settings,
+                   theta0=D(p0), push=push, extra_time=3.5)
     status = run.outcome.status if run.outcome is not None else "none"
     replans = getattr(run.outcome, "replans", 0) if run.outcome is not None else 0
     return (status, replans, *judge(run, p0, pf))
@@ -72,7 +73,14 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="the 20 deg movements only (a smoke run)")
+    parser.add_argument("--setting", action="append", default=[], metavar="NAME=VALUE",
+                        help="a ClosedLoopSettings field for the closed loop (to compare variants)")
     args = parser.parse_args(argv)
+    settings = ClosedLoopSettings()
+    for item in args.setting:
+        name, value = item.split("=", 1)
+        kind = type(getattr(settings, name))
+        settings = replace(settings, **{name: value == "true" if kind is bool else kind(value)})
     rows = [(label, name, p0, pf, duration) for label, p0, pf, duration in movements(args.quick)
             for name in PLANTS]
     rows += [(label, "nominal", p0, pf, duration) for amplitude, duration in
@@ -91,7 +99,7 @@ def main(argv=None):
         _, _, open_final, open_overshoot, open_rms, _, _ = case(plant, push, p0, pf, duration,
                                                                 False)
         status, replans, final, overshoot, rms, settling, p2p = case(plant, push, p0, pf,
-                                                                     duration, True)
+                                                                     duration, True, settings)
         met = [final <= FINAL, overshoot <= OVERSHOOT, p2p <= HOLD_P2P, status == "succeeded"]
         misses += not all(met)
         verdict = "met" if all(met) else "missed: " + ", ".join(

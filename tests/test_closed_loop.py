@@ -90,6 +90,19 @@ def test_the_closed_loop_reaches_pf_on_mismatched_plants(movement, case):
     assert np.all((run.theta >= NOMINAL.theta_min) & (run.theta <= NOMINAL.theta_max))
 
 
+def test_a_limb_pushed_beyond_what_a_plan_can_start_from_is_held_not_left_to_the_end_stop():
+    """A sustained 2 N*m push along a 60 deg flexion drives the limb more than 1/r ahead of
+    beta (constraint (10)): no replan can start there; the damped hold takes over at once
+    (before: the running program went on and the elbow hit the 160 deg end stop)."""
+    plant, push = MISMATCHES["push +2 N*m sustained"]
+    run = simulate(Goal(D(130), 1.0, 0.6, True), NOMINAL, plant, theta0=D(70), push=push,
+                   extra_time=3.5)
+    assert any("the damped hold towards Pf takes over" in e for e in run.events), run.events
+    assert run.theta.max() < NOMINAL.theta_max - D(5.0), math.degrees(run.theta.max())
+    assert run.outcome is not None and run.outcome.status == "succeeded", run.outcome
+    assert abs(run.theta[-1] - D(130)) <= REACHED
+
+
 def test_open_loop_misses_where_the_closed_loop_reaches():
     plant = NOMINAL.replace(kappa_f=175.0)
     movement = MOVEMENTS["flexion 80 -> 116 deg in 0.25 s"]
@@ -147,6 +160,26 @@ def test_a_cancel_at_any_instant_stops_the_limb_at_rest(movement, fraction):
     bound = STOP_EXCURSION if velocity < 3.0 else STOP_EXCURSION_FAST
     assert excursion <= bound, (fraction, math.degrees(excursion), velocity)
     assert any(purpose == "stop" for _, purpose, _ in run.sent), "a planned stop"
+
+
+@pytest.mark.parametrize("movement", MOVEMENTS.values(), ids=MOVEMENTS)
+@pytest.mark.parametrize("cancel_after", [-0.07, 0.0, 0.05, 0.15])
+def test_a_stop_planned_too_late_is_planned_again_and_never_swings_back(movement,
+                                                                         cancel_after):
+    """Every plan takes 0.22 s of plant time (a loaded machine): the planned stop misses its
+    splice and is planned again from a lead grown to that latency (the running movement goes
+    on meanwhile); the limb comes to rest without turning back (the damped hold at the
+    posture of the cancel instant, the former fallback, swung it back by up to 28 deg)."""
+    p0, pf, duration = movement
+    run = simulate(Goal(D(pf), 1.0, duration, True), NOMINAL, NOMINAL, theta0=D(p0),
+                   latency=0.22, cancel_after=cancel_after, extra_time=2.0)
+    assert run.outcome is not None and run.outcome.status == "canceled", run.outcome
+    assert any("too late for its splice, planned again" in e for e in run.events), run.events
+    sign = 1.0 if pf > p0 else -1.0
+    after = sign * run.theta[run.t >= run.cancel_time]
+    assert after.max() - after[-1] <= D(1.0), (math.degrees(after.max() - after[-1]), run.events)
+    assert _at_rest(run, run.cancel_time) < math.inf
+    assert np.all((run.theta >= NOMINAL.theta_min) & (run.theta <= NOMINAL.theta_max))
 
 
 def test_the_hold_is_designed_with_margins():

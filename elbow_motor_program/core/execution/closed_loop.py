@@ -57,7 +57,10 @@ class ClosedLoopSettings:
         deviation_threshold: |theta - theta_planned| that triggers a replan [rad] (2 deg).
         predicted_error_threshold: |theta(end) - Pf| predicted by the estimated model for the
             running program that triggers a replan [rad] (1 deg); confirm_prediction: only
-            when two successive estimates predict it.
+            when two successive estimates predict it (off: on the closed-loop matrix,
+            benchmarks/bench_closed_loop.py --setting confirm_prediction=true, it met 40 of 54
+            cases against 31 but raised the tested 80 -> 116 deg push cases' overshoot from
+            3.1 to 5.8 deg and left one goal unfinished).
         min_replan_interval: plant time between two replans at least [s].
         max_replans: replans per goal at most.
         min_window: shortest duration of a replanned movement [s].
@@ -372,8 +375,16 @@ class ClosedLoopExecutor:
         try:
             check_initial_state(x, self.params)
         except InvalidInputError as error:
-            self._event_log(f"no replan from t = {splice:.3f} s: predicted state invalid ({error})")
-            self.phase = "executing"
+            # no program can start from there (the limb pushed beyond what eqs. (6), (9), (10)
+            # allow): the running program no longer fits the limb, the damped hold takes over
+            self._event_log(f"no replan from t = {splice:.3f} s: predicted state invalid "
+                            f"({error}): the damped hold towards Pf takes over at once")
+            self._end = t
+            self._movement = None
+            self._hold_until = t
+            self._begin_hold(self.goal.pf)
+            self._last_hold = -math.inf
+            self._hold_update(t, float(self.tracker.state[1][0]))
             return
         program = self._planned(MovementRequest.from_state(x, self.goal.pf, self.goal.p_h, window),
                                 self._grid(window))
@@ -440,19 +451,66 @@ class ClosedLoopExecutor:
     # -- stops ---------------------------------------------------------------------------------
     def stop(self, t, reason, status="canceled"):
         """Plan a stop (cancel, preemption by a stop, any stop path); the goal then ends when
-        the limb is at rest (``status`` "canceled" or "aborted")."""
+        the limb is at rest (``status`` "canceled" or "aborted"). A plan that misses its splice
+        is made again once, from a lead grown to the latency it took (the running program, a
+        planned movement to rest, goes on meanwhile); only then does a damped hold take over."""
         if self._stop is not None:
             return
         s = self.settings
         self._stop = (reason, status)
         self.phase = "stopping"
-        splice = t + s.stop_lead
+        begin, lead, took = t, s.stop_lead, []
+        for _ in range(2):
+            program, splice, now = self._plan_stop(begin, begin + lead)
+            took.append(now - begin)
+            if program is not None and program.success and now <= splice - 0.25 * s.start_lead:
+                reference, direction = self._stop_window
+                self._hand_over(splice, program.commands(), program_states(program), "stop",
+                                program)
+                self._movement = (splice, program)
+                self._end = splice + program.request.duration
+                late = (f"; the first plan took {took[0]:.3f} s of plant time, too late for its "
+                        f"splice, planned again" if len(took) > 1 else "")
+                self._event_log(
+                    f"{reason} at t = {t:.3f} s: planned stop (planned in {1000 * took[-1]:.1f} "
+                    f"ms{late}) from t = {splice:.3f} s to rest at "
+                    f"{math.degrees(program.theta[-1]):.1f} deg in "
+                    f"{program.request.duration:.2f} s (excursion to "
+                    f"{math.degrees(max(program.theta, key=lambda v: direction * v)):.1f} deg; the "
+                    f"movement would have been at {math.degrees(reference):.1f} deg)")
+                return
+            if program is None or not program.success:
+                break
+            self.late_plans += 1
+            begin, lead = now, max(s.stop_lead, 1.5 * (now - begin) + s.start_lead)
+        why = ("not ready in time" if program is not None and program.success
+               else f"failed ({program.message if program else self._event})")
+        # the running program goes on until the hold's first ramp can start: hold where the
+        # limb is predicted then (the posture at the cancel has been left meanwhile)
+        held = float(self.tracker.predict(max(t, now) + s.start_lead)[0])
+        self._event_log(f"{reason} at t = {t:.3f} s: the planned stop {why} after "
+                        f"{' and '.join(f'{v:.3f}' for v in took)} s of plant time: damped hold "
+                        f"at the posture predicted for its start, {math.degrees(held):.1f} deg, "
+                        "instead")
+        self._end = t
+        self._movement = None
+        self._hold_until = t  # the hold supersedes the running program at once
+        self._begin_hold(held)
+        self._last_hold = -math.inf
+        self._hold_update(t, float(self.tracker.state[1][0]))
+
+    def _plan_stop(self, t, splice):
+        """(the planned stop from the state predicted at ``splice`` or None, splice, plant time
+        after planning); sets the stop's reference (where the movement would have been) and
+        direction in ``_stop_window``."""
+        s = self.settings
         x = self.tracker.predict(splice)
         moving = self._movement is not None and t < self._end
         reference = self.planned_theta(splice) if moving else float(x[0])
         self._stop_reference = reference
         direction = math.copysign(1.0, x[1]) if abs(x[1]) > 1e-3 else (
             math.copysign(1.0, self.goal.pf - reference) if moving else 1.0)
+        self._stop_window = (reference, direction)
         ahead, back = reference + direction * s.stop_overshoot, reference - direction * s.stop_backlash
         p = self.params
         request = MovementRequest.stop(
@@ -466,28 +524,7 @@ class ClosedLoopExecutor:
             self._event_log(f"no stop plan: predicted state invalid ({error})")
         now = self._now()
         self.plan_latencies.append(now - t)
-        if program is not None and program.success and now <= splice - 0.25 * s.start_lead:
-            self._hand_over(splice, program.commands(), program_states(program), "stop", program)
-            self._movement = (splice, program)
-            self._end = splice + program.request.duration
-            self._event_log(
-                f"{reason} at t = {t:.3f} s: planned stop (planned in {1000 * (now - t):.1f} ms) "
-                f"from t = {splice:.3f} s to rest at "
-                f"{math.degrees(program.theta[-1]):.1f} deg in {program.request.duration:.2f} s "
-                f"(excursion to {math.degrees(max(program.theta, key=lambda v: direction * v)):.1f}"
-                f" deg; the movement would have been at {math.degrees(reference):.1f} deg)")
-            return
-        why = ("not ready in time" if program is not None and program.success
-               else f"failed ({program.message if program else self._event})")
-        self._event_log(f"{reason} at t = {t:.3f} s: the planned stop {why} after "
-                        f"{now - t:.3f} s of plant time: damped hold at the predicted posture "
-                        f"{math.degrees(x[0]):.1f} deg instead")
-        self._end = t
-        self._movement = None
-        self._hold_until = t  # the hold supersedes the running program at once
-        self._begin_hold(float(x[0]))
-        self._last_hold = -math.inf
-        self._hold_update(t, float(self.tracker.state[1][0]))
+        return program, splice, now
 
     # -- the end -------------------------------------------------------------------------------
     def _check_done(self, t, theta, theta_dot):
