@@ -465,25 +465,71 @@ def _run_config(args):
 
 
 def _add_identify(subparsers):
+    from elbow_motor_program.recording.identify_csv import (BLOCK_SECONDS, DEFAULT_FIT,
+                                                            FIT_PARAMETERS, INTERVALS, REPLICATES)
     parser = subparsers.add_parser(
-        "identify", help="fit what differed from the model to a recorded run",
-        description="Estimate the flexor and extensor strength (kappa_f, kappa_e), the inertia, "
-                    "the viscosity (viscosity_ratio) and an external torque from the joint "
-                    "states of a bag (theta, theta_dot and the net muscle torque, effort), with "
-                    "the closed loop's moving-horizon estimator; prints each with its standard "
-                    "deviation. The other model parameters are the nominal ones "
-                    "(--params-file, --param).")
-    parser.add_argument("bag", help="bag folder (or its .mcap file)")
+        "identify", help="fit the model to a recorded run: a bag, or a CSV of time and angle",
+        description="A bag (folder or .mcap) of this package's plant: estimate the flexor and "
+                    "extensor strength (kappa_f, kappa_e), the inertia, the viscosity "
+                    "(viscosity_ratio) and an external torque from its joint states (theta, "
+                    "theta_dot and the net muscle torque, effort), with the closed loop's "
+                    "moving-horizon estimator. A CSV file (a lab's recording, no commands): "
+                    "a header row with the columns time [s] and angle [rad] or angle_deg "
+                    "[deg] (other columns, e.g. EMG, are ignored); the movement is taken as "
+                    "the model's optimal program (the paper's hypothesis) and --fit's "
+                    "parameters are fitted by least squares between the planned and the "
+                    "measured angle, their std from a moving-block bootstrap of the residuals "
+                    f"({BLOCK_SECONDS * 1000:g} ms blocks) and their range within the noise "
+                    "from a profile of the cost along the onset. Either way each estimate is "
+                    "printed with its standard deviation; the other model parameters are the "
+                    "nominal ones (--params-file, --param).")
+    parser.add_argument("bag", metavar="RUN",
+                        help="bag folder (or its .mcap file), or a .csv file")
     parser.add_argument("--no-torque", action="store_true",
-                        help="ignore the measured torque (then the inertia is not identifiable: "
-                             "it is held at its nominal value)")
+                        help="bag: ignore the measured torque (then the inertia is not "
+                             "identifiable: it is held at its nominal value)")
+    csv_options = parser.add_argument_group("CSV files")
+    csv_options.add_argument(
+        "--fit", default=",".join(DEFAULT_FIT), metavar="NAMES",
+        help=f"comma-separated parameters to fit (default {','.join(DEFAULT_FIT)}): "
+             + ", ".join(f"{name} [{unit}]" for name, (unit, _, _) in FIT_PARAMETERS.items())
+             + "; kappa scales kappa_f and kappa_e together. From the angle alone only "
+               "kappa/inertia and kappa*P_h/inertia are identifiable")
+    csv_options.add_argument("--ph", type=_positive, default=None,
+                             help="pulse height P_h of the planned movements (held unless "
+                                  "--fit names p_h, then its start value); default 1")
+    csv_options.add_argument("--intervals", type=int, default=INTERVALS,
+                             help=f"planner grid of the fit (default {INTERVALS})")
+    csv_options.add_argument("--bootstrap", type=int, default=REPLICATES, metavar="N",
+                             help=f"bootstrap replicates (default {REPLICATES})")
+    csv_options.add_argument("--refit", action="store_true",
+                             help="refit every bootstrap replicate by least squares (a solve "
+                                  "per evaluation: slow) instead of one Gauss-Newton step "
+                                  "linearised at the fit")
+    csv_options.add_argument("--no-profile", action="store_true",
+                             help="skip the profile of the cost along the onset")
+    csv_options.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    csv_options.add_argument("--out", type=Path, default=None, metavar="DIR",
+                             help="write DIR/fit.json (values, std, data and fitted angle, SI)")
     _add_parameter_options(parser)
     parser.set_defaults(run=_run_identify)
 
 
+def _is_csv(path):
+    return Path(path).suffix.lower() == ".csv"
+
+
 def _run_identify(args):
-    from elbow_motor_program.recording.identify import identify_bag
     params, _, _ = model_parameters(args)
+    if _is_csv(args.bag):
+        return _run_identify_csv(args, params)
+    stray = [flag for flag, used in (("--fit", args.fit != _default_fit()), ("--ph", args.ph),
+                                     ("--out", args.out), ("--refit", args.refit),
+                                     ("--no-profile", args.no_profile)) if used]
+    if stray:
+        raise InvalidInputError(f"{' and '.join(stray)}: only for a CSV file; {args.bag} is "
+                                f"read as a bag")
+    from elbow_motor_program.recording.identify import identify_bag
     damaged = _damage_warning(args.bag, "identify")
     result = identify_bag(args.bag, params, use_torque=not args.no_torque)
     print(f"identified from {result.samples} residuals of {args.bag} "
@@ -491,6 +537,57 @@ def _run_identify(args):
     for line in result.lines():
         print("  " + line)
     return 1 if damaged else 0
+
+
+def _default_fit():
+    from elbow_motor_program.recording.identify_csv import DEFAULT_FIT
+    return ",".join(DEFAULT_FIT)
+
+
+def _run_identify_csv(args, params):
+    from elbow_motor_program.recording.identify_csv import (FitFailure, check_fit_names,
+                                                            identify_csv, read_angle_csv)
+    if args.no_torque:
+        raise InvalidInputError(f"--no-torque: only for a bag; {args.bag} is a CSV file (it "
+                                f"holds no torque)")
+    names = check_fit_names(name.strip() for name in args.fit.split(",") if name.strip())
+    if args.ph is not None:
+        check_range("--ph", args.ph, 0.0, 1.0, low_open=True)
+    if args.bootstrap < 2:
+        raise InvalidInputError(f"--bootstrap = {args.bootstrap}: at least 2 replicates are "
+                                f"required for a standard deviation")
+    if args.out is not None:
+        _output_folder(args.out)
+    recording = read_angle_csv(args.bag, params)
+    given = {} if args.ph is None else {"p_h": args.ph}
+    try:
+        result = identify_csv(recording, params, names, given, intervals=args.intervals,
+                              replicates=args.bootstrap, refit=args.refit, seed=args.seed,
+                              profile_onset=not args.no_profile)
+    except FitFailure as error:
+        print(f"elbow-motor-program identify: {error}", file=sys.stderr)
+        return 1
+    ignored = (f"; ignored: {', '.join(recording.ignored)} (EMG and other columns are not "
+               f"used)" if recording.ignored else "")
+    print(f"identified from {result.samples} samples of {args.bag} (time, "
+          f"{recording.angle_column}{ignored}):")
+    held = "" if "p_h" in names else f", P_h {result.program.request.p_h:g} held"
+    print(f"  the movement as the model's optimal program ({args.intervals} intervals{held}): "
+          f"RMS residual {math.degrees(result.rms):.3g} deg, {result.solves} solves, "
+          f"{result.replicates} {'refitted' if result.refit else 'linearised'} bootstrap "
+          f"replicates of {result.block}-sample blocks")
+    for line in result.lines(degrees=True):
+        print("  " + line)
+    if result.profile is not None:
+        print(f"  profile along the onset, onset [s] (delta chi^2): {result.profile_line()}")
+    for note in result.notes:
+        print(f"  note: {note}")
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "fit.json").write_text(json.dumps(result.to_dict(recording), indent=1,
+                                                      allow_nan=False))
+        print(f"wrote {args.out / 'fit.json'}")
+    return 0
 
 
 def _add_replay(subparsers):
