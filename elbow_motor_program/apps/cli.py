@@ -479,7 +479,7 @@ def _add_identify(subparsers):
                     "the model's optimal program (the paper's hypothesis) and --fit's "
                     "parameters are fitted by least squares between the planned and the "
                     "measured angle, their std from a moving-block bootstrap of the residuals "
-                    f"({BLOCK_SECONDS * 1000:g} ms blocks) and their range within the noise "
+                    f"({BLOCK_SECONDS * 1000:g} ms blocks) and the neighbouring local optima "
                     "from a profile of the cost along the onset. Either way each estimate is "
                     "printed with its standard deviation; the other model parameters are the "
                     "nominal ones (--params-file, --param).")
