@@ -206,7 +206,9 @@ def test_a_replan_is_spliced_in_without_a_gap(stimulation, planner):
     replan = planner.plan(MovementRequest.from_state(states_of(long)[:, k], D(118), 0.8, 0.5),
                           verify=False)
     s.ready(s.executor)
-    start_ns = s.node.get_clock().now().nanoseconds + 200_000_000
+    # 0.6 s ahead: a conversion took up to 0.48 s on an overloaded machine (a program converted
+    # after its t = 0 starts from its arrival, off the grid the test checks)
+    start_ns = s.node.get_clock().now().nanoseconds + 600_000_000
     splice_ns = start_ns + round(long.t[k] * 1e9)
     s.program.publish(program_message(long, "elbow", start_ns))
     assert s.until(s.executor, lambda: len(s.commands) >= 4)  # 0.1 s into it
@@ -235,7 +237,7 @@ def test_a_continuation_of_a_replaced_program_is_not_stimulated(stimulation, pla
     replan = planner.plan(MovementRequest.from_state(states_of(other)[:, k], D(95), 1.0, 0.5),
                           verify=False)
     s.ready(s.executor)
-    start_ns = s.node.get_clock().now().nanoseconds + 200_000_000
+    start_ns = s.node.get_clock().now().nanoseconds + 800_000_000  # room for two conversions
     a = program_message(first, "elbow", start_ns)
     b = program_message(other, "elbow", start_ns + 100_000_000)
     s.program.publish(a)
