@@ -19,8 +19,10 @@ that instant, so its beta[0] is the command in force there: no step.
   predicted at the splice to rest, minimal effort, the final posture free within the joint range
   and theta(t) kept within ``stop_overshoot`` past where the movement would have been at the
   splice wherever the limb can keep it (a soft window: at peak velocity the model's activation
-  lags (5), (7) need more), on ``stop_intervals`` intervals. If the plan is not ready before its
-  splice, a damped hold at the predicted posture takes over at once (logged).
+  lags (5), (7) need more), on ``stop_intervals`` intervals. A plan not ready before its splice
+  is made again once from a lead grown to its latency; if that misses too, a damped hold at the
+  posture predicted for its start takes over at once (logged). A replan that cannot start
+  (the predicted state outside constraints (9), (10)) hands the limb to the damped hold.
 * The hold, after every movement and stop: the damped hold law of
   :mod:`~elbow_motor_program.core.execution.hold` (damping always; integral action and the
   estimated equilibrium with ``replan``), sent as short ramps (never a step) every
