@@ -14,7 +14,6 @@ import json
 import math
 from pathlib import Path
 import sys
-import threading
 import time
 
 import h5py
@@ -23,27 +22,23 @@ import numpy as np
 from elbow_motor_program.core.planning import library as lib
 from elbow_motor_program.core.errors import InvalidInputError, check_range
 from elbow_motor_program.core.model.parameters import ModelParameters
-from elbow_motor_program.core.planning.ocp import MotorProgramPlanner
 from elbow_motor_program.core.planning.options import SolverOptions
 from elbow_motor_program.core.planning.request import MAX_DURATION, MovementRequest
+from elbow_motor_program.core.planning.service import planner_entry
 
 #: Seconds between two progress lines on stderr.
 PROGRESS_PERIOD = 1.0
 
-_local = threading.local()  # per worker thread: its planner (CasADi solvers are not thread-safe)
-
 
 def solve_entry(amplitude, p_h, duration, p0, params, intervals, options, coactivation_ends="rest"):
-    """In a worker: the cold, verified program of one entry, as the arrays the file stores."""
-    planners = getattr(_local, "planners", None)
-    if planners is None:
-        planners = _local.planners = {}
-    key = (intervals, options)
-    if key not in planners:
-        planners[key] = MotorProgramPlanner(intervals, options)
-    start = time.perf_counter()
-    program = planners[key].plan(MovementRequest(p0, p0 + amplitude, p_h, duration,
-                                                 coactivation_ends), params)
+    """In a worker: the cold, verified program of one entry, as the arrays the file stores,
+    on the process's one planner cache (``service.planner_entry``; a worker process solves
+    one entry at a time, thread workers of one process take turns on the planner's lock)."""
+    planner, lock = planner_entry(intervals, options)
+    with lock:
+        start = time.perf_counter()
+        program = planner.plan(MovementRequest(p0, p0 + amplitude, p_h, duration,
+                                               coactivation_ends), params)
     lam_x, lam_g = program.multipliers
     return {"success": program.success, "cost": program.cost,
             "iterations": program.solver.iterations, "status": program.solver.status,
