@@ -43,10 +43,25 @@ POLL = 0.01
 _domains = itertools.count()
 
 
+def _share():
+    """(offset, size) of this process's share of the MAX_DOMAIN ids: all of them, or under
+    pytest-xdist (PYTEST_XDIST_WORKER gwN of PYTEST_XDIST_WORKER_COUNT workers) a disjoint
+    slice per worker, so that the workers of one run never meet on a domain."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    if workers <= 1 or not worker.startswith("gw") or not worker[2:].isdigit():
+        return 0, MAX_DOMAIN
+    size = max(1, MAX_DOMAIN // workers)
+    return (int(worker[2:]) % workers) * size, size  # a restarted worker takes its slot's ids
+
+
 def next_domain():
     """A ROS domain id of its own for each context: cycles through 1..MAX_DOMAIN starting from
-    the run's ROS_DOMAIN_ID (default 42), so parallel runs with different ids do not meet."""
-    return 1 + (int(os.environ.get("ROS_DOMAIN_ID", "42")) + next(_domains)) % MAX_DOMAIN
+    the run's ROS_DOMAIN_ID (default 42), so parallel runs with different ids do not meet; each
+    pytest-xdist worker cycles through a slice of its own (MAX_DOMAIN // workers ids)."""
+    offset, size = _share()
+    return 1 + (int(os.environ.get("ROS_DOMAIN_ID", "42")) + offset + next(_domains) % size) \
+        % MAX_DOMAIN
 
 
 def wait_for(predicate, timeout=10.0):

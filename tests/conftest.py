@@ -16,6 +16,20 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 pytest_plugins = ["elbow_motor_program.testing"]
 
+#: The longest files run first (measured: `make test` with PYTEST_ADDOPTS=--durations=0 on the
+#: 2-core machine, seconds per file: 42, 28, 27, 26, 24, 23, 23, 20, 16; every other file 15 s
+#: or less), so that make test's two pytest-xdist workers (whole files each, --dist loadfile)
+#: finish together instead of one of them ending the run alone on a long file. Every other file
+#: follows in its usual order; the order of the tests within a file is kept.
+LONGEST_FIRST = ("test_ros2_tools.py", "test_stopping.py", "test_execute_action.py",
+                 "test_entry_points.py", "test_solvers.py", "test_reproduction.py",
+                 "test_recorder_node.py", "test_controller_nodes.py", "test_closed_loop.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: index for index, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
+
 
 @pytest.fixture(scope="session")
 def planner():

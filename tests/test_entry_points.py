@@ -19,7 +19,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from elbow_motor_program.core import names
-from elbow_motor_program.testing import call_service, spinning_in_background, wait_for
+from elbow_motor_program.testing import call_service, next_domain, spinning_in_background, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 EXECUTABLES = ("elbow-motor-program", "motor_program_server", "spinal_plant",
@@ -111,11 +111,11 @@ def test_the_launch_file_is_installed_and_names_what_is_installed():
     assert (share / "config" / constants["PARAMETER_FILE"]).is_file()
 
 
-def test_make_nodes_starts_the_chain_and_ctrl_c_stops_it(ros_context):
+def test_make_nodes_starts_the_chain_and_ctrl_c_stops_it(ros_context, tmp_path):
     """tools/run_nodes.sh (what `make nodes` runs) in a process group of its own, as a terminal
     runs it; Ctrl-C reaches the whole group (the script forwards it too)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_context.get_domain_id()))
-    process = subprocess.Popen([str(REPO / "tools" / "run_nodes.sh")], env=env,
+    process = subprocess.Popen([str(REPO / "tools" / "run_nodes.sh")], env=env, cwd=tmp_path,
                                start_new_session=True, stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True)
     try:
@@ -146,7 +146,7 @@ def test_make_nodes_starts_the_stimulation_chain(ros_context, tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_context.get_domain_id()),
                EMULATOR_LINK=str(tmp_path / "p24"))
     process = subprocess.Popen([str(REPO / "tools" / "run_nodes.sh"), "--stimulation", "--armed",
-                                "--device"], env=env, start_new_session=True,
+                                "--device"], env=env, cwd=tmp_path, start_new_session=True,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     states, sent = [], []
     try:
@@ -193,8 +193,12 @@ def test_the_plugin_works_in_a_users_project(tmp_path):
             spin(node)
             assert wait_for(lambda: len(seen) >= 5, timeout=20)
     '''))
-    # a user's pytest loads the installed plugins (make test turns autoloading off for itself)
-    env = {k: v for k, v in os.environ.items() if k != "PYTEST_DISABLE_PLUGIN_AUTOLOAD"}
+    # a user's pytest loads the installed plugins (make test turns autoloading off for itself);
+    # its one context on a domain taken here (the user's first: ROS_DOMAIN_ID + 1), not as a
+    # worker of this run's pytest-xdist
+    env = {k: v for k, v in os.environ.items() if k != "PYTEST_DISABLE_PLUGIN_AUTOLOAD"
+           and not k.startswith("PYTEST_XDIST_")}
+    env["ROS_DOMAIN_ID"] = str(next_domain() - 1)
     result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                              "test_mine.py"], cwd=tmp_path, capture_output=True, text=True,
                             timeout=120, check=False, env=env)
@@ -222,7 +226,7 @@ def test_a_bad_parameter_at_start_is_one_sentence_and_exit_2(arguments, words, t
     integer where a float is expected (accepted as the float: here out of range)."""
     (tmp_path / "int.yaml").write_text("spinal_plant:\n  ros__parameters:\n    theta_max: 160\n")
     result = sourced(arguments.format(tmp=tmp_path), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                     ROS_DOMAIN_ID=str(90))
+                     ROS_DOMAIN_ID=str(next_domain()))
     assert result.returncode == 2, (result.returncode, result.stdout, result.stderr)
     lines = [line for line in (result.stdout + result.stderr).splitlines() if line.strip()]
     assert len(lines) == 1 and words in lines[0], lines

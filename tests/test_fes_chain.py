@@ -38,7 +38,7 @@ from elbow_motor_program.ros.fes_stimulation_node import FesStimulationNode
 from elbow_motor_program.ros.qos import PROGRAM_QOS, STATUS_QOS
 from ros_helpers import call
 
-from elbow_motor_program.testing import wait_for
+from elbow_motor_program.testing import next_domain, wait_for
 
 D = math.radians
 REPO = Path(__file__).resolve().parents[1]
@@ -151,8 +151,7 @@ def test_help_prints_usage_and_starts_nothing(exe):
 
 
 def test_sigint_ends_fes_device_with_the_device_stop_acknowledged(tmp_path):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (int(os.environ.get("ROS_DOMAIN_ID", "42"))
-                                                   + 77) % 101))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain()))
     with P24Emulator(link=str(tmp_path / "p24")) as emulator:
         process = subprocess.Popen(
             [sys.executable, "-m", "elbow_motor_program.ros.fes_device_node", "--ros-args", "-p",

@@ -13,11 +13,13 @@ import time
 
 import pytest
 
-from elbow_motor_program.testing import wait_for
+from elbow_motor_program.testing import next_domain, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 TOOLS = REPO / "build" / "ros2-tools" / "setup.bash"
-DOMAIN = "93"
+#: The module's domain (the chain and every `ros2` command on it): one of this process's own
+#: (testing.next_domain: under pytest-xdist, of this worker's share).
+DOMAIN = str(next_domain())
 D = 3.141592653589793 / 180.0
 
 
