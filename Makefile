@@ -51,7 +51,8 @@ $(ROS2_TOOLS): $(STAMP_VENV)
 ros2-tools: $(ROS2_TOOLS)
 
 # The suite in two phases: every test but the realtime ones on TEST_WORKERS pytest-xdist workers
-# (whole files per worker: module fixtures are built once; each worker has its own share of the
+# (whole files per worker: module fixtures are built once; in the order of tests/conftest.py's
+# LONGEST_FIRST, not xdist's most-tests-first; each worker has its own share of the
 # ROS domains, elbow_motor_program/testing.py), then the realtime tests (pytest.ini) alone in one
 # process, so that their timing bounds never meet the other worker's load. Both phases always
 # run; the status is the first failure's.
@@ -60,7 +61,7 @@ PYTEST := PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python -m pytest -p pytest_timeout -q
 test: link $(if $(ROS2_TOOLS_SOURCE),ros2-tools)
 	$(RUN) ruff check elbow_motor_program tests benchmarks
 	$(RUN) status=0; \
-	    $(PYTEST) -p xdist -n $(TEST_WORKERS) --dist loadfile -m "not full and not realtime" tests || status=$$?; \
+	    $(PYTEST) -p xdist -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not full and not realtime" tests || status=$$?; \
 	    $(PYTEST) -m "realtime and not full" tests || { code=$$?; [ $$status -ne 0 ] || status=$$code; }; \
 	    exit $$status
 

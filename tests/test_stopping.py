@@ -112,5 +112,14 @@ def _prepare(executor, node, namespace, state):
     echo = node.create_subscription(PlanMovement.Request, names.resolved("plan_request", namespace),
                                     taken.append, 10)
     assert spin_until(executor, lambda: echo.get_publisher_count() >= 1, timeout=30)
-    client.call_async(PlanMovement.Request(p0=80 * D, pf=116 * D, p_h=1.0, duration=0.0))
-    return lambda: bool(taken)
+    request = PlanMovement.Request(p0=80 * D, pf=116 * D, p_h=1.0, duration=0.0)
+    calls = [client.call_async(request)]
+
+    def ready():
+        # This reader matching the server's writer comes before the writer matching the reader:
+        # an echo published in between is lost (volatile; seen on two busy cores: the server
+        # planned, nothing came). Then, once the request is answered, the same request again.
+        if not taken and calls[-1].done():
+            calls.append(client.call_async(request))
+        return bool(taken)
+    return ready
