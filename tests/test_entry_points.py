@@ -164,8 +164,17 @@ def test_make_nodes_starts_the_stimulation_chain(ros_context, tmp_path):
                 p0=states[-1].position[0], pf=2.0, p_h=1.0, duration=0.3, execute=True),
                 timeout=60)
             assert answer.success, answer.message
-            assert wait_for(lambda: abs(states[-1].position[0] - 2.0) < 0.03 and sent, 10.0), \
+            assert wait_for(lambda: abs(states[-1].position[0] - 2.0) < 0.03, 10.0), \
                 states[-1].position[0]
+            # the reader's match comes before the writer's: pulses written in between are not
+            # delivered (seen on two busy cores: the joint there, nothing on device_sent). Then
+            # a second movement, back, whose pulses must come.
+            if not wait_for(lambda: sent, 2.0):
+                answer = call_service(client, PlanMovement.Request(
+                    p0=states[-1].position[0], pf=1.6, p_h=1.0, duration=0.3, execute=True),
+                    timeout=60)
+                assert answer.success, answer.message
+                assert wait_for(lambda: sent, 10.0), "no pulse on the device's sent topic"
     finally:
         os.killpg(process.pid, signal.SIGINT)
         try:

@@ -202,7 +202,11 @@ def test_silence_disconnect_and_reconnect_keep_stimulation_off_until_a_new_progr
     emulator.silent = True  # the device stops answering
     _ramp(bridge, 1, program_id="2" * 32)
     assert wait_for(lambda: not bridge.connected, 2.0)
-    assert any("stopped answering" in m for e, _, m in bridge.take_events() if e == "device")
+    # the bridge's thread records the event just after it drops the link (seen on two busy
+    # cores: the event not yet there when the test looked)
+    events = []
+    assert wait_for(lambda: events.extend(bridge.take_events()) or any(
+        "stopped answering" in m for e, _, m in events if e == "device"), 2.0), events
     bridge.shutdown()
 
 
