@@ -50,20 +50,21 @@ $(ROS2_TOOLS): $(STAMP_VENV)
 	$(ROS2_TOOLS_SOURCE)/install.sh $(VENV) build/ros2-tools >/dev/null
 ros2-tools: $(ROS2_TOOLS)
 
-# The suite in two phases: every test but the realtime ones on TEST_WORKERS pytest-xdist workers
-# (whole files per worker: module fixtures are built once; in the order of tests/conftest.py's
-# LONGEST_FIRST, not xdist's most-tests-first; each worker has its own share of the
-# ROS domains, elbow_motor_program/testing.py), then the realtime tests (pytest.ini) alone in one
-# process, so that their timing bounds never meet the other worker's load. Both phases always
-# run; the status is the first failure's.
-TEST_WORKERS ?= 2
+# The suite: one serial pytest by default (TEST_WORKERS=1, what CI runs: reliable on two busy
+# cores). TEST_WORKERS=2 runs it in two phases, about 3.5-3.8 min instead of 6.5 on this machine:
+# every test but the realtime ones on pytest-xdist workers (whole files per worker, the longest
+# files first: tests/conftest.py's LONGEST_FIRST; each worker has its own share of the ROS
+# domains, elbow_motor_program/testing.py), then the realtime tests (pytest.ini) alone; both
+# phases always run, the status is the first failure's. Not the default: on a fresh clone one
+# wall-clock chain test (ros2 action send_goal) failed beside the other worker's process starts.
+TEST_WORKERS ?= 1
 PYTEST := PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python -m pytest -p pytest_timeout -q
 test: link $(if $(ROS2_TOOLS_SOURCE),ros2-tools)
 	$(RUN) ruff check elbow_motor_program tests benchmarks
-	$(RUN) status=0; \
+	$(RUN) if [ $(TEST_WORKERS) -le 1 ]; then $(PYTEST) tests; else status=0; \
 	    $(PYTEST) -p xdist -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not full and not realtime" tests || status=$$?; \
 	    $(PYTEST) -m "realtime and not full" tests || { code=$$?; [ $$status -ne 0 ] || status=$$code; }; \
-	    exit $$status
+	    exit $$status; fi
 
 # make nodes STIMULATION=1 [ARMED=1] [DEVICE=1]: with the stimulation chain (tools/run_nodes.sh)
 nodes: link

@@ -27,6 +27,8 @@ LONGEST_FIRST = ("test_ros2_tools.py", "test_stopping.py", "test_execute_action.
 
 
 def pytest_collection_modifyitems(config, items):
+    if not getattr(config.option, "numprocesses", None):
+        return  # a serial run keeps pytest's order
     rank = {name: index for index, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
 
