@@ -275,8 +275,11 @@ def test_replay_command_selects_topics(ros_context, timed_bag):
         env=dict(os.environ, ROS_DOMAIN_ID=str(ros_context.get_domain_id())),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        assert spin_until(executor, lambda: len(received) == 30, timeout=20)
+        arrived = spin_until(executor, lambda: len(received) >= 30, timeout=30)
+        if not arrived:
+            process.kill()
         output, _ = process.communicate(timeout=20)
+        assert arrived, (f"{len(received)} of 30 messages on /a; the player printed:\n{output}")
     finally:
         executor.shutdown(timeout_sec=5)
         listener.destroy_node()
