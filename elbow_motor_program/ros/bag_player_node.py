@@ -14,6 +14,7 @@ from a one-shot timer and ends by shutting the context down.
 
 import time
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 
 from elbow_motor_program.recording.bag import BagReader, message_definition
@@ -22,9 +23,10 @@ from elbow_motor_program.core.errors import LogError
 from elbow_motor_program.ros.main import run_node
 
 
-#: After a subscriber is seen, time for the other side to match the publisher too [s].
 #: Longest single sleep of the player: how soon it notices Ctrl-C in a silent stretch [s].
 SLEEP_SLICE = 0.1
+#: How long the player waits, after the last message, for its subscribers' acknowledgements [s].
+ACK_TIMEOUT = 2.0
 
 
 class BagPlayerNode(Node):
@@ -93,9 +95,21 @@ class BagPlayerNode(Node):
                 self.get_logger().info(
                     f"published {count} messages of {len(self.topics)} topics in "
                     f"{time.monotonic() - started:.2f} s (rate {self.rate:g})")
+                self._wait_for_acknowledgements()
             self.context.try_shutdown()
 
         timer = self.create_timer(0.0, replay)
+
+    def _wait_for_acknowledgements(self, timeout=ACK_TIMEOUT):
+        """Before the node goes: until the reliable subscribers acknowledged every message (a
+        player that exits at once destroys its writers with the last messages still in flight
+        to a reader whose side of the match came late), at most ``timeout`` [s] in all."""
+        deadline = time.monotonic() + timeout
+        for topic, publisher in self._topic_publishers.items():
+            left = deadline - time.monotonic()
+            if left <= 0 or not publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                self.get_logger().warning(f"{topic}: not every subscriber acknowledged the last "
+                                          f"messages within {timeout:g} s")
 
     def play(self, loop=False):
         """Publish the messages in log-time order at their recorded pace (``loop``: again and
