@@ -62,9 +62,15 @@ def test_every_executable_stops_within_two_seconds(ros_context, tmp_path):
                     namespace = f"/stop_{batch_index}_{index}"
                     chains.append((namespace, state, signum, _start_chain(namespace, tmp_path,
                                                                        ros_context.get_domain_id())))
-                for *_, chain in chains:
+                for namespace, _, _, chain in chains:
                     for exe, line in EXECUTABLES.items():
                         assert chain[exe].wait_for_line(line, START_TIMEOUT), chain[exe].describe()
+                    # started, not only begun: the planner answers its parameter services once
+                    # its warm-up is over (before, an "idle" chain was signalled while the other
+                    # chains still warmed up on both cores, and its recorder took 4.2 s to stop)
+                    recorder = chain["motor_program_recorder"]
+                    assert recorder.wait_for_line(f"parameters of {namespace}/motor_program:",
+                                                  START_TIMEOUT), recorder.describe()
                 pending = [_prepare(executor, client_node, namespace, state)
                            for namespace, state, _, _ in chains]
                 for (namespace, state, signum, chain), ready in zip(chains, pending):
