@@ -52,7 +52,7 @@ spinal_plant:
     push_delay: 0.0  # the armed push starts this long after the next accepted program's t = 0 [s]
     push_duration: 0.0  # duration of the push; > 0 arms it (once: set it again to re-arm) [s]
     max_beta_rate: 300.0  # largest |d beta/dt| of a program or between streamed commands; faster ones are refused whole [rad/s]
-    max_start_delay: 0.1  # a program whose t = 0 lies further in the past at its arrival is stale and refused (a late joiner never executes an old program); a later one starts late, at its arrival [s]
+    max_start_delay: 0.05  # a program whose t = 0 lies further in the past at its arrival is stale and refused (a late joiner never executes an old program); a later one starts late, at its arrival [s]
     max_start_lead: 2.0  # a program whose t = 0 lies further ahead at its arrival is refused [s]
     allow_unstable_rest: false  # accept model parameters whose rest posture is unstable (the plant then cannot hold still: it oscillates); logged as an error and reported in /diagnostics
     muscles: "spinal"  # where the muscle inputs u_f, u_e come from: 'spinal' (the spinal circuit of eq. (6), from programs and descending commands) or 'stimulated' (fes_stimulation/command through the recruitment curves of calibration_file; programs are then not executed) (read-only)

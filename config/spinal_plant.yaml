@@ -31,7 +31,7 @@ spinal_plant:
     push_delay: 0.0  # the armed push starts this long after the next accepted program's t = 0 [s]
     push_duration: 0.0  # duration of the push; > 0 arms it (once: set it again to re-arm) [s]
     max_beta_rate: 300.0  # largest |d beta/dt| of a program or between streamed commands; faster ones are refused whole [rad/s]
-    max_start_delay: 0.1  # a program whose t = 0 lies further in the past at its arrival is stale and refused (a late joiner never executes an old program); a later one starts late, at its arrival [s]
+    max_start_delay: 0.05  # a program whose t = 0 lies further in the past at its arrival is stale and refused (a late joiner never executes an old program); a later one starts late, at its arrival [s]
     max_start_lead: 2.0  # a program whose t = 0 lies further ahead at its arrival is refused [s]
     joint_name: "elbow"  # the joint simulated: its joint_states name; programs for other joints are refused (read-only)
     allow_unstable_rest: false  # accept model parameters whose rest posture is unstable (the plant then cannot hold still: it oscillates); logged as an error and reported in /diagnostics

@@ -139,7 +139,7 @@ NODE_PARAMETERS = {
     "max_beta_rate": (PlantOptions.max_beta_rate, *OPTION_RANGES["max_beta_rate"],
                       "largest |d beta/dt| of a program or between streamed commands; "
                       "faster ones are refused whole", False),
-    "max_start_delay": (0.1, "s", 0.0, 1.0,
+    "max_start_delay": (0.05, "s", 0.0, 1.0,
                         "a program whose t = 0 lies further in the past at its arrival is stale "
                         "and refused (a late joiner never executes an old program); a later one "
                         "starts late, at its arrival", False),

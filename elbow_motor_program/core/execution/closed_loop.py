@@ -280,7 +280,7 @@ class ClosedLoopExecutor:
             if program is None:
                 return self._finish(False, x[0], f"no program could be planned: {self._event}")
             now = self._now()
-            self.first_lead = min(max(1.5 * (now - base), self.settings.start_lead), 0.5)
+            self.first_lead = min(max(2.0 * (now - base), self.settings.start_lead), 0.5)
             if not program.success:
                 return self._finish(False, x[0], f"no program could be planned: {program.message}")
             if now > splice - 0.25 * self.settings.start_lead:
