@@ -81,3 +81,36 @@ class ExecutableProcess:
         self._reader.join(timeout=5)
         if self._log:
             self._log.close()
+
+
+#: The naive reference of the real-time tests: a process of its own that sleeps until each of
+#: ``count`` instants ``period`` apart from ``start`` (time.time()) and prints how late it woke
+#: (JSON, seconds). What the host's scheduler gives any process in the same run.
+_SLEEP_PROBE = """
+import json, sys, time
+start, period, count = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+late = []
+for k in range(count):
+    wait = start + period * k - time.time()
+    if wait > 0.0:
+        time.sleep(wait)
+    late.append(time.time() - (start + period * k))
+print(json.dumps(late))
+"""
+
+
+class SleepProbe:
+    """:data:`_SLEEP_PROBE` running beside a real-time measurement; :meth:`lateness` its
+    wake-up lateness [s] (numpy array) once it is done."""
+
+    def __init__(self, start, period, count):
+        import sys
+        self.popen = subprocess.Popen([sys.executable, "-c", _SLEEP_PROBE, repr(start),
+                                       repr(period), str(count)], stdout=subprocess.PIPE,
+                                      text=True)
+
+    def lateness(self, timeout=30.0):
+        import json
+        import numpy as np
+        out, _ = self.popen.communicate(timeout=timeout)
+        return np.array(json.loads(out))

@@ -64,7 +64,10 @@ def test_ramps_have_no_step_and_the_schedule_splices_them():
     assert schedule.command_at(0.2) == (1.0, 0.1)
     assert schedule.command_at(0.55)[0] == pytest.approx(1.1)
     assert schedule.command_at(0.7) == (pytest.approx(1.2), 0.1)
-    assert schedule.withdraw("ramp") and schedule.command_at(0.7) == (1.0, 0.1)
+    schedule.splice(CommandProgram.of(0.8, commands, "next", supersedes="ramp"))
+    assert schedule.withdraw("ramp") == ["ramp", "next"]  # what continued it goes with it
+    assert schedule.command_at(0.7) == (1.0, 0.1) and schedule.command_at(0.9) == (1.0, 0.1)
+    assert schedule.withdraw("ramp") == []
 
 
 def _judge(run, movement):
@@ -210,3 +213,59 @@ def test_a_refused_movement_ends_the_goal_and_leaves_the_plant_alone():
         loop.PlantSimulator = original
     assert run.outcome is not None and run.outcome.status == "aborted"
     assert "refused" in run.outcome.message
+
+
+class _RefusingHolds:
+    """A plant that refuses the hold updates (its 10 ms ramps) whose order is in ``refuse`` (1
+    the first), as a plant refuses updates that arrive after max_start_delay on a busy host."""
+
+    def __init__(self, refuse):
+        from elbow_motor_program.core.execution.plant import PlantSimulator
+        refuse, holds = set(refuse), [0]
+
+        class Plant(PlantSimulator):
+            def load_program(self, commands, start_time=None, program_id="", supersedes=None):
+                commands = np.asarray(commands)
+                if abs(commands[0, -1] - commands[0, 0] - 0.01) < 1e-9:
+                    holds[0] += 1
+                    if holds[0] in refuse:
+                        self._reject("program is stale: its t = 0 was 0.062 s ago at its "
+                                     "arrival, beyond max_start_delay = 0.05 s")
+                return super().load_program(commands, start_time, program_id, supersedes)
+
+        self.plant, self.holds = Plant, holds
+
+    def __enter__(self):
+        import elbow_motor_program.core.execution.loop_simulation as loop
+        self._original, loop.PlantSimulator = loop.PlantSimulator, self.plant
+        return self
+
+    def __exit__(self, *exc):
+        import elbow_motor_program.core.execution.loop_simulation as loop
+        loop.PlantSimulator = self._original
+
+
+@pytest.mark.parametrize("refusal_delay", [0.0, 0.03])
+def test_late_hold_updates_refused_by_the_plant_do_not_end_the_goal(refusal_delay):
+    """A few hold updates refused (stale on arrival): each is withdrawn with the updates sent
+    after it (they continue it, the plant refuses them too), the hold goes on from what the
+    plant runs and the goal reaches Pf; the refusals counted once per refused update."""
+    settings = ClosedLoopSettings()
+    with _RefusingHolds({2, 9, 25}) as plant:
+        run = simulate(Goal(D(70), 1.0, 0.3, True), NOMINAL, NOMINAL.replace(kappa_f=175.0),
+                       settings, theta0=D(111), refusal_delay=refusal_delay)
+    assert plant.holds[0] > 25
+    assert run.outcome is not None and run.outcome.status == "succeeded", run.outcome.message
+    refusals = [e for e in run.events if "refused a hold" in e]
+    assert len(refusals) == 3 and run.executor.refused_holds == 3, run.events
+    assert abs(run.theta[-1] - D(70)) <= Goal(D(70)).validated(NOMINAL).tolerance
+
+
+def test_a_plant_that_keeps_refusing_the_hold_ends_the_goal():
+    settings = ClosedLoopSettings()
+    with _RefusingHolds(range(3, 1000)):
+        run = simulate(Goal(D(116), 1.0, 0.3, True), NOMINAL, NOMINAL, settings,
+                       theta0=D(80), refusal_delay=0.02)
+    assert run.outcome is not None and run.outcome.status == "aborted"
+    assert "the plant refused the hold" in run.outcome.message, run.outcome.message
+    assert run.executor.refused_holds >= settings.max_refused_holds + 1  # (the hold goes on)

@@ -5,6 +5,7 @@ stimulation off until a new program, a keep-alive that never lapses."""
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -37,6 +38,7 @@ from elbow_motor_program.devices.science_mode import (
     parse_channel_map,
 )
 from elbow_motor_program.testing import wait_for
+from process_helpers import SleepProbe
 
 CALIBRATION = "config/fes_calibration.yaml"
 MAP = ["biceps=1", "triceps=6"]
@@ -227,10 +229,12 @@ def test_the_keep_alive_never_lapses_while_stimulating(emulator, calibration):
 
 #: The bridge's timing on the wire against the commands' stamps at 40 Hz, both channels: the
 #: 99th percentile of the lateness over 8 s of pulses, as the emulator (a process of its own,
-#: as a device is) receives them. The bridge's thread sleeps up to 2 ms, then polls every 0.5 ms
-#: until a stamp; on two busy cores the scheduler's wake-ups of both processes add a few ms
-#: (measured: README, the device bridge).
-WIRE_LATENESS_P99 = 0.010  # s
+#: as a device is) receives them, beyond the 99th percentile of a naive reference measured in
+#: the same run (a process that sleeps until each stamp: tests/process_helpers.SleepProbe),
+#: so that a host that stalls every process (seen in CI: 95 ms) is not counted as the
+#: bridge's. The bridge's thread sleeps up to 2 ms, then polls every 0.5 ms until a stamp;
+#: measured with both cores busy: p99 5-7 ms, once 15.7 ms; the reference 3-4 ms.
+WIRE_LATENESS_P99 = 0.010  # s, beyond the reference's p99
 TIMING_SECONDS = 8.0
 #: The commands are submitted this far ahead of their stamps (within max_lead), so that this
 #: test's own thread, late on busy cores, never makes a command late.
@@ -253,6 +257,7 @@ def test_pulses_reach_the_wire_at_their_stamps(tmp_path, calibration):
         count = int(TIMING_SECONDS / PERIOD)
         start = time.time() + SUBMIT_AHEAD + 0.05
         stamps = start + PERIOD * np.arange(count)
+        reference = SleepProbe(start, PERIOD, count)
         for k, stamp in enumerate(stamps):
             time.sleep(max(0.0, stamp - SUBMIT_AHEAD - time.time()))
             bridge.submit(Command(stamp, ["biceps", "triceps"], [150e-6 + 1e-6 * (k % 20), 130e-6],
@@ -272,10 +277,14 @@ def test_pulses_reach_the_wire_at_their_stamps(tmp_path, calibration):
     lateness = np.concatenate(lateness)
     p50, p99 = np.percentile(lateness, [50, 99])
     writes = np.array([sent[0] for sent in written]) - stamps
+    host = reference.lateness()
+    host_p99 = float(np.percentile(host, 99))
     print(f"wire lateness behind the stamps, {len(lateness)} pulses: p50 {1e3 * p50:.2f} ms, "
           f"p99 {1e3 * p99:.2f} ms, max {1e3 * lateness.max():.2f} ms (the bridge's writes: "
-          f"p50 {1e3 * np.median(writes):.2f} ms, p99 {1e3 * np.percentile(writes, 99):.2f} ms)")
-    assert p99 < WIRE_LATENESS_P99, f"p99 {1e3 * p99:.2f} ms"
+          f"p50 {1e3 * np.median(writes):.2f} ms, p99 {1e3 * np.percentile(writes, 99):.2f} ms); "
+          f"the naive reference's wake-ups: p99 {1e3 * host_p99:.2f} ms, max "
+          f"{1e3 * host.max():.2f} ms; load average {os.getloadavg()[0]:.1f}")
+    assert p99 < WIRE_LATENESS_P99 + host_p99, f"p99 {1e3 * p99:.2f} ms"
 
 
 def test_the_mid_level_runs_the_pattern_on_the_device_clock(emulator, calibration):

@@ -77,6 +77,9 @@ class ClosedLoopSettings:
             stop may go [rad] (a soft bound); stop_backlash: and back [rad].
         hold: the hold law's gains (core.execution.hold).
         hold_update_period: period of the hold's ramps [s].
+        max_refused_holds: hold updates the plant may refuse in a goal (each withdrawn with
+            those sent after it; the next made from what the plant runs) before the goal
+            ends: on a busy host an update can arrive later than the plant's max_start_delay.
         settle_window: time within tolerance and still that ends a goal [s].
         settle_velocity: |theta_dot| below which the joint counts as still [rad/s].
         rest_velocity, rest_window: a stop ends when |theta_dot| stays below rest_velocity
@@ -105,6 +108,7 @@ class ClosedLoopSettings:
     stop_backlash: float = math.radians(2.0)
     hold: HoldGains = field(default_factory=HoldGains)
     hold_update_period: float = 0.01
+    max_refused_holds: int = 5
     settle_window: float = 0.2
     settle_velocity: float = 0.02
     rest_velocity: float = 0.05
@@ -223,6 +227,7 @@ class ClosedLoopExecutor:
         self._event = ""
         self.plan_latencies = []  # plant time from a measurement to a replan's or stop's plan [s]
         self.sent = {}  # program id -> purpose
+        self.refused_holds = 0
         self.outcome = None
         self._still_since = None  # the hold's dormancy
         self._last_measurement = -math.inf
@@ -585,13 +590,22 @@ class ClosedLoopExecutor:
                       self.replans, self._event, self.tracker.estimate)
 
     def plant_refused(self, program_id, reason):
-        """The plant refused a program this goal sent: it never ran."""
+        """The plant refused a program this goal sent: it never ran, nor did those sent after
+        it (they continue it). A refused hold update (late on a busy host, say) is withdrawn
+        and the hold goes on from what the plant runs, up to ``max_refused_holds`` times; any
+        other refusal ends the goal (the plant does not execute what the loop believes)."""
         purpose = self.sent.get(program_id)
         if purpose is None:
             return None
-        self.tracker.withdraw(program_id)
+        withdrawn = self.tracker.withdraw(program_id)
+        if not withdrawn:
+            return None  # it followed a refused program: withdrawn with it already
         self._event_log(f"the plant refused a {purpose} program: {reason}")
-        # whatever it was, the plant does not execute what the loop believes: the goal ends
+        if purpose == "hold" and all(self.sent.get(i) == "hold" for i in withdrawn):
+            self.refused_holds += 1
+            if self.refused_holds <= self.settings.max_refused_holds:
+                self._last_hold = -math.inf  # the next measurement makes the next update
+                return None
         _, x = self.tracker.state
         return self._finish(False, x[0], f"the plant refused the {purpose}: {reason}")
 
@@ -678,15 +692,17 @@ class Supervisor:
 
     def refused(self, program_id, reason):
         """The plant refused a program: the running goal's Outcome if that ends it. The loop's
-        mirror of the plant's commands was wrong then: after the goal (or a refused hold) the
-        hold stands down and the mirror is rebuilt from the next measurement."""
+        mirror of the plant's commands was wrong then: the hold stands down and the mirror is
+        rebuilt from the next measurement. A tolerated refused hold update ends nothing
+        (:meth:`ClosedLoopExecutor.plant_refused`)."""
         if self.executor is None:
             return None
         outcome = self.executor.plant_refused(program_id, reason)
-        if outcome is not None and self.executor.outcome is None:
+        if outcome is None:
+            return None
+        if self.executor.outcome is None:
             self.executor.outcome = outcome
-        if self.executor.outcome is not None:
-            self.taken_over(reason)
+        self.taken_over(reason)
         return outcome
 
     def taken_over(self, reason, program=None):

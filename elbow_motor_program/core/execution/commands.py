@@ -138,13 +138,15 @@ class CommandSchedule:
         return other
 
     def withdraw(self, program_id):
-        """Remove the program ``program_id`` (refused by the executor: it never ran); what was
-        in force before it goes on."""
+        """Remove the program ``program_id`` (refused by the executor: it never ran) and the
+        programs spliced after it (they continue it: the executor refuses them too); what was
+        in force before it goes on. Returns the ids removed (none if it is not here)."""
         for i, program in enumerate(self.programs):
             if program.program_id == program_id:
-                del self.programs[i], self._starts[i]
-                return True
-        return False
+                removed = [p.program_id for p in self.programs[i:]]
+                del self.programs[i:], self._starts[i:]
+                return removed
+        return []
 
     def forget_before(self, t):
         """Drop programs superseded or ended more than HISTORY before ``t`` (the hold after the

@@ -63,12 +63,14 @@ class Run:
 
 def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=None, push=None,
              torque=0.0, latency=LATENCY, sample_period=0.005, extra_time=1.5, cancel_after=None,
-             estimate=True, options=None):
+             estimate=True, options=None, refusal_delay=0.0):
     """Run one goal against a :class:`PlantSimulator` with ``plant_params`` (the loop plans with
     ``params``), from rest at ``theta0`` (default: Pf): ``push`` = (torque [N*m], delay after
     the first program's start [s], duration [s]), ``torque`` a constant external torque from
     the start, ``cancel_after`` [s after the first program's start]: a cancel then. Runs
-    ``extra_time`` beyond the planned end (the hold goes on after the goal's outcome)."""
+    ``extra_time`` beyond the planned end (the hold goes on after the goal's outcome). The
+    plant's refusals reach the loop ``refusal_delay`` [s] of plant time after the send (over
+    ROS: the status topic), so that programs sent meanwhile continue a refused one."""
     from elbow_motor_program.core.planning.options import SolverOptions
     options = options or SolverOptions()
     goal = goal.validated(params)
@@ -85,7 +87,14 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
         plant.advance_to(plant.t + latency)
         return program
 
-    executor = None
+    executor, refusals = None, []  # refusals: (plant time due, program id, reason)
+
+    def deliver(t):
+        while refusals and refusals[0][0] <= t + 1e-12:
+            _, program_id, reason = refusals.pop(0)
+            refused = executor.plant_refused(program_id, reason)
+            if refused is not None and executor.outcome is None:
+                executor.outcome = refused
 
     def send(program, states, purpose, motor_program):
         sent.append((program.start, purpose, program.program_id))
@@ -99,9 +108,9 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
             plant.load_program(commands, start_time=max(program.start, plant.t),
                                program_id=program.program_id, supersedes=program.supersedes)
         except InvalidInputError as error:
-            refused = executor.plant_refused(program.program_id, str(error))
-            if refused is not None and executor.outcome is None:
-                executor.outcome = refused
+            refusals.append((plant.t + refusal_delay, program.program_id, str(error)))
+            if refusal_delay <= 0.0:
+                deliver(plant.t)
 
     def measure():
         s = plant.state
@@ -120,6 +129,7 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
         while plant.t < end - 1e-9:
             plant.advance_to(plant.t + sample_period)
             t = measure()
+            deliver(t)
             times.append(t)
             thetas.append(plant.state.theta)
             if t >= cancel_at and executor._stop is None and executor.outcome is None:

@@ -163,5 +163,6 @@ class LimbTracker:
         self.schedule.splice(program)
 
     def withdraw(self, program_id):
-        """The plant refused ``program_id``: it was never executed."""
-        self.schedule.withdraw(program_id)
+        """The plant refused ``program_id``: it was never executed, nor were those sent after
+        it (their ids are returned)."""
+        return self.schedule.withdraw(program_id)
