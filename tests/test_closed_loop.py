@@ -216,17 +216,19 @@ def test_a_refused_movement_ends_the_goal_and_leaves_the_plant_alone():
 
 
 class _RefusingHolds:
-    """A plant that refuses the hold updates (its 10 ms ramps) whose order is in ``refuse`` (1
-    the first), as a plant refuses updates that arrive after max_start_delay on a busy host."""
+    """A plant that refuses the hold updates (its 10 ms ramps; with ``movements``: the
+    programs longer than 0.2 s) whose order is in ``refuse`` (1 the first), as a plant refuses
+    programs that arrive after max_start_delay on a busy host."""
 
-    def __init__(self, refuse):
+    def __init__(self, refuse, movements=False):
         from elbow_motor_program.core.execution.plant import PlantSimulator
         refuse, holds = set(refuse), [0]
 
         class Plant(PlantSimulator):
             def load_program(self, commands, start_time=None, program_id="", supersedes=None):
                 commands = np.asarray(commands)
-                if abs(commands[0, -1] - commands[0, 0] - 0.01) < 1e-9:
+                span = commands[0, -1] - commands[0, 0]
+                if (span > 0.2) if movements else abs(span - 0.01) < 1e-9:
                     holds[0] += 1
                     if holds[0] in refuse:
                         self._reject("program is stale: its t = 0 was 0.062 s ago at its "
@@ -269,3 +271,27 @@ def test_a_plant_that_keeps_refusing_the_hold_ends_the_goal():
     assert run.outcome is not None and run.outcome.status == "aborted"
     assert "the plant refused the hold" in run.outcome.message, run.outcome.message
     assert run.executor.refused_holds >= settings.max_refused_holds + 1  # (the hold goes on)
+
+
+@pytest.mark.parametrize("refusal_delay", [0.0, 0.05])
+def test_a_refused_first_program_is_planned_again_and_the_goal_goes_on(refusal_delay):
+    """The first program refused (stale on arrival; the replans sent before the refusal came
+    continue it and are refused with it): the limb never moved, the movement is planned again
+    from a longer lead and reaches Pf."""
+    with _RefusingHolds({1}, movements=True):
+        run = simulate(Goal(D(116), 1.0, 0.3, True), NOMINAL, NOMINAL, theta0=D(80),
+                       refusal_delay=refusal_delay)
+    assert run.outcome is not None and run.outcome.status == "succeeded", run.outcome.message
+    assert any("planning the movement again" in e for e in run.events), run.events
+    assert run.executor.refused_starts == 1
+    moved = run.t < run.start  # before the second program's start the limb stayed at rest
+    assert np.all(np.abs(run.theta[moved] - D(80)) < D(0.05))
+
+
+def test_a_plant_that_refuses_every_first_program_ends_the_goal():
+    settings = ClosedLoopSettings()
+    with _RefusingHolds(range(1, 100), movements=True):
+        run = simulate(Goal(D(116), 1.0, 0.3, True), NOMINAL, NOMINAL, settings, theta0=D(80))
+    assert run.outcome is not None and run.outcome.status == "aborted"
+    assert "the plant refused the movement" in run.outcome.message, run.outcome.message
+    assert run.executor.refused_starts == settings.max_refused_starts

@@ -80,6 +80,8 @@ class ClosedLoopSettings:
         max_refused_holds: hold updates the plant may refuse in a goal (each withdrawn with
             those sent after it; the next made from what the plant runs) before the goal
             ends: on a busy host an update can arrive later than the plant's max_start_delay.
+        max_refused_starts: how often a refused first program (stale on arrival, say: the
+            limb has not moved) is planned again, from a doubled lead, before the goal ends.
         settle_window: time within tolerance and still that ends a goal [s].
         settle_velocity: |theta_dot| below which the joint counts as still [rad/s].
         rest_velocity, rest_window: a stop ends when |theta_dot| stays below rest_velocity
@@ -109,6 +111,7 @@ class ClosedLoopSettings:
     hold: HoldGains = field(default_factory=HoldGains)
     hold_update_period: float = 0.01
     max_refused_holds: int = 5
+    max_refused_starts: int = 2
     settle_window: float = 0.2
     settle_velocity: float = 0.02
     rest_velocity: float = 0.05
@@ -228,6 +231,7 @@ class ClosedLoopExecutor:
         self.plan_latencies = []  # plant time from a measurement to a replan's or stop's plan [s]
         self.sent = {}  # program id -> purpose
         self.refused_holds = 0
+        self.refused_starts = 0
         self.outcome = None
         self._still_since = None  # the hold's dormancy
         self._last_measurement = -math.inf
@@ -261,6 +265,25 @@ class ClosedLoopExecutor:
             return None
 
     # -- the first plan ------------------------------------------------------------------------
+    def _start_again(self):
+        """The first program (and what continued it) was refused, so the limb rests under the
+        commands before it: forget the movement, resynchronise the observed state (its
+        activations were propagated under the withdrawn commands), restart the estimate (its
+        samples were fitted against them) and plan again from a doubled lead."""
+        self.refused_starts += 1
+        t, x = self.tracker.state
+        self.tracker.resync(t, float(x[0]), float(x[1]))
+        self.tracker.restart_estimate()
+        self.first_lead = min(max(2.0 * self.first_lead, self.settings.start_lead), 0.5)
+        self._event_log(f"planning the movement again from t = {t:.3f} s with a lead of "
+                        f"{self.first_lead:.3f} s")
+        self.phase, self.replans, self.cost = "planning", 0, math.nan
+        self._movement, self._end, self._deadline = None, math.nan, math.nan
+        self._hold, self._hold_until, self._last_hold = None, math.inf, -math.inf
+        self._last_replan, self._last_prediction_check = -math.inf, -math.inf
+        self._estimates_seen, self._predicted_miss, self._settled_since = 0, 0.0, None
+        return self.start(t)
+
     def start(self, t):
         """Plan from the observed state and hand the program over; an Outcome if impossible."""
         duration = self.goal.duration
@@ -294,8 +317,6 @@ class ClosedLoopExecutor:
                                 f"of plant time, too late for its splice: planned again")
                 base = now
                 continue
-            self._hand_over(splice, program.commands(), program_states(program), "movement",
-                            program)
             self._movement = (splice, program)
             self.cost = program.cost
             self._end = self._deadline = splice + program.request.duration
@@ -303,7 +324,10 @@ class ClosedLoopExecutor:
             self._event_log(f"planned {math.degrees(x[0]):.1f} -> {math.degrees(self.goal.pf):.1f} "
                             f"deg in {duration:.3f} s, J = {program.cost:.4g}, starts at "
                             f"t = {splice:.3f} s")
-            return None
+            # last: a plant that refuses it at once plans again from here (_start_again)
+            self._hand_over(splice, program.commands(), program_states(program), "movement",
+                            program)
+            return self.outcome  # None, unless a refusal at once ended the goal
         return self._finish(False, x[0], "no program could be planned in time: " + self._event)
 
     def planned_theta(self, t):
@@ -592,8 +616,10 @@ class ClosedLoopExecutor:
     def plant_refused(self, program_id, reason):
         """The plant refused a program this goal sent: it never ran, nor did those sent after
         it (they continue it). A refused hold update (late on a busy host, say) is withdrawn
-        and the hold goes on from what the plant runs, up to ``max_refused_holds`` times; any
-        other refusal ends the goal (the plant does not execute what the loop believes)."""
+        and the hold goes on from what the plant runs, up to ``max_refused_holds`` times; a
+        refused first program (the limb never left its rest) is planned again from a doubled
+        lead, up to ``max_refused_starts`` times; any other refusal ends the goal (the plant
+        does not execute what the loop believes)."""
         purpose = self.sent.get(program_id)
         if purpose is None:
             return None
@@ -606,6 +632,9 @@ class ClosedLoopExecutor:
             if self.refused_holds <= self.settings.max_refused_holds:
                 self._last_hold = -math.inf  # the next measurement makes the next update
                 return None
+        if purpose == "movement" and self._stop is None and self.outcome is None \
+                and self.refused_starts < self.settings.max_refused_starts:
+            return self._start_again()
         _, x = self.tracker.state
         return self._finish(False, x[0], f"the plant refused the {purpose}: {reason}")
 

@@ -98,10 +98,10 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
 
     def send(program, states, purpose, motor_program):
         sent.append((program.start, purpose, program.program_id))
-        if purpose == "movement" and not first:
-            first.update(start=program.start, program=motor_program)
-            if push is not None:
+        if purpose == "movement":  # the first plan (again, if the plant refused it)
+            if push is not None and not first:
                 plant.add_push(push[0], program.start + push[1], push[2])
+            first.update(start=program.start, program=motor_program)
         commands = np.vstack([np.asarray(program.times), np.asarray(program.beta),
                               np.append(program.n, program.n[-1])])
         try:

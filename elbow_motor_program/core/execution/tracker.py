@@ -98,6 +98,13 @@ class LimbTracker:
         self._t = float(t)
         self._buffer = []
 
+    def restart_estimate(self):
+        """Forget the estimate (its samples were fitted against commands the plant refused):
+        the nominal model again until the next windows."""
+        self.fit = WindowFit(self.nominal)
+        self._buffer, self._torque = [], 0.0
+        self._estimated = self._integrator.params = self.nominal
+
     def measure(self, t, theta, theta_dot, torque=None):
         """A measurement at plant time ``t``: propagate the observed state, set the measured
         theta and theta_dot, feed the estimator."""
