@@ -9,6 +9,7 @@ import re
 import shutil
 import signal
 import subprocess
+import threading
 import time
 
 import pytest
@@ -67,10 +68,33 @@ def joint_angle():
     return float(re.findall(r"-?\d+\.\d+(?:e-?\d+)?", out)[0])
 
 
+class _Output:
+    """The lines of a background process, read as they come by a thread: a pipe nobody reads
+    fills up and blocks the writer (``ros2 launch``, then its nodes' logging)."""
+
+    def __init__(self, process):
+        self.lines = []
+        self._thread = threading.Thread(target=self._read, args=(process.stdout,), daemon=True)
+        self._thread.start()
+
+    def _read(self, pipe):
+        for line in pipe:
+            self.lines.append(line)
+
+    def tail(self, count=60):
+        return "".join(self.lines[-count:])
+
+    def join(self, timeout):
+        self._thread.join(timeout)
+        return "".join(self.lines)
+
+
 @pytest.fixture(scope="module")
 def chain():
-    """`ros2 launch elbow_motor_program elbow_chain.launch.py` (server and plant, no recorder)."""
+    """`ros2 launch elbow_motor_program elbow_chain.launch.py` (server and plant, no recorder);
+    its output as it comes (``chain.output``)."""
     launch = background("ros2 launch elbow_motor_program elbow_chain.launch.py record:=false")
+    launch.output = _Output(launch)
     try:
         assert wait_for(lambda: "/motor_program/plan" in ros2("ros2 service list",
                                                                check=False).stdout, 60), \
@@ -80,10 +104,11 @@ def chain():
     finally:
         os.killpg(launch.pid, signal.SIGINT)
         try:
-            output, _ = launch.communicate(timeout=20)
+            launch.wait(timeout=20)
         except subprocess.TimeoutExpired:
             os.killpg(launch.pid, signal.SIGKILL)
-            output, _ = launch.communicate()
+            launch.wait()
+        output = launch.output.join(10)
         ros2("ros2 daemon stop", check=False)
         assert "process has finished cleanly" in output, output[-3000:]
 
@@ -125,15 +150,16 @@ def test_ctrl_c_on_send_goal_cancels_and_the_limb_stops_at_rest(chain):
         if "elapsed:" in line and float(line.split(":")[1]) > 0.3:
             break
     os.killpg(goal.pid, signal.SIGINT)
-    goal.communicate(timeout=30)
+    rest, _ = goal.communicate(timeout=30)
     last = [joint_angle()]
 
     def still():  # two readings in a row (about a second apart: each is a ros2 process) agree
         angle = joint_angle()
         moved, last[0] = abs(angle - last[0]), angle
         return moved < 0.05 * D
-    assert wait_for(still, 20), "at rest"
-    assert last[0] < start + 40 * D - 2 * D, "it stopped before the target"
+    why = "".join(lines[-5:]) + (rest or "") + "\nthe chain:\n" + chain.output.tail()
+    assert wait_for(still, 20), f"at rest\n{why}"
+    assert last[0] < start + 40 * D - 2 * D, f"it stopped before the target\n{why}"
 
 
 def test_a_late_joiner_gets_the_last_plan(chain):
