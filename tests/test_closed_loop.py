@@ -295,3 +295,25 @@ def test_a_plant_that_refuses_every_first_program_ends_the_goal():
     assert run.outcome is not None and run.outcome.status == "aborted"
     assert "the plant refused the movement" in run.outcome.message, run.outcome.message
     assert run.executor.refused_starts == settings.max_refused_starts
+
+
+@pytest.mark.parametrize("p0, pf", [(85, 125), (125, 85)])
+def test_a_stop_that_would_come_after_the_movement_is_a_damped_hold_at_once(p0, pf):
+    """Stop plans take 0.5 s of plant time (an overloaded host, as seen in CI): planned again, the
+    stop would splice 1.3 s after the cancel, past the end of this slow movement, which would
+    then reach Pf; the damped hold takes over at once and the limb rests well short of Pf."""
+    def latency(request):  # the stops' plans are slow
+        return 0.5 if request.final_window is not None else 0.02
+
+    run = simulate(Goal(D(pf), 0.5, 1.5, False), NOMINAL, NOMINAL, theta0=D(p0),
+                   latency=latency, cancel_after=0.4, extra_time=2.0)
+    assert run.outcome is not None and run.outcome.status == "canceled", run.outcome
+    assert any("damped hold" in e for e in run.events), run.events
+    assert not any("planned again" in e for e in run.events), run.events
+    sign = 1.0 if pf > p0 else -1.0
+    after = sign * run.theta[run.t >= run.cancel_time]
+    print(f"rest at {math.degrees(run.theta[-1]):.1f} deg, Pf {pf} deg, turned back "
+          f"{math.degrees(after.max() - after[-1]):.2f} deg")
+    assert sign * (D(pf) - run.theta[-1]) > D(10.0)
+    assert after.max() - after[-1] <= D(1.0)
+    assert _at_rest(run, run.cancel_time) < math.inf

@@ -73,6 +73,10 @@ class ClosedLoopSettings:
             ``make build``); windows longer than ``small_grid_limit`` use the default grid.
         small_grid_limit: longest window planned on the small grids [s].
         stop_duration: duration of a planned stop [s].
+        max_stop_lead: a planned stop that missed its splice is planned again from a lead of
+            1.5 times the latency it took, but not from more than this [s]: then the damped
+            hold takes over at once (seen on an overloaded host: a stop planned again 1.4 s
+            after a cancel, when the 1.5 s movement had already reached its end).
         stop_overshoot: how far past where the movement would have been at the splice the
             stop may go [rad] (a soft bound); stop_backlash: and back [rad].
         hold: the hold law's gains (core.execution.hold).
@@ -106,6 +110,7 @@ class ClosedLoopSettings:
     stop_intervals: int = 40
     small_grid_limit: float = 0.4
     stop_duration: float = 0.35
+    max_stop_lead: float = 0.4
     stop_overshoot: float = math.radians(5.0)
     stop_backlash: float = math.radians(2.0)
     hold: HoldGains = field(default_factory=HoldGains)
@@ -224,6 +229,7 @@ class ClosedLoopExecutor:
         self._hold = None  # HoldLaw
         self._hold_until = math.inf  # holds start after the schedule's end, or from here
         self._last_hold = -math.inf
+        self._braking = False  # a stop's fallback hold, the limb not yet slow
         self._settled_since = None
         self._stop = None  # (reason, status) once stopping
         self._stop_reference = math.nan
@@ -466,6 +472,13 @@ class ClosedLoopExecutor:
                     min(self.tracker.schedule.end, self._hold_until))
         middle = start + 0.5 * s.hold_update_period
         velocity = float(self.tracker.predict(middle)[1])
+        if self._braking and abs(velocity) > s.rest_velocity:
+            # the fallback of a stop, the limb still moving: damping only about where it is
+            # (held at a fixed posture, the limb swung past it and was pulled back)
+            self._hold.beta_eq += theta - self._hold.pf
+            self._hold.pf = theta
+        else:
+            self._braking = False
         beta = self._hold.command(t, theta, velocity)
         beta0, n0 = self.tracker.schedule.command_at(start)
         commands = ramp_commands(beta0, beta, n0, self.params.c_rest, s.hold_update_period,
@@ -483,7 +496,8 @@ class ClosedLoopExecutor:
     def stop(self, t, reason, status="canceled"):
         """Plan a stop (cancel, preemption by a stop, any stop path); the goal then ends when
         the limb is at rest (``status`` "canceled" or "aborted"). A plan that misses its splice
-        is made again once, from a lead grown to the latency it took (the running program, a
+        is made again once, from a lead grown to the latency it took (at most
+        ``max_stop_lead``; the running program, a
         planned movement to rest, goes on meanwhile); only then does a damped hold take over."""
         if self._stop is not None:
             return
@@ -514,6 +528,8 @@ class ClosedLoopExecutor:
                 break
             self.late_plans += 1
             begin, lead = now, max(s.stop_lead, 1.5 * (now - begin) + s.start_lead)
+            if lead > s.max_stop_lead:
+                break  # a stop that late would let the movement run on: hold at once
         why = ("not ready in time" if program is not None and program.success
                else f"failed ({program.message if program else self._event})")
         # the running program goes on until the hold's first ramp can start: hold where the
@@ -527,6 +543,7 @@ class ClosedLoopExecutor:
         self._movement = None
         self._hold_until = t  # the hold supersedes the running program at once
         self._begin_hold(held)
+        self._braking = True
         self._last_hold = -math.inf
         self._hold_update(t, float(self.tracker.state[1][0]))
 

@@ -68,7 +68,8 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
     ``params``), from rest at ``theta0`` (default: Pf): ``push`` = (torque [N*m], delay after
     the first program's start [s], duration [s]), ``torque`` a constant external torque from
     the start, ``cancel_after`` [s after the first program's start]: a cancel then. Runs
-    ``extra_time`` beyond the planned end (the hold goes on after the goal's outcome). The
+    ``extra_time`` beyond the planned end (the hold goes on after the goal's outcome); each
+    plan takes ``latency`` [s] of plant time (or ``latency(request)``). The
     plant's refusals reach the loop ``refusal_delay`` [s] of plant time after the send (over
     ROS: the status topic), so that programs sent meanwhile continue a refused one."""
     from elbow_motor_program.core.planning.options import SolverOptions
@@ -84,7 +85,7 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
 
     def plan(request, model, intervals):
         program = plan_movement(request, model, intervals, options)
-        plant.advance_to(plant.t + latency)
+        plant.advance_to(plant.t + (latency(request) if callable(latency) else latency))
         return program
 
     executor, refusals = None, []  # refusals: (plant time due, program id, reason)
