@@ -20,9 +20,13 @@ that instant, so its beta[0] is the command in force there: no step.
   and theta(t) kept within ``stop_overshoot`` past where the movement would have been at the
   splice wherever the limb can keep it (a soft window: at peak velocity the model's activation
   lags (5), (7) need more), on ``stop_intervals`` intervals. A plan not ready before its splice
-  is made again once from a lead grown to its latency; if that misses too, a damped hold at the
-  posture predicted for its start takes over at once (logged). A replan that cannot start
-  (the predicted state outside constraints (9), (10)) hands the limb to the damped hold.
+  is made again once from a lead grown to its latency (at most ``max_stop_lead``); if that
+  misses too, or the lead would be longer, the damped hold takes over at once (logged): damping
+  only about where the limb is while it moves, then held where it slowed. A replan that cannot
+  start (the predicted state outside constraints (9), (10)) hands the limb to the damped hold.
+* Refusals: a program the plant refuses is withdrawn from the mirror with the programs that
+  continued it; refused hold updates are made again (``max_refused_holds``), a refused first
+  program is planned again (``max_refused_starts``); any other refusal ends the goal.
 * The hold, after every movement and stop: the damped hold law of
   :mod:`~elbow_motor_program.core.execution.hold` (damping always; integral action and the
   estimated equilibrium with ``replan``), sent as short ramps (never a step) every
