@@ -317,3 +317,21 @@ def test_a_stop_that_would_come_after_the_movement_is_a_damped_hold_at_once(p0, 
     assert sign * (D(pf) - run.theta[-1]) > D(10.0)
     assert after.max() - after[-1] <= D(1.0)
     assert _at_rest(run, run.cancel_time) < math.inf
+
+
+@pytest.mark.parametrize("movement", [(80, 116, 0.25), (111, 70, 0.3)], ids=["flexion", "extension"])
+def test_a_program_the_plant_starts_late_moves_the_loops_mirror_with_it(movement):
+    """The first program arrives 30 ms after its stamp (within max_start_delay: the plant runs
+    it from its arrival): the loop hears of the late start, its mirror and the plan's timeline
+    follow, so theta is judged against the plan as the plant runs it: no replan on a limb
+    like the model, and the goal reaches Pf."""
+    p0, pf, duration = movement
+
+    def transport(purpose):  # the first program late, the rest on time
+        return 0.11 if purpose == "movement" else 0.005
+
+    run = simulate(Goal(D(pf), 1.0, duration, True), NOMINAL, NOMINAL, theta0=D(p0),
+                   transport_delay=transport, refusal_delay=0.01)
+    assert run.outcome is not None and run.outcome.status == "succeeded", run.outcome.message
+    assert any("ms after its stamp" in e for e in run.events), run.events
+    assert run.outcome.replans == 0, run.events

@@ -321,6 +321,9 @@ class ExecuteMovementServer:
             outcome = self._supervisor.refused(status.program_id, status.message)
             if outcome is not None:
                 self._end_run(outcome)
+        elif status.event == PlantStatus.ACCEPTED and ours and self._origin_ns is not None:
+            self._supervisor.started(status.program_id, self._seconds(
+                status.start_stamp.sec * 1_000_000_000 + status.start_stamp.nanosec))
         elif status.event == PlantStatus.ACCEPTED and not ours and status.program_id:
             message = self.measurements.program(status.program_id)
             program = None

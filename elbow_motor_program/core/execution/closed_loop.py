@@ -24,6 +24,8 @@ that instant, so its beta[0] is the command in force there: no step.
   misses too, or the lead would be longer, the damped hold takes over at once (logged): damping
   only about where the limb is while it moves, then held where it slowed. A replan that cannot
   start (the predicted state outside constraints (9), (10)) hands the limb to the damped hold.
+* Late starts: a program the plant starts after its stamp (it arrived late) moves in the mirror
+  to where the plant runs it (:meth:`ClosedLoopExecutor.plant_started`).
 * Refusals: a program the plant refuses is withdrawn from the mirror with the programs that
   continued it; refused hold updates are made again (``max_refused_holds``), a refused first
   program is planned again (``max_refused_starts``); any other refusal ends the goal.
@@ -224,6 +226,7 @@ class ClosedLoopExecutor:
         self.cost = math.nan
         self.phase = "planning"
         self._movement = None  # (start, MotorProgram) of the latest plan
+        self._movement_id = None  # the id of its program
         self._end = math.nan  # plant time of the (latest planned) movement's end
         self._deadline = math.nan  # the first plan's end: no replans after it
         self._last_replan = -math.inf
@@ -258,8 +261,31 @@ class ClosedLoopExecutor:
                                             supersedes=self.tracker.schedule.latest_id)
         self.tracker.sent(command_program)
         self.sent[command_program.program_id] = purpose
+        if program is not None:
+            self._movement_id = command_program.program_id
         self._send(command_program, states, purpose, program)
         return command_program
+
+    def plant_started(self, program_id, start):
+        """The plant accepted a program this goal sent and starts it at ``start`` [s]: later
+        than its stamp if it arrived late (within the plant's max_start_delay it runs from its
+        arrival). The mirror of the plant's commands, and the plan's timeline if it is the
+        latest plan, follow, so that a replan continues what the plant really runs."""
+        program = next((p for p in self.tracker.schedule.programs
+                        if p.program_id == program_id), None)
+        if program is None or abs(start - program.start) < 1e-4:
+            return
+        delay = start - program.start
+        if not self.tracker.shifted(program_id, start):
+            return
+        if program_id == self._movement_id and self._movement is not None:
+            self._movement = (self._movement[0] + delay, self._movement[1])
+            self._end += delay
+            if self.sent.get(program_id) == "movement":
+                self._deadline += delay
+        self._event_log(f"the plant started the {self.sent.get(program_id)} program "
+                        f"{1000 * delay:.1f} ms after its stamp (it arrived late): the loop's "
+                        "mirror follows")
 
     def _grid(self, window):
         return (self.settings.replan_intervals if window <= self.settings.small_grid_limit
@@ -754,6 +780,12 @@ class Supervisor:
             self.executor.outcome = outcome
         self.taken_over(reason)
         return outcome
+
+    def started(self, program_id, start):
+        """The plant starts ``program_id`` (one the loop sent) at ``start`` [s]
+        (:meth:`ClosedLoopExecutor.plant_started`)."""
+        if self.executor is not None and program_id in self.executor.sent:
+            self.executor.plant_started(program_id, start)
 
     def taken_over(self, reason, program=None):
         """A program the loop did not send was accepted by the plant: the goal ends, the hold

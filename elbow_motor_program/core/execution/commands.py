@@ -13,7 +13,7 @@ the hold follows at its end).
 """
 
 from bisect import bisect_right
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 
 import numpy as np
@@ -147,6 +147,20 @@ class CommandSchedule:
                 del self.programs[i:], self._starts[i:]
                 return removed
         return []
+
+    def shift(self, program_id, start):
+        """The executor started ``program_id`` at ``start`` [s] (late: from its arrival), not
+        at its stamp: the program moves there, if it stays between its neighbours' starts."""
+        for i, program in enumerate(self.programs):
+            if program.program_id == program_id:
+                low = self._starts[i - 1] if i > 0 else -math.inf
+                high = self._starts[i + 1] if i + 1 < len(self.programs) else math.inf
+                if not low < start < high:
+                    return False
+                self.programs[i] = replace(program, start=float(start))
+                self._starts[i] = float(start)
+                return True
+        return False
 
     def forget_before(self, t):
         """Drop programs superseded or ended more than HISTORY before ``t`` (the hold after the

@@ -63,15 +63,19 @@ class Run:
 
 def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=None, push=None,
              torque=0.0, latency=LATENCY, sample_period=0.005, extra_time=1.5, cancel_after=None,
-             estimate=True, options=None, refusal_delay=0.0):
+             estimate=True, options=None, refusal_delay=0.0, transport_delay=0.0,
+             max_start_delay=0.05):
     """Run one goal against a :class:`PlantSimulator` with ``plant_params`` (the loop plans with
     ``params``), from rest at ``theta0`` (default: Pf): ``push`` = (torque [N*m], delay after
     the first program's start [s], duration [s]), ``torque`` a constant external torque from
     the start, ``cancel_after`` [s after the first program's start]: a cancel then. Runs
     ``extra_time`` beyond the planned end (the hold goes on after the goal's outcome); each
-    plan takes ``latency`` [s] of plant time (or ``latency(request)``). The
-    plant's refusals reach the loop ``refusal_delay`` [s] of plant time after the send (over
-    ROS: the status topic), so that programs sent meanwhile continue a refused one."""
+    plan takes ``latency`` [s] of plant time (or ``latency(request)``). Programs reach the
+    plant ``transport_delay`` [s] after the send (or ``transport_delay(purpose)``), where the
+    plant node's rule applies: refused when stale (t = 0 more than ``max_start_delay`` past),
+    a little late from its arrival; the plant's refusals and late starts reach the loop
+    ``refusal_delay`` [s] after (over ROS: the status topic), so that programs sent meanwhile
+    continue a refused one."""
     from elbow_motor_program.core.planning.options import SolverOptions
     options = options or SolverOptions()
     goal = goal.validated(params)
@@ -83,19 +87,53 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
     first, sent = {}, []
     ids = (f"{k:032x}" for k in itertools.count(1))
 
+    executor, reports, deliveries = None, [], []
+    # reports: (plant time due, program id, reason or None, start): the plant's refusals and
+    # late starts as the loop hears of them; deliveries: (arrival, program) on their way
+
+    def advance(t1):
+        """The plant to ``t1``, the programs on their way loaded at their arrival."""
+        while deliveries and deliveries[0][0] <= t1 + 1e-12:
+            arrival, program = deliveries.pop(0)
+            plant.advance_to(max(arrival, plant.t))
+            load(program)
+        plant.advance_to(t1)
+
     def plan(request, model, intervals):
         program = plan_movement(request, model, intervals, options)
-        plant.advance_to(plant.t + (latency(request) if callable(latency) else latency))
+        advance(plant.t + (latency(request) if callable(latency) else latency))
         return program
 
-    executor, refusals = None, []  # refusals: (plant time due, program id, reason)
-
     def deliver(t):
-        while refusals and refusals[0][0] <= t + 1e-12:
-            _, program_id, reason = refusals.pop(0)
+        while reports and reports[0][0] <= t + 1e-12:
+            _, program_id, reason, start = reports.pop(0)
+            if reason is None:
+                executor.plant_started(program_id, start)
+                continue
             refused = executor.plant_refused(program_id, reason)
             if refused is not None and executor.outcome is None:
                 executor.outcome = refused
+
+    def load(program):
+        """What the plant node does with a program on arrival: refused when stale (its t = 0
+        more than max_start_delay past), a little late from its arrival."""
+        commands = np.vstack([np.asarray(program.times), np.asarray(program.beta),
+                              np.append(program.n, program.n[-1])])
+        start = max(program.start, plant.t)
+        try:
+            if plant.t - program.start > max_start_delay:
+                raise InvalidInputError(
+                    f"program is stale: its t = 0 was {plant.t - program.start:.3f} s ago at its "
+                    f"arrival, beyond max_start_delay = {max_start_delay:g} s")
+            plant.load_program(commands, start_time=start, program_id=program.program_id,
+                               supersedes=program.supersedes)
+        except InvalidInputError as error:
+            reports.append((plant.t + refusal_delay, program.program_id, str(error), None))
+            if refusal_delay <= 0.0:
+                deliver(plant.t)
+            return
+        if start > program.start + 1e-9:
+            reports.append((plant.t + refusal_delay, program.program_id, None, start))
 
     def send(program, states, purpose, motor_program):
         sent.append((program.start, purpose, program.program_id))
@@ -103,15 +141,12 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
             if push is not None and not first:
                 plant.add_push(push[0], program.start + push[1], push[2])
             first.update(start=program.start, program=motor_program)
-        commands = np.vstack([np.asarray(program.times), np.asarray(program.beta),
-                              np.append(program.n, program.n[-1])])
-        try:
-            plant.load_program(commands, start_time=max(program.start, plant.t),
-                               program_id=program.program_id, supersedes=program.supersedes)
-        except InvalidInputError as error:
-            refusals.append((plant.t + refusal_delay, program.program_id, str(error)))
-            if refusal_delay <= 0.0:
-                deliver(plant.t)
+        delay = transport_delay(purpose) if callable(transport_delay) else transport_delay
+        if delay > 0.0:
+            deliveries.append((plant.t + delay, program))
+            deliveries.sort(key=lambda item: item[0])
+        else:
+            load(program)
 
     def measure():
         s = plant.state
@@ -128,7 +163,7 @@ def simulate(goal, params, plant_params, settings=ClosedLoopSettings(), theta0=N
         cancel_at = start + cancel_after if cancel_after is not None else math.nan
         end = start + first["program"].request.duration + extra_time
         while plant.t < end - 1e-9:
-            plant.advance_to(plant.t + sample_period)
+            advance(plant.t + sample_period)
             t = measure()
             deliver(t)
             times.append(t)

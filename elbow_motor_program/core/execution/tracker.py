@@ -15,6 +15,8 @@ Estimate. Every ``window`` of samples goes to the moving-horizon estimator
 arrived; predictions and plans then use the estimated model (and the estimated external torque).
 """
 
+import collections
+
 import numpy as np
 
 from elbow_motor_program.core.execution.commands import CommandSchedule
@@ -47,6 +49,9 @@ class LimbTracker:
         self._t = None
         self._buffer = []  # (t, theta, theta_dot, a_f, a_e, torque) not yet in a window
         self.history = []  # (t, theta) of every measurement, for reports
+        # (t, x) before each of the last measurements and the measurement (t, theta, theta_dot):
+        # to propagate again when the plant started a program later than the mirror has it
+        self._recent = collections.deque(maxlen=100)
         self._estimated = params
         self._torque = 0.0
 
@@ -105,16 +110,20 @@ class LimbTracker:
         self._buffer, self._torque = [], 0.0
         self._estimated = self._integrator.params = self.nominal
 
-    def measure(self, t, theta, theta_dot, torque=None):
-        """A measurement at plant time ``t``: propagate the observed state, set the measured
-        theta and theta_dot, feed the estimator."""
-        if self._x is None:
-            self.start(t, theta, theta_dot)
+    def _propagate(self, t, theta, theta_dot):
         if t > self._t:
             self._x = self._integrator.advance(self._x, self.schedule, self._t, t, self.step,
                                                self._torque)
         self._x[0], self._x[1] = theta, theta_dot
         self._t = float(t)
+
+    def measure(self, t, theta, theta_dot, torque=None):
+        """A measurement at plant time ``t``: propagate the observed state, set the measured
+        theta and theta_dot, feed the estimator."""
+        if self._x is None:
+            self.start(t, theta, theta_dot)
+        self._recent.append((self._t, self._x.copy(), float(t), float(theta), float(theta_dot)))
+        self._propagate(t, theta, theta_dot)
         self.history.append((float(t), float(theta)))
         if self.estimating:
             self._buffer.append((float(t), float(theta), float(theta_dot), self._x[3], self._x[4],
@@ -168,6 +177,24 @@ class LimbTracker:
         """A :class:`CommandProgram` handed to the plant (spliced into the mirror)."""
         self.schedule.forget_before(self._t if self._t is not None else program.start)
         self.schedule.splice(program)
+
+    def shifted(self, program_id, start):
+        """The plant started ``program_id`` at ``start`` [s], not at its stamp (it arrived
+        late): the mirror follows, the observed state is propagated again from before the
+        program's stamp under the corrected mirror (through the measurements since), and the
+        estimate restarts (its samples since were fitted against the wrong commands).
+        Whether the mirror could follow."""
+        program = next((p for p in self.schedule.programs if p.program_id == program_id), None)
+        if program is None or not self.schedule.shift(program_id, start):
+            return False
+        since = min(program.start, start)
+        replay = [m for m in self._recent if m[2] > since]
+        if replay and replay[0][0] <= since + 1e-12:
+            self._x, self._t = replay[0][1].copy(), replay[0][0]
+            for _, _, t, theta, theta_dot in replay:
+                self._propagate(t, theta, theta_dot)
+        self.restart_estimate()
+        return True
 
     def withdraw(self, program_id):
         """The plant refused ``program_id``: it was never executed, nor were those sent after
