@@ -75,6 +75,8 @@ class ClosedLoopSettings:
         lead: splice lead of replans and preempting plans [s]; stop_lead: of planned stops
             (a cold solve: a little longer) [s].
         start_lead: lead of a program planned from rest, after its plan is ready [s].
+        first_lead_factor: a goal's first program is spliced this many times the latency of
+            the last goal's first plan ahead of the measurement it is planned from.
         replan_intervals, stop_intervals: grids of replans and stops (precompiled by
             ``make build``); windows longer than ``small_grid_limit`` use the default grid.
         small_grid_limit: longest window planned on the small grids [s].
@@ -112,6 +114,7 @@ class ClosedLoopSettings:
     lead: float = 0.04
     stop_lead: float = 0.06
     start_lead: float = 0.02
+    first_lead_factor: float = 2.0
     replan_intervals: int = 40
     stop_intervals: int = 40
     small_grid_limit: float = 0.4
@@ -344,7 +347,8 @@ class ClosedLoopExecutor:
             if program is None:
                 return self._finish(False, x[0], f"no program could be planned: {self._event}")
             now = self._now()
-            self.first_lead = min(max(2.0 * (now - base), self.settings.start_lead), 0.5)
+            self.first_lead = min(max(self.settings.first_lead_factor * (now - base),
+                                      self.settings.start_lead), 0.5)
             if not program.success:
                 return self._finish(False, x[0], f"no program could be planned: {program.message}")
             if now > splice - 0.25 * self.settings.start_lead:
