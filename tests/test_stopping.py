@@ -48,6 +48,7 @@ def _stop(chain, signum):
     for exe, process in chain.items():
         process.popen.send_signal(signum)
         sent[exe] = time.monotonic()
+        process.signalled = time.time()  # beside the log lines' stamps when it was slow
     return {exe: process.wait_exit(sent[exe], STOP_LIMIT + 3.0) for exe, process in chain.items()}
 
 
@@ -82,7 +83,8 @@ def test_every_executable_stops_within_two_seconds(ros_context, tmp_path):
                 for _, _, _, chain in chains:
                     for process in chain.values():
                         process.kill()
-    slow = [f"{exe} {state} {name}: {'no exit' if seconds is None else f'{seconds:.2f} s'}\n"
+    slow = [f"{exe} {state} {name}: {'no exit' if seconds is None else f'{seconds:.2f} s'} "
+            f"(signalled at {process.signalled:.3f}, load average {os.getloadavg()[0]:.1f})\n"
             f"{process.describe()}"
             for state, name, exe, seconds, process in stops
             if seconds is None or seconds > STOP_LIMIT]

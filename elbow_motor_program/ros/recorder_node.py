@@ -157,6 +157,7 @@ class RecorderNode(Node):
     def destroy_node(self):
         """Close the bag (summary, footer, metadata.yaml) and the node, then log the outcome
         (to the console: rosout is gone by then)."""
+        began = time.monotonic()
         try:
             self.bag.close()
             outcome = (f"closed {self.bag.path}: {self.bag.message_count} messages, "
@@ -164,8 +165,11 @@ class RecorderNode(Node):
         except (LogError, OSError) as error:
             outcome = (f"bag {self.bag.path} not closed properly: {error}; "
                        f"`elbow-motor-program reindex` recovers it")
+        closed = time.monotonic()
         result = super().destroy_node()
-        self.get_logger().info(outcome)
+        # how long the stop's steps took (a stop must end within 2 s: tests/test_stopping.py)
+        self.get_logger().info(f"{outcome} (closing the bag took {closed - began:.3f} s, the "
+                               f"node {time.monotonic() - closed:.3f} s)")
         return result
 
 

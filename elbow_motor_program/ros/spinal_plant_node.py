@@ -403,7 +403,8 @@ class SpinalPlantNode(Node):
         a sentence on ~/status: another joint, malformed, outside the envelope, from another
         posture, without a stamp, stale (its t = 0 more than max_start_delay past) or too far
         ahead (max_start_lead). A hold update of the closed loop (purpose HOLD) is reported
-        only if refused (there are a hundred a second)."""
+        only if refused or started late, from its arrival (there are a hundred a second; the
+        loop's mirror of the plant's commands must know when one started late)."""
         stamp = message.header.stamp
         hold = message.purpose == MotorProgram.HOLD
         if self.plant.muscles == "stimulated":
@@ -464,13 +465,14 @@ class SpinalPlantNode(Node):
                     f"{message.model_hash} vs {self.plant.params.digest()}): the movement will "
                     "differ from its prediction.")
             self.get_logger().warning(note.strip())
-        if hold:
+        if hold and delay <= 0.0:
             return
         text = (f"executing a program of {commands.shape[1]} samples over "
                 f"{commands[0, -1] - commands[0, 0]:.3f} s to {math.degrees(commands[1, -1]):.1f} "
                 f"deg from simulated t = {start:.4f} s ({'late' if delay > 0 else 'ahead'} by "
                 f"{abs(delay) * 1000:.1f} ms at its arrival).{note}{push}")
-        self.get_logger().info(text)
+        if not hold:
+            self.get_logger().info(text)
         # this program's id, stamp and span (another program may have arrived meanwhile)
         self._publish_status(text, stamp, PlantStatus.ACCEPTED, message.program_id, span)
 

@@ -279,16 +279,17 @@ class ClosedLoopExecutor:
         if program is None or abs(start - program.start) < 1e-4:
             return
         delay = start - program.start
-        if not self.tracker.shifted(program_id, start):
+        if not self.tracker.shifted(program_id, start, self.sent.get(program_id) != "hold"):
             return
         if program_id == self._movement_id and self._movement is not None:
             self._movement = (self._movement[0] + delay, self._movement[1])
             self._end += delay
             if self.sent.get(program_id) == "movement":
                 self._deadline += delay
-        self._event_log(f"the plant started the {self.sent.get(program_id)} program "
-                        f"{1000 * delay:.1f} ms after its stamp (it arrived late): the loop's "
-                        "mirror follows")
+        if self.sent.get(program_id) != "hold":  # (holds: up to a hundred a second)
+            self._event_log(f"the plant started the {self.sent.get(program_id)} program "
+                            f"{1000 * delay:.1f} ms after its stamp (it arrived late): the "
+                            "loop's mirror follows")
 
     def _grid(self, window):
         return (self.settings.replan_intervals if window <= self.settings.small_grid_limit

@@ -178,15 +178,18 @@ class LimbTracker:
         self.schedule.forget_before(self._t if self._t is not None else program.start)
         self.schedule.splice(program)
 
-    def shifted(self, program_id, start):
+    def shifted(self, program_id, start, replay=True):
         """The plant started ``program_id`` at ``start`` [s], not at its stamp (it arrived
-        late): the mirror follows, the observed state is propagated again from before the
-        program's stamp under the corrected mirror (through the measurements since), and the
-        estimate restarts (its samples since were fitted against the wrong commands).
-        Whether the mirror could follow."""
+        late): the mirror follows; with ``replay`` (a movement: not a 10 ms hold ramp) the
+        observed state is also propagated again from before the program's stamp under the
+        corrected mirror (through the measurements since) and the estimate restarts (its
+        samples since were fitted against the wrong commands). Whether the mirror could
+        follow."""
         program = next((p for p in self.schedule.programs if p.program_id == program_id), None)
         if program is None or not self.schedule.shift(program_id, start):
             return False
+        if not replay:
+            return True
         since = min(program.start, start)
         replay = [m for m in self._recent if m[2] > since]
         if replay and replay[0][0] <= since + 1e-12:
