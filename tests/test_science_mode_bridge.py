@@ -63,16 +63,23 @@ def _bridge(emulator, calibration, **options):
     return bridge
 
 
+#: _ramp submits each pulse this long before its stamp (within the bridge's max_lead): a test
+#: thread stalled on busy cores (95 ms seen in CI) must not make a command late.
+RAMP_AHEAD = 0.1  # s
+
+
 def _ramp(bridge, count, program_id="a" * 32, start=None, width=lambda k: 120e-6 + 2e-6 * k):
-    """Submit ``count`` pulses 25 ms apart, each just before its stamp; the stamps."""
+    """Submit ``count`` pulses 25 ms apart, each RAMP_AHEAD before its stamp, and return (the
+    stamps) once the last one is due."""
     start = time.time() + 0.05 if start is None else start
     stamps = []
     for k in range(count):
         stamp = start + k * PERIOD
-        time.sleep(max(0.0, stamp - 0.01 - time.time()))
+        time.sleep(max(0.0, stamp - RAMP_AHEAD - time.time()))
         bridge.submit(Command(stamp, ["biceps", "triceps"], [width(k), 130.3e-6],
                               [0.0301, 0.035], 40.0, program_id))
         stamps.append(stamp)
+    time.sleep(max(0.0, stamps[-1] - time.time()))
     return stamps
 
 
@@ -115,7 +122,8 @@ def test_every_pulse_on_the_wire_equals_its_command(emulator, calibration):
     print(f"wire lateness behind the stamps: p50 {1e3 * np.median(lateness):.2f} ms, "
           f"max {1e3 * lateness.max():.2f} ms")
     assert np.all(lateness > -0.002)  # never before its stamp (within the clock's read)
-    sent = bridge.take_sent()
+    sent = []  # the bridge records a pulse just after writing it: the last may still come
+    assert wait_for(lambda: sent.extend(bridge.take_sent()) or len(sent) >= 30, 2.0), len(sent)
     assert len(sent) == 30 and sent[0][2]["biceps"] == pytest.approx((120e-6, 0.030), abs=1e-9)
     assert bridge.shutdown()
     assert emulator.stops and not emulator.lapses
