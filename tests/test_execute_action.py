@@ -140,7 +140,10 @@ def test_action_in_the_graph_and_open_loop_success(ros_context):
                         and s.event == PlantStatus.ACCEPTED)
         lead = (movement.header.stamp.sec + 1e-9 * movement.header.stamp.nanosec
                 - accepted.header.stamp.sec - 1e-9 * accepted.header.stamp.nanosec)
-        assert lead > 0.0, "the program arrived before its start"
+        # ahead of its start as a rule; on a busy host it may come a little late (16 ms seen
+        # in CI), within the plant's max_start_delay: the plant then runs it from its arrival
+        # and the loop's mirror follows (tests/test_closed_loop.py, the late-start tests)
+        assert lead > -0.05, f"the program arrived {-lead:.3f} s after its start"
         assert spin_until(c.executor, lambda: c.trajectories, 10.0)
         assert c.trajectories[0].header.stamp == movement.header.stamp
         assert c.trajectories[0].points[-1].positions[0] == pytest.approx(D(116), abs=1e-6)
