@@ -31,4 +31,8 @@ fes_stimulation:
     publish_lead: 0.0  # send each pulse this long before its instant (its stamp): for receivers that act at the stamp, such as spinal_plant with stimulated muscles or fes_device; 0: at the instant, for stimulators that fire on arrival [s] (read-only)
     armed: false  # start armed (otherwise nothing is stimulated before ~/arm with data: true) (read-only)
     calibration_file: ""  # YAML calibration of the channels (empty: the installed example); each field of a channel is also a read-only parameter calibration.<channel>.<field> that overrides the file (read-only)
+    hold_feedback: true  # after a movement, balance the hold's co-contraction on the measured joint angle (joint_states, joint joint_name): with the muscles stimulated, co-contraction alone has no positional stiffness (core.outputs.stimulation.hold); false, or no joint state fresher than hold_max_age: the final posture's constant pulses (read-only)
+    hold_gain: 0.12  # stimulated hold: beta - theta per rad of posture error (the fraction of eq. (6)'s reflex) [-] (read-only)
+    hold_integral_gain: 0.1  # stimulated hold: integral action on the posture error [1/s] (read-only)
+    hold_max_age: 0.4  # stimulated hold: an older joint angle is not used (then the constant pulses) [s] (read-only)
     conversion: "process"  # where programs are converted to pulses while others are stimulated: process (a worker process, warmed up at start), thread (a worker thread) or executor (on the pulse executor: a conversion delays the pulses due meanwhile) (read-only)

@@ -33,6 +33,7 @@ spinal_plant:
     max_beta_rate: 300.0  # largest |d beta/dt| of a program or between streamed commands; faster ones are refused whole [rad/s]
     max_start_delay: 0.05  # a program whose t = 0 lies further in the past at its arrival is stale and refused (a late joiner never executes an old program); a later one starts late, at its arrival [s]
     max_start_lead: 2.0  # a program whose t = 0 lies further ahead at its arrival is refused [s]
+    stimulation_lag: 0.05  # stimulated muscles: the simulation runs this far behind the clock, so that a pulse this node takes up to this long after its stamp (its own executor or DDS delayed it) still acts at its stamp; joint states carry their simulated instants, this much in the past (a sensor latency). A pulse the stimulator sent after its stamp acts from when it was sent (its DDS source timestamp) [s] (read-only)
     joint_name: "elbow"  # the joint simulated: its joint_states name; programs for other joints are refused (read-only)
     allow_unstable_rest: false  # accept model parameters whose rest posture is unstable (the plant then cannot hold still: it oscillates); logged as an error and reported in /diagnostics
     muscles: "spinal"  # where the muscle inputs u_f, u_e come from: 'spinal' (the spinal circuit of eq. (6), from programs and descending commands) or 'stimulated' (fes_stimulation/command through the recruitment curves of calibration_file; programs are then not executed) (read-only)

@@ -110,8 +110,13 @@ def test_program_to_wire_through_both_nodes(ros_context, tmp_path, fig2):
 
 
 #: How near Pf the stimulated limb of the fixture's smoke test must come [deg]; the round
-#: trip's accuracy is measured in tests/test_controller_nodes.py (LIVE_ROUND_TRIP_DEG).
+#: trip's accuracy is measured in tests/test_controller_nodes.py (LIVE_ROUND_TRIP_DEG). Then
+#: the hold is judged HOLD_JUDGED seconds later: within FES_HELD deg of Pf and peak-to-peak
+#: over its last 0.5 s (before the stimulated hold: it drifted to 90-158 deg with the device
+#: on a loaded host; the hold's own accuracy is tests/test_stimulated_hold.py's).
 FES_REACHED = 5.0
+HOLD_JUDGED = 3.0
+FES_HELD = 1.0
 
 
 @pytest.mark.parametrize("fes_chain_device", [False, True], ids=["plant", "plant+device"])
@@ -130,12 +135,27 @@ def test_the_fes_chain_fixture_moves_the_stimulated_limb(ros_context, fes_chain,
                                     + 300_000_000))
 
     def there():  # the joint came near Pf (stimulation alone: 111-115 deg seen on two busy,
-        # slow cores); the hold after it is not judged here: with the device beside it, on a
-        # loaded host it drifted once to 158 deg (an open defect, noted on the FES issue)
+        # slow cores)
         heartbeat.publish(Header())
         return any(abs(m.position[0] - D(116)) < D(FES_REACHED) for m in states[-200:]) and (
             fes_chain.emulator is None or len(fes_chain.emulator.pulses) >= 20)
     assert wait_for(there, 10.0), f"joint at {math.degrees(states[-1].position[0]):.1f} deg"
+    reached = states[-1].header.stamp.sec + 1e-9 * states[-1].header.stamp.nanosec
+
+    def held():  # then the hold, balanced on the measured angle, for HOLD_JUDGED seconds
+        heartbeat.publish(Header())
+        return states[-1].header.stamp.sec + 1e-9 * states[-1].header.stamp.nanosec > (
+            reached + HOLD_JUDGED)
+    assert wait_for(held, 2 * HOLD_JUDGED + 10.0)
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in states])
+    tail = np.degrees([m.position[0] for m in states])[stamps > stamps[-1] - 0.5]  # last 0.5 s
+    lateness = np.array(fes_chain.stimulation.lateness)
+    print(f"stimulated hold: {tail.mean():.2f} deg, peak-to-peak {np.ptp(tail):.3f} deg over "
+          f"{tail.size} joint states of its last 0.5 s, {HOLD_JUDGED:g} s after reaching Pf; "
+          f"pulses sent behind their due instant p99 {1e3 * np.percentile(lateness, 99):.1f} ms, "
+          f"max {1e3 * lateness.max():.1f} ms; {fes_chain.plant.late_pulses} taken late by the "
+          f"plant")
+    assert abs(tail.mean() - 116.0) < FES_HELD and np.ptp(tail) < FES_HELD
     assert fes_chain.plant.rejected_messages == 0 and not fes_chain.stimulation.refusals
 
 

@@ -19,6 +19,8 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
   conversion is dropped. Hold updates of the closed loop (``purpose`` HOLD) are not stimulated
   (the final posture's pulses hold the limb); they feed the watchdog;
 * subscribes ``motor_program/heartbeat`` (std_msgs/Header): feeds the watchdog;
+* subscribes ``joint_states`` (sensor_msgs/JointState) with ``hold_feedback``: the measured
+  angle the hold is balanced on (:mod:`~elbow_motor_program.core.outputs.stimulation.hold`);
 * service ``~/arm`` (std_srvs/SetBool): nothing is stimulated before ``data: true`` (or the
   parameter ``armed``); ``data: false`` ramps every channel to zero and refuses programs;
 * service ``~/stop`` (std_srvs/Trigger): stop or cancel, ramps every channel to zero within
@@ -26,7 +28,8 @@ Names are node-relative (a namespace moves them; defaults in the root namespace)
 * publishes ``~/command`` (StimulationCommand) at ``frequency`` while a program runs, holds or
   ramps down, each stamped with its pulse instant (program start + k / frequency) and sent
   ``publish_lead`` before it; after a movement the final posture's pulses (the model's hold,
-  co-contraction c_rest) go on until told otherwise (``hold_after_end`` = 0) or for
+  co-contraction c_rest, balanced on the measured angle with ``hold_feedback``) go on until
+  told otherwise (``hold_after_end`` = 0) or for
   ``hold_after_end``; every stop path (``~/stop``, the watchdog, a stale, late or refused
   program, disarming, SIGINT, SIGTERM, an exception) ends with an explicit zero command on every
   channel, sent and logged (on a signal or an exception: the ramp as far as the stop's grace
@@ -50,6 +53,7 @@ from elbow_motor_program_interfaces.msg import MotorProgram, StimulationCommand,
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from std_srvs.srv import SetBool, Trigger
 
@@ -60,6 +64,8 @@ from elbow_motor_program.core.outputs.stimulation import (
     CHANNEL_UNITS,
     DRIVE_DESIGNS,
     OPTION_RANGES,
+    StimulatedHold,
+    StimulatedHoldGains,
     StimulationOptions,
     Stimulator,
     calibration_to_dict,
@@ -118,6 +124,20 @@ SCHEMA = Schema("fes_stimulation", [
           "YAML calibration of the channels (empty: the installed example); each field of a "
           "channel is also a read-only parameter calibration.<channel>.<field> that overrides "
           "the file", read_only=True),
+    Entry("hold_feedback", True,
+          "after a movement, balance the hold's co-contraction on the measured joint angle "
+          "(joint_states, joint joint_name): with the muscles stimulated, co-contraction alone "
+          "has no positional stiffness (core.outputs.stimulation.hold); false, or no joint state "
+          "fresher than hold_max_age: the final posture's constant pulses", read_only=True),
+    Entry("hold_gain", StimulatedHoldGains.gain,
+          "stimulated hold: beta - theta per rad of posture error (the fraction of eq. (6)'s "
+          "reflex)", "-", 0.0, 1.0, read_only=True),
+    Entry("hold_integral_gain", StimulatedHoldGains.integral_gain,
+          "stimulated hold: integral action on the posture error", "1/s", 0.0, 10.0,
+          read_only=True),
+    Entry("hold_max_age", StimulatedHoldGains.max_age,
+          "stimulated hold: an older joint angle is not used (then the constant pulses)", "s",
+          0.01, 5.0, read_only=True),
     Entry("conversion", CONVERSIONS[0],
           "where programs are converted to pulses while others are stimulated: process (a "
           "worker process, warmed up at start), thread (a worker thread) or executor (on the "
@@ -155,7 +175,15 @@ class FesStimulationNode(Node):
                 f"publish_lead = {self.publish_lead:g} s must lie in [0, {self.options.period:g}) s "
                 f"(one pulse period at {self.options.frequency:g} Hz: one pulse in flight at most)")
         self.calibration = self._declare_calibration()
-        self.stimulator = Stimulator(self.calibration, self.options)  # checks the ramp
+        self.hold = None
+        if values["hold_feedback"]:
+            self.hold = StimulatedHold(self.calibration, model_parameters_of(self),
+                                       self.options.frequency, StimulatedHoldGains(
+                                           values["hold_gain"], values["hold_integral_gain"],
+                                           values["hold_max_age"]))
+        self.stimulator = Stimulator(self.calibration, self.options,  # checks the ramp
+                                     hold=self.hold)
+        self._hold_mode = None  # whether the hold last used the measured angle (logged on change)
         self._lock = threading.RLock()  # the stimulator: executor callbacks and the shutdown
         self._closing = False
         self.statuses = []  # StimulationStatus sent (for tests)
@@ -187,6 +215,9 @@ class FesStimulationNode(Node):
         self.create_subscription(MotorProgram, names.relative("program"), self._on_program,
                                  PROGRAM_INPUT_QOS, callback_group=MutuallyExclusiveCallbackGroup())
         self.create_subscription(Header, names.relative("heartbeat"), self._on_heartbeat, 10)
+        if self.hold is not None:
+            self.create_subscription(JointState, names.relative("joint_states"),
+                                     self._on_joint_state, 10)
         self.create_service(Trigger, declared("stimulation_stop"), self._on_stop)
         self.get_logger().info(
             f"ready: {len(self.calibration.channels)} channels "
@@ -234,6 +265,20 @@ class FesStimulationNode(Node):
     def _on_heartbeat(self, _message):
         with self._lock:
             self.stimulator.feed(self._now())
+
+    def _on_joint_state(self, message):
+        """The measured angle and velocity of this joint, for the stimulated hold (stamped: its
+        age counts)."""
+        try:
+            k = list(message.name).index(self.joint_name)
+            theta = float(message.position[k])
+            theta_dot = float(message.velocity[k]) if len(message.velocity) > k else 0.0
+        except (ValueError, IndexError):
+            return
+        stamp = message.header.stamp
+        t = (stamp.sec * 1_000_000_000 + stamp.nanosec - self._origin_ns) * 1e-9
+        with self._lock:
+            self.hold.measure(t, theta, theta_dot)
 
     def _on_program(self, message):
         """Check the program (arm, stamp, joint, freshness) and hand it to the converter
@@ -430,11 +475,27 @@ class FesStimulationNode(Node):
             pulse = self.stimulator.pulse(now)
             if pulse is None:
                 return
+            if pulse.state == "holding" and self.hold is not None:
+                self._log_hold_mode(self.hold.feedback)
             if len(self.lateness) < LATENESS_HISTORY:
                 self.lateness.append(now + self.publish_lead - pulse.time)
             self._send(pulse)
             self._align(self.stimulator.next_time())
         self._report()
+
+    def _log_hold_mode(self, feedback):
+        if feedback == self._hold_mode:
+            return
+        self._hold_mode = feedback
+        if feedback:
+            self.get_logger().info(f"holding {self.stimulator.program_id or '(no id)'}'s final "
+                                   f"posture balanced on the measured joint angle")
+        else:
+            self.get_logger().warning(
+                f"holding with the final posture's constant pulses: no joint state of "
+                f"{self.joint_name!r} fresher than {self.hold.gains.max_age:g} s on "
+                f"{names.relative('joint_states')} (co-contraction alone does not hold a "
+                f"stimulated posture: it may drift)")
 
     def _send(self, pulse):
         command = self._command

@@ -25,8 +25,11 @@ Subscriptions:
   (StimulationCommand) instead of programs: each pulse, through the recruitment curves of
   ``calibration_file``, sets u_f, u_e of eq. (5) (the spinal circuit is bypassed) for 1.5 pulse
   periods from its ``header.stamp`` (on the plant clock; a pulse stamped ahead, as
-  fes_stimulation sends them with ``publish_lead`` > 0, waits for its instant; one that arrives
-  after it acts at once and counts in ``late_pulses``); then the muscles relax (u = 0). Until
+  fes_stimulation sends them with ``publish_lead`` > 0, waits for its instant; the simulation
+  runs ``stimulation_lag`` behind the clock, so a pulse this node takes late because its own
+  executor or DDS delayed it still acts at its stamp; one the stimulator sent after its stamp
+  acts from when it was sent; one taken after its instant acts at once and counts in
+  ``late_pulses``); then the muscles relax (u = 0). Until
   the first pulse they keep the rest posture's activation (c_rest / 2 each).
 
 A push (parameters ``push_torque``, ``push_delay``, ``push_duration``): setting
@@ -145,6 +148,13 @@ NODE_PARAMETERS = {
                         "starts late, at its arrival", False),
     "max_start_lead": (2.0, "s", 0.0, 60.0,
                        "a program whose t = 0 lies further ahead at its arrival is refused", False),
+    "stimulation_lag": (0.05, "s", 0.0, 0.5,
+                        "stimulated muscles: the simulation runs this far behind the clock, so "
+                        "that a pulse this node takes up to this long after its stamp (its own "
+                        "executor or DDS delayed it) still acts at its stamp; joint states carry "
+                        "their simulated instants, this much in the past (a sensor latency). A "
+                        "pulse the stimulator sent after its stamp acts from when it was sent (its "
+                        "DDS source timestamp)", True),
 }
 SCHEMA = Schema("spinal_plant", [
     *model_entries(),
@@ -196,6 +206,8 @@ class SpinalPlantNode(Node):
         self.clock_lag = 0.0  # s the simulation is behind the clock after the last catch-up
         self._period = 1.0 / self._value("publish_rate")
         self._time_per_tick = self._value("simulated_time_per_tick")
+        self._simulation_lag_ns = (int(round(self._value("stimulation_lag") * 1e9))
+                                   if muscles == "stimulated" else 0)
         self._ticks = 0
         self._origin_ns = None  # node-clock time of simulated t = 0: the first tick or input
         self.programs_executed = 0
@@ -342,13 +354,25 @@ class SpinalPlantNode(Node):
 
     # -- stimulated muscles (FES round trip) ----------------------------------------------------
     def _subscribe_stimulation(self):
-        self.create_subscription(StimulationCommand, names.relative("stimulation_command"),
-                                 self._on_stimulation, 10)
+        self._stimulation = self.create_subscription(
+            StimulationCommand, names.relative("stimulation_command"), self._on_stimulation, 10)
 
-    def _on_stimulation(self, message):
+    def _take_pending_pulses(self):
+        """Apply the pulses already received before integrating past their instants: after a
+        stall the executor runs the tick's timer before the subscription (rclpy's order), and
+        the pulses waiting would all act late."""
+        while True:
+            with self._stimulation.handle:
+                taken = self._stimulation.handle.take_message(StimulationCommand, False)
+            if taken is None:
+                return
+            self._on_stimulation(*taken)
+
+    def _on_stimulation(self, message, info):
         """Pulses -> recruitment curves -> u_f, u_e, held for 1.5 periods from the pulse's
-        stamp (a pulse stamped ahead waits for its instant; one already past acts on arrival
-        and counts as late; a zero stamp: on arrival)."""
+        stamp, or from when it was sent if that was later (a pulse stamped ahead waits for its
+        instant, and the simulation runs ``stimulation_lag`` behind the clock; one taken after
+        its instant acts on arrival and counts as late; a zero stamp: on arrival)."""
         try:
             drives = self.calibration.drives(list(message.channels), list(message.pulse_width),
                                              list(message.current))
@@ -359,8 +383,12 @@ class SpinalPlantNode(Node):
                 self.follow_clock()
                 stamp_ns = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
                 # stamps are node-clock times: on simulated time (ticks) they mean nothing here
-                at = ((stamp_ns - self._origin_ns) * 1e-9 if stamp_ns and self._origin_ns
-                      is not None and self._time_per_tick <= 0.0 else None)
+                at = None
+                if stamp_ns and self._origin_ns is not None and self._time_per_tick <= 0.0:
+                    # DDS source timestamps are system time: not comparable on /clock
+                    sent_ns = (0 if self.get_clock().ros_time_is_active
+                               else info.get("source_timestamp") or 0)
+                    at = (max(stamp_ns, sent_ns) - self._origin_ns) * 1e-9
                 if self.plant.set_drives(*drives, at=at,
                                          timeout=STIMULATION_HOLD_PERIODS / message.frequency):
                     self.late_pulses += 1
@@ -375,14 +403,16 @@ class SpinalPlantNode(Node):
             throttle_duration_sec=WARNING_THROTTLE)
 
     def follow_clock(self, now_ns=None):
-        """In real time, integrate whole steps up to the node clock (``now_ns``, default: now) so
-        that an input takes effect at its arrival; if the simulation is more than MAX_CATCH_UP
+        """In real time, integrate whole steps up to the node clock (``now_ns``, default: now;
+        with stimulated muscles ``stimulation_lag`` behind it) so that an input takes effect at
+        its arrival; if the simulation is more than MAX_CATCH_UP
         behind, skip ahead instead: the gap is added to ``skipped_time`` and not integrated.
         Call with the lock held. Does nothing with ``simulated_time_per_tick`` > 0."""
         if self._time_per_tick > 0.0:
             return
         if now_ns is None:
             now_ns = self.get_clock().now().nanoseconds
+        now_ns -= self._simulation_lag_ns
         if self._origin_ns is None:
             self._origin_ns = now_ns
         lag_ns = now_ns - self._origin_ns - int(round(self.plant.t * 1e9))
@@ -526,7 +556,7 @@ class SpinalPlantNode(Node):
     def _tick(self):
         now_ns = self.get_clock().now().nanoseconds
         if self._origin_ns is None:
-            self._origin_ns = now_ns
+            self._origin_ns = now_ns - self._simulation_lag_ns
         interval_ns = now_ns - (self._last_tick_ns or now_ns)
         self._last_tick_ns = now_ns
         if interval_ns > LATE_FACTOR * self._period * 1e9:
@@ -535,6 +565,8 @@ class SpinalPlantNode(Node):
                 f"late tick: {interval_ns * 1e-6:.1f} ms after the previous one "
                 f"({self.late_cycles} late so far); catching up",
                 throttle_duration_sec=WARNING_THROTTLE)
+        if self.plant.muscles == "stimulated" and self._time_per_tick <= 0.0:
+            self._take_pending_pulses()
         with self._lock:
             self._ticks += 1
             if self._time_per_tick > 0.0:
@@ -616,7 +648,7 @@ class SpinalPlantNode(Node):
     @property
     def counters(self):
         """Diagnostics: rejected messages, late ticks, skipped time [s], watchdog timeouts,
-        programs, parameter mismatches, stimulation pulses that arrived after their stamp."""
+        programs, parameter mismatches, stimulation pulses that acted after their instant."""
         return {"rejected_messages": self.rejected_messages, "late_cycles": self.late_cycles,
                 "skipped_time": self.skipped_time,
                 "watchdog_timeouts": self.plant.watchdog_timeouts,

@@ -4,7 +4,8 @@
   calibration file, plausible physical ranges;
 * :mod:`.design`: the pulse schedule of a program (the drives each pulse must realise: period
   means, or ``matched`` with CasADi's exact Jacobians) and the channel values;
-* :mod:`.stimulator`: the stimulator's safety logic (arm, start, hold, ramps, stops, refusals).
+* :mod:`.stimulator`: the stimulator's safety logic (arm, start, hold, ramps, stops, refusals);
+* :mod:`.hold`: the stimulated hold balanced on the measured joint angle.
 
 The public names are re-exported here (``from elbow_motor_program.core.outputs.stimulation import
 Stimulator``).
@@ -37,6 +38,7 @@ from elbow_motor_program.core.outputs.stimulation.design import (
     pulse_outputs,
     stimulation_schedule,
 )
+from elbow_motor_program.core.outputs.stimulation.hold import StimulatedHold, StimulatedHoldGains
 from elbow_motor_program.core.outputs.stimulation.stimulator import (
     OPTION_RANGES,
     Pulse,
@@ -50,5 +52,6 @@ __all__ = [
     "with_overrides", "DESIGN_BLOCK", "DESIGN_LOOKAHEAD", "DESIGN_SUBSTEPS",
     "DESIGN_VELOCITY_WEIGHT", "DESIGN_WEIGHT", "DRIVE_DESIGNS", "MEAN_POINTS",
     "StimulationSchedule", "matched_drives", "program_drives", "pulse_outputs",
-    "stimulation_schedule", "OPTION_RANGES", "Pulse", "StimulationOptions", "Stimulator",
+    "stimulation_schedule", "StimulatedHold", "StimulatedHoldGains", "OPTION_RANGES", "Pulse",
+    "StimulationOptions", "Stimulator",
 ]

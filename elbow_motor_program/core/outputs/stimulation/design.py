@@ -52,7 +52,8 @@ class StimulationSchedule:
     """Pulses of a program: ``time`` [s from its start] (k / frequency), ``drives`` 2 x P
     (u_f, u_e per pulse, as ``design`` chose them), ``values`` C x P (q per channel, calibration
     order), ``hold`` (q per channel of the final posture, sent for hold_after_end), ``design``
-    (one of :data:`DRIVE_DESIGNS`)."""
+    (one of :data:`DRIVE_DESIGNS`), ``final_theta`` (the planned final angle: the posture the
+    stimulated hold keeps)."""
 
     time: np.ndarray
     drives: np.ndarray
@@ -60,6 +61,7 @@ class StimulationSchedule:
     calibration: Calibration = field(repr=False)
     hold: np.ndarray = None  # q per channel of the final posture, held after the end
     design: str = "matched"  # how the drives were chosen (DRIVE_DESIGNS)
+    final_theta: float = math.nan  # the planned final angle [rad]: the posture held
 
     def outputs(self, k):
         """(pulse_widths, currents, drives per channel) of pulse k."""
@@ -278,6 +280,7 @@ def stimulation_schedule(commands, states, params, calibration, frequency,
                 f"the final posture needs a {channel.muscle} drive of "
                 f"{end[MUSCLES.index(channel.muscle)]:.3f}; channel {channel.name!r} reaches at "
                 f"most {channel.max_drive:.3f}")
-    return StimulationSchedule(times, drives, values, calibration, hold, design)
+    return StimulationSchedule(times, drives, values, calibration, hold, design,
+                               float(np.asarray(states)[0, -1]))
 
 

@@ -7,8 +7,9 @@ dead upstream (nothing fed to the watchdog for ``watchdog_timeout``) and a pulse
 muscle's recruited drive in proportion (flexor and extensor keep their ratio, so their torques
 stay balanced), so every ramp pulse's charge lies between the last pulse's and the motor
 threshold's, then the explicit zero. After a program's end its final posture's pulses hold (the
-model's hold, co-contraction) until told otherwise (``hold_after_end`` = 0) or for
-``hold_after_end``, then the same ramp. A late pulse is sent late, never skipped, so the step bound
+model's hold, co-contraction; with a :class:`~.hold.StimulatedHold` balanced on the measured
+joint angle) until told otherwise (``hold_after_end`` = 0) or for ``hold_after_end``, then the
+same ramp. A late pulse is sent late, never skipped, so the step bound
 holds for what is delivered.
 """
 
@@ -106,9 +107,10 @@ class Stimulator:
     :meth:`take_events` for what happened since ((event, program_id, message) with event one of
     :data:`EVENTS`)."""
 
-    def __init__(self, calibration, options=StimulationOptions(), armed=False):
+    def __init__(self, calibration, options=StimulationOptions(), armed=False, hold=None):
         calibration.check_ramp(options)
         self.calibration, self.options = calibration, options
+        self.hold = hold  # a StimulatedHold (the posture held on the measured angle) or None
         self.state = "idle"
         self.message = ""
         self.armed = bool(armed)
@@ -184,6 +186,8 @@ class Stimulator:
         """The values last delivered before a program starting at ``instant`` takes over (a
         splice into the running or holding phase; otherwise the values last delivered)."""
         if self.state not in ("running", "holding") or instant <= self.next_time() + 1e-9:
+            return self.last
+        if self.state == "holding" and self.hold is not None:  # balanced on the measurement
             return self.last
         index = int(round((self._last_before(instant) - self._origin) / self.options.period))
         if index < self._index:
@@ -298,6 +302,8 @@ class Stimulator:
         if self.state == "running" and self._index >= self._schedule.values.shape[1]:
             self.state, self._hold = "holding", self._schedule.hold
             self._hold_until = due + self._hold_length()
+            if self.hold is not None:
+                self.hold.start(self._schedule.final_theta)
             self._event("ended", "program ended: holding the final posture "
                         + ("until told otherwise" if math.isinf(self._hold_length()) else
                            f"for {self.options.hold_after_end:g} s"))
@@ -309,7 +315,8 @@ class Stimulator:
             if self._index == 0:
                 self._event("started", "first pulse of the program sent")
         elif self.state == "holding":
-            values = self._hold
+            values = (self._hold if self.hold is None
+                      else self.hold.values(due, self._hold, self.last))
         else:
             ramp, done = self._ramp
             values = ramp[:, min(done, ramp.shape[1] - 1)]
