@@ -58,7 +58,7 @@ ros2-tools: $(ROS2_TOOLS)
 # phases always run, the status is the first failure's. Not the default: on a fresh clone one
 # wall-clock chain test (ros2 action send_goal) failed beside the other worker's process starts.
 TEST_WORKERS ?= 1
-PYTEST := PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python -m pytest -p pytest_timeout -q
+PYTEST := PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python -m pytest -p pytest_timeout -q --durations=15
 test: link $(if $(ROS2_TOOLS_SOURCE),ros2-tools)
 	$(RUN) ruff check elbow_motor_program tests benchmarks
 	$(RUN) if [ $(TEST_WORKERS) -le 1 ]; then $(PYTEST) tests; else status=0; \

@@ -173,8 +173,11 @@ def _read_until(stream, marker, limit=100_000):
 
 def test_interrupted_build_resumes_without_recomputing(tmp_path):
     path = tmp_path / "interrupted.h5"
+    # 12 programs (about 10 s at 1.2 programs/s): the signal still comes during the build when
+    # the test's own process is slow to read the first progress line (with 6, a CI run's build
+    # had finished before it)
     grid = ["--amplitudes", "20", "30", "36", "--pulse-heights", "1", "--durations", "0.25",
-            "0.3", "--out", str(path), "--workers", "1"]
+            "0.3", "0.35", "0.4", "--out", str(path), "--workers", "1"]
     process = _cli("library", "build", *grid)
     try:
         seen = _read_until(process.stderr, b" programs (0 kept")  # the first finished entry
@@ -188,14 +191,14 @@ def test_interrupted_build_resumes_without_recomputing(tmp_path):
     assert "run the same command to compute the rest" in error.decode()
     with h5py.File(path, "r") as f:
         kept = int(f["done"][()].sum())
-    assert 1 <= kept < 6
+    assert 1 <= kept < 12
     resumed = _cli("library", "build", *grid)
     output, error = resumed.communicate(timeout=120)
     assert resumed.returncode == 0, error.decode()
-    assert f"{6 - kept} programs computed" in output.decode()
+    assert f"{12 - kept} programs computed" in output.decode()
     assert f"{kept} kept from an earlier run" in output.decode()
     library = ProgramLibrary(path)
-    assert library.size == (6, 6)
+    assert library.size == (12, 12)
 
 
 def test_reproduction_runner_on_a_dask_client(planner):
