@@ -13,7 +13,9 @@ from dataclasses import dataclass
 import json
 import math
 from pathlib import Path
+import signal
 import sys
+import threading
 import time
 
 import h5py
@@ -28,6 +30,8 @@ from elbow_motor_program.core.planning.service import planner_entry
 
 #: Seconds between two progress lines on stderr.
 PROGRESS_PERIOD = 1.0
+#: How often the build looks for Ctrl-C while it waits for results [s].
+INTERRUPT_POLL = 0.2
 
 
 def solve_entry(amplitude, p_h, duration, p0, params, intervals, options, coactivation_ends="rest"):
@@ -170,7 +174,6 @@ def _client(scheduler, workers, processes):
                                     f"there ({error})") from None
     # The workers ignore Ctrl-C (they inherit the ignored SIGINT): the build stops them itself
     # when interrupted, keeping the finished entries, instead of each printing a traceback.
-    import signal
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
@@ -178,6 +181,33 @@ def _client(scheduler, workers, processes):
     finally:
         signal.signal(signal.SIGINT, previous)
     return Client(cluster), cluster
+
+
+class _Interruption:
+    """Ctrl-C during the build, seen between two results (a KeyboardInterrupt raised at any
+    bytecode can land in a finalizer or a library's handler and be lost: a CI run's build went on
+    to the end after SIGINT). In the main thread only; elsewhere the caller's handling stands."""
+
+    def __init__(self):
+        self.signalled = False
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, _signum, _frame):
+        self.signalled = True
+
+    def check(self):
+        if self.signalled:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *_):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        return False
 
 
 def stderr_progress(done, total, kept, rate):
@@ -222,9 +252,10 @@ def build_library(path, amplitudes, pulse_heights, durations, params=ModelParame
         if not exists:
             _create(path, axes, params, intervals, options, coactivation_ends)
         futures = []
+        interrupted = _Interruption()
         try:
-            from distributed import as_completed
-            with h5py.File(path, "r+", libver="latest") as f:
+            from distributed import wait
+            with interrupted, h5py.File(path, "r+", libver="latest") as f:
                 f.swmr_mode = True  # the file on disk stays consistent between writes
                 p0 = f["p0"][()]
                 futures = [client.submit(solve_entry, axes[0][i], axes[1][j], axes[2][k], p0[i],
@@ -232,21 +263,30 @@ def build_library(path, amplitudes, pulse_heights, durations, params=ModelParame
                            for i, j, k in missing]
                 where = {future.key: index for future, index in zip(futures, missing)}
                 last = 0.0
-                for future in as_completed(futures):
-                    result = future.result()
-                    index = where[future.key]
-                    result["status"] = result["status"].encode()[:48]
-                    for name in ("success", "cost", "iterations", "status", "decision", "lam_x",
-                                 "lam_g"):
-                        f[name][index] = result[name]
-                    f["done"][index] = True
-                    f.flush()
-                    computed += 1
-                    succeeded += bool(result["success"])
-                    now = time.perf_counter()
-                    if progress and (now - last >= PROGRESS_PERIOD or computed == len(missing)):
-                        progress(kept + computed, total, kept, computed / (now - start))
-                        last = now
+                pending = set(futures)
+                while pending:
+                    interrupted.check()
+                    try:
+                        finished, pending = wait(pending, timeout=INTERRUPT_POLL,
+                                                 return_when="FIRST_COMPLETED")
+                    except TimeoutError:  # none finished meanwhile (Dask raises it)
+                        continue
+                    for future in finished:
+                        interrupted.check()
+                        result = future.result()
+                        index = where[future.key]
+                        result["status"] = result["status"].encode()[:48]
+                        for name in ("success", "cost", "iterations", "status", "decision", "lam_x",
+                                     "lam_g"):
+                            f[name][index] = result[name]
+                        f["done"][index] = True
+                        f.flush()
+                        computed += 1
+                        succeeded += bool(result["success"])
+                        now = time.perf_counter()
+                        if progress and (now - last >= PROGRESS_PERIOD or computed == len(missing)):
+                            progress(kept + computed, total, kept, computed / (now - start))
+                            last = now
         finally:
             import logging
             for future in futures:
