@@ -70,6 +70,23 @@ def test_ramps_have_no_step_and_the_schedule_splices_them():
     assert schedule.withdraw("ramp") == []
 
 
+def test_a_withdrawn_program_gives_back_what_its_splice_dropped():
+    """A replan spliced before the start of the program it replaced dropped that program; the
+    executor refused the replan and runs the program still: withdrawing the replan brings it
+    back (before, the mirror kept the rest posture's beta, and every later replan and hold
+    update stepped the equilibrium by 26-46 deg and was refused)."""
+    commands = ramp_commands(1.0, 1.2, 1.0, 0.1, 0.1, 0.001)
+    schedule = CommandSchedule(1.0, 0.1, 0.1)
+    schedule.splice(CommandProgram.of(0.5, commands, "movement"))
+    schedule.splice(CommandProgram.of(0.3, commands, "replan", supersedes="movement"))
+    assert [p.program_id for p in schedule.programs] == ["replan"]
+    schedule.splice(CommandProgram.of(0.45, commands, "hold", supersedes="replan"))
+    assert schedule.withdraw("replan") == ["replan", "hold"]
+    assert [p.program_id for p in schedule.programs] == ["movement"]
+    assert schedule.command_at(0.4) == (1.0, 0.1)
+    assert schedule.command_at(0.55)[0] == pytest.approx(1.1)
+
+
 def _judge(run, movement):
     p0, pf, duration = movement
     end = run.start + run.program.request.duration
@@ -217,10 +234,10 @@ def test_a_refused_movement_ends_the_goal_and_leaves_the_plant_alone():
 
 class _RefusingHolds:
     """A plant that refuses the hold updates (its 10 ms ramps; with ``movements``: the
-    programs longer than 0.2 s) whose order is in ``refuse`` (1 the first), as a plant refuses
+    programs longer than ``longer_than``) whose order is in ``refuse`` (1 the first), as a plant refuses
     programs that arrive after max_start_delay on a busy host."""
 
-    def __init__(self, refuse, movements=False):
+    def __init__(self, refuse, movements=False, longer_than=0.2):
         from elbow_motor_program.core.execution.plant import PlantSimulator
         refuse, holds = set(refuse), [0]
 
@@ -228,7 +245,7 @@ class _RefusingHolds:
             def load_program(self, commands, start_time=None, program_id="", supersedes=None):
                 commands = np.asarray(commands)
                 span = commands[0, -1] - commands[0, 0]
-                if (span > 0.2) if movements else abs(span - 0.01) < 1e-9:
+                if (span > longer_than) if movements else abs(span - 0.01) < 1e-9:
                     holds[0] += 1
                     if holds[0] in refuse:
                         self._reject("program is stale: its t = 0 was 0.062 s ago at its "
@@ -295,6 +312,32 @@ def test_a_plant_that_refuses_every_first_program_ends_the_goal():
     assert run.outcome is not None and run.outcome.status == "aborted"
     assert "the plant refused the movement" in run.outcome.message, run.outcome.message
     assert run.executor.refused_starts == settings.max_refused_starts
+
+
+@pytest.mark.parametrize("refused", [{2}, {3}, {2, 3}])
+@pytest.mark.parametrize("refusal_delay", [0.0, 0.03])
+def test_refused_replans_leave_the_loop_on_the_program_before_them(refused, refusal_delay):
+    """Replans refused on the 30 %-weaker flexor (a CI run: a replan spliced where the plant's
+    commands differed from the mirror's; here the first spliced before the movement's start):
+    each is withdrawn, the plant runs the program before it, later replans start from there
+    and the goal reaches Pf."""
+    with _RefusingHolds(refused, movements=True) as plant:
+        run = simulate(Goal(D(70), 1.0, 0.3, True), NOMINAL, NOMINAL.replace(kappa_f=175.0),
+                       theta0=D(111), refusal_delay=refusal_delay)
+    assert plant.holds[0] > max(refused)  # a replan came after the refused ones
+    assert run.outcome is not None and run.outcome.status == "succeeded", run.outcome.message
+    assert run.executor.refused_replans == len(refused), run.events
+    assert abs(run.theta[-1] - D(70)) <= Goal(D(70)).validated(NOMINAL).tolerance
+
+
+def test_a_plant_that_refuses_every_replan_ends_the_goal():
+    settings = ClosedLoopSettings()
+    with _RefusingHolds(range(2, 1000), movements=True, longer_than=0.05):
+        run = simulate(Goal(D(70), 1.0, 0.3, True), NOMINAL, NOMINAL.replace(kappa_f=175.0),
+                       settings, theta0=D(111))
+    assert run.outcome is not None and run.outcome.status == "aborted"
+    assert "the plant refused the replan" in run.outcome.message, run.outcome.message
+    assert run.executor.refused_replans == settings.max_refused_replans
 
 
 @pytest.mark.parametrize("p0, pf", [(85, 125), (125, 85)])

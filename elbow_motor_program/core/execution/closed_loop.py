@@ -27,8 +27,10 @@ that instant, so its beta[0] is the command in force there: no step.
 * Late starts: a program the plant starts after its stamp (it arrived late) moves in the mirror
   to where the plant runs it (:meth:`ClosedLoopExecutor.plant_started`).
 * Refusals: a program the plant refuses is withdrawn from the mirror with the programs that
-  continued it; refused hold updates are made again (``max_refused_holds``), a refused first
-  program is planned again (``max_refused_starts``); any other refusal ends the goal.
+  continued it (and gets back what its splice dropped); refused hold updates are made again
+  (``max_refused_holds``), a refused first program is planned again (``max_refused_starts``),
+  a refused replan leaves the loop on the program before it (``max_refused_replans``); any
+  other refusal ends the goal.
 * The hold, after every movement and stop: the damped hold law of
   :mod:`~elbow_motor_program.core.execution.hold` (damping always; integral action and the
   estimated equilibrium with ``replan``), sent as short ramps (never a step) every
@@ -94,6 +96,9 @@ class ClosedLoopSettings:
             ends: on a busy host an update can arrive later than the plant's max_start_delay.
         max_refused_starts: how often a refused first program (stale on arrival, say: the
             limb has not moved) is planned again, from a doubled lead, before the goal ends.
+        max_refused_replans: replans the plant may refuse in a goal (each withdrawn with those
+            sent after it; the plant runs the program before it, and the next replan starts
+            from there) before the goal ends.
         settle_window: time within tolerance and still that ends a goal [s].
         settle_velocity: |theta_dot| below which the joint counts as still [rad/s].
         rest_velocity, rest_window: a stop ends when |theta_dot| stays below rest_velocity
@@ -126,6 +131,7 @@ class ClosedLoopSettings:
     hold_update_period: float = 0.01
     max_refused_holds: int = 5
     max_refused_starts: int = 2
+    max_refused_replans: int = 3
     settle_window: float = 0.2
     settle_velocity: float = 0.02
     rest_velocity: float = 0.05
@@ -248,6 +254,7 @@ class ClosedLoopExecutor:
         self.sent = {}  # program id -> purpose
         self.refused_holds = 0
         self.refused_starts = 0
+        self.refused_replans = 0
         self.outcome = None
         self._still_since = None  # the hold's dormancy
         self._last_measurement = -math.inf
@@ -670,8 +677,9 @@ class ClosedLoopExecutor:
         it (they continue it). A refused hold update (late on a busy host, say) is withdrawn
         and the hold goes on from what the plant runs, up to ``max_refused_holds`` times; a
         refused first program (the limb never left its rest) is planned again from a doubled
-        lead, up to ``max_refused_starts`` times; any other refusal ends the goal (the plant
-        does not execute what the loop believes)."""
+        lead, up to ``max_refused_starts`` times; a refused replan leaves the plant on the
+        program before it, which the loop follows on, up to ``max_refused_replans`` times; any
+        other refusal ends the goal (the plant does not execute what the loop believes)."""
         purpose = self.sent.get(program_id)
         if purpose is None:
             return None
@@ -687,6 +695,10 @@ class ClosedLoopExecutor:
         if purpose == "movement" and self._stop is None and self.outcome is None \
                 and self.refused_starts < self.settings.max_refused_starts:
             return self._start_again()
+        if purpose == "replan" and self._stop is None and self.outcome is None \
+                and self.refused_replans < self.settings.max_refused_replans:
+            self.refused_replans += 1
+            return None  # the plant runs what came before it; the next replan starts there
         _, x = self.tracker.state
         return self._finish(False, x[0], f"the plant refused the {purpose}: {reason}")
 

@@ -13,6 +13,7 @@ the hold follows at its end).
 """
 
 from bisect import bisect_right
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 import math
 
@@ -27,6 +28,9 @@ MAX_PROGRAM_SAMPLES = 100_000
 MAX_PROGRAM_DURATION = 60.0
 #: Programs that ended this long before the present are forgotten [s].
 HISTORY = 1.0
+#: Splices whose dropped programs are kept for withdraw (a refusal comes within a second: a
+#: hundred hold updates at most).
+DROPPED_KEPT = 256
 
 
 def validate_commands(commands, max_samples=MAX_PROGRAM_SAMPLES, max_duration=MAX_PROGRAM_DURATION):
@@ -121,11 +125,17 @@ class CommandSchedule:
         self.c_rest = float(c_rest)
         self.programs = []  # in start order; each in force until the next one's start
         self._starts = []
+        # the programs each recent splice dropped (program id -> list), for withdraw
+        self._dropped = OrderedDict()
 
     # -- building ---------------------------------------------------------------------------
     def splice(self, program):
         """``program`` takes over at its start; programs starting at or after it are dropped."""
         keep = bisect_right(self._starts, program.start - 2 * KNOT_TOLERANCE)
+        if program.program_id:
+            self._dropped[program.program_id] = self.programs[keep:]
+            while len(self._dropped) > DROPPED_KEPT:
+                self._dropped.popitem(last=False)
         del self.programs[keep:], self._starts[keep:]
         self.programs.append(program)
         self._starts.append(program.start)
@@ -135,16 +145,24 @@ class CommandSchedule:
         """An independent copy (the programs themselves are immutable)."""
         other = CommandSchedule(self.initial[0], self.initial[1], self.c_rest)
         other.programs, other._starts = list(self.programs), list(self._starts)
+        other._dropped = OrderedDict((key, list(value)) for key, value in self._dropped.items())
         return other
 
     def withdraw(self, program_id):
         """Remove the program ``program_id`` (refused by the executor: it never ran) and the
         programs spliced after it (they continue it: the executor refuses them too); what was
-        in force before it goes on. Returns the ids removed (none if it is not here)."""
+        in force before it goes on, including the programs its splice dropped (a replan
+        spliced before the start of the program it replaced: the executor still runs that
+        one). Returns the ids removed (none if it is not here)."""
         for i, program in enumerate(self.programs):
             if program.program_id == program_id:
                 removed = [p.program_id for p in self.programs[i:]]
                 del self.programs[i:], self._starts[i:]
+                restored = self._dropped.pop(program_id, [])
+                for key in removed:
+                    self._dropped.pop(key, None)
+                self.programs.extend(restored)
+                self._starts.extend(p.start for p in restored)
                 return removed
         return []
 
