@@ -18,7 +18,7 @@ latency (joint-state latency, the pulse period, the publish lead) from eating th
 the paper's own reflex gain (gain 1) on the raw angle rings and loses stability with 40 ms of
 delay at 40 Hz. Chosen on the stimulated plant after the Fig. 2 movement across the closed-loop
 matrix's mismatches and a 1 N*m push, judged over the last 0.5 s of 8 s
-(tests/test_stimulated_hold.py): the defaults stay within 0.05 deg of Pf and 0.13 deg
+(tests/test_stimulated_hold.py): the defaults stay within 0.19 deg of Pf and 0.14 deg
 peak-to-peak with the angle 80-300 ms old; without the prediction the same gains left 0.7 deg
 and a 2.9 deg limit cycle at 200 ms and 35 deg at 300 ms, and gains (0.2, 0.15) with it 85 deg at
 300 ms. Without a fresh measurement (older than ``max_age``) the hold falls back to the final
@@ -55,7 +55,7 @@ class StimulatedHold:
     def __init__(self, calibration, params, frequency, gains=StimulatedHoldGains()):
         self.calibration, self.params, self.gains = calibration, params, gains
         self.period = 1.0 / frequency
-        self._measured = None  # (t, theta) on the stimulator's clock
+        self._measured = None  # (t, theta, theta_dot), t on the stimulator's clock
         self.pf = math.nan
         self.integral = 0.0
         self.feedback = False  # whether the last hold pulse used a measurement
@@ -107,7 +107,6 @@ class StimulatedHold:
         for i, channel in enumerate(self.calibration.channels):
             target = float(channel.stimulation(drives[channel.muscle]))
             # the law's own slew: the step bound holds for what is delivered
-            step = channel.max_step
-            values[i] = min(max(target, last[i] - step), last[i] + step)
+            values[i] = min(max(target, last[i] - channel.max_step), last[i] + channel.max_step)
         return values
 
