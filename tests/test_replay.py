@@ -32,7 +32,7 @@ from elbow_motor_program.apps.cli import main
 from elbow_motor_program.core.errors import LogError
 from elbow_motor_program.core.execution.plant import PlantSimulator
 from elbow_motor_program.ros.recorder_node import RecorderNode
-from elbow_motor_program.recording.replay import EXACT, replay_offline
+from elbow_motor_program.recording.replay import EXACT, LATE_SEARCH, replay_offline
 from elbow_motor_program.ros.conversions import commands_message
 from elbow_motor_program_interfaces.msg import MotorProgram
 from elbow_motor_program.ros.qos import PARAMETERS_QOS, PROGRAM_QOS
@@ -161,16 +161,20 @@ def test_offline_replay_uses_the_recorded_parameters(recorded_run, tmp_path, cap
         replay_offline(tmp_path / "no_inputs")
 
 
-def test_offline_replay_finds_an_input_the_plant_took_late(tmp_path):
-    """A plant whose callback ran late (a busy CPU) took an external torque 16 ms after its
-    reception, three 5 ms ticks later: beyond the ticks around the reception, still found."""
+@pytest.mark.parametrize("delay", [0.0157, 0.0427, 0.2277])
+def test_offline_replay_finds_an_input_the_plant_took_late(tmp_path, delay):
+    """A plant whose callback ran late (a busy CPU) took an external torque ``delay`` after
+    its reception (3 to 45 of its 5 ms ticks later; CI saw more than 5): beyond the ticks
+    around the reception, still found, up to LATE_SEARCH."""
+    assert delay < LATE_SEARCH
     plant, t0 = PlantSimulator(theta=D(90)), 1_700_000_000_000_000_000
-    received, applied = 0.1023, 0.118  # s
+    received = 0.1023  # s
+    applied = received + delay
     with BagWriter(tmp_path / "late") as writer:
         joints = writer.add_topic(JOINT_STATES_TOPIC, "sensor_msgs/msg/JointState")
         torque = writer.add_topic("/spinal_plant/external_torque", "std_msgs/msg/Float64")
         writer.write(torque, float64(0.5), t0 + round(received * 1e9))
-        for tick in range(81):  # 200 Hz for 0.4 s, stamps = reception times
+        for tick in range(121):  # 200 Hz for 0.6 s, stamps = reception times
             t = tick * 0.005
             if plant.t < applied <= t:
                 plant.advance_to(applied)

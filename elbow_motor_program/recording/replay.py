@@ -13,7 +13,8 @@ external torques, parameter changes) takes effect on an integration step near it
 (reception times are mapped onto the stamps by interpolation); which step exactly the bag does not
 hold, since the plant takes an input on the step its own clock is in when the callback runs. So
 each input, in order, is put on the step, among those within the ticks around its reception and
-nearest first (then those of up to five ticks later, for a callback that a busy CPU delayed), that
+nearest first (then those of the ticks up to :data:`LATE_SEARCH` later, for a callback that a busy
+CPU delayed), that
 reproduces the recorded joint states up to the next input to :data:`EXACT` (each try re-runs the
 simulation from the start, about 4 us per simulated step). Programs need no search: the plant
 reports on ``~/status`` (PlantStatus) the joint-state stamp of each accepted program's t = 0, and
@@ -46,7 +47,9 @@ EXACT = 1e-9
 #: Joint velocity below which the plant counts as at rest before the first input [rad/s].
 REST_VELOCITY = 1e-6
 _SEARCH_MARGIN = 2  # steps tried beyond the ticks that bracket a program's reception
-_LATE_TICKS = 5  # if none of those reproduces it: the steps of up to this many ticks later
+#: If none of those reproduces an input: the ticks up to this much later are tried [s]. On a
+#: loaded 2-core host a plant's callback ran 25 ms and more after the reception.
+LATE_SEARCH = 0.25
 _TAIL = 0.1  # s: a program's search window extends this far beyond its end
 
 
@@ -189,6 +192,9 @@ class _Rerun:
         self.s0 = recording.stamp[origin]
         self.plant = PlantSimulator(params, options, float(recording.theta[origin]))
         self.sample_steps = np.rint((recording.stamp - self.s0) / self.step_ns).astype(np.int64)
+        #: the plant's tick: the usual spacing of its joint samples [s]
+        self.tick = (float(np.median(np.diff(recording.stamp))) * 1e-9
+                     if len(recording.stamp) > 1 else options.step)
 
     def steps(self, stamp):
         return int(round((stamp - self.s0) / self.step_ns))
@@ -298,9 +304,10 @@ def replay_offline(path):
             candidates = candidates[:1]
         else:  # then the ticks after those, in case the plant took the input late (a busy CPU);
             # a parameter change is published after the plant applied it: earlier ticks too
-            shifts = list(range(1, _LATE_TICKS + 1))
+            late_ticks = max(1, math.ceil(LATE_SEARCH / rerun.tick))
+            shifts = list(range(1, late_ticks + 1))
             if entry.kind == "parameters":
-                shifts += [-shift for shift in range(1, _LATE_TICKS + 1)]
+                shifts += [-shift for shift in range(1, late_ticks + 1)]
             candidates = itertools.chain(candidates, *(
                 (k for k in rerun.candidates(entry, later) if not steps or k >= steps[-1])
                 for later in shifts))
