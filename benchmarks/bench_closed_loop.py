@@ -69,18 +69,26 @@ def case(plant, push, p0, pf, duration, replan, settings=ClosedLoopSettings()):
     return (status, replans, *judge(run, p0, pf))
 
 
+def with_setting(settings, name, value):
+    """``settings`` with field ``name`` (``hold.<field>`` for the hold's gains) set to
+    ``value``."""
+    if name.startswith("hold."):
+        return replace(settings, hold=with_setting(settings.hold, name[5:], value))
+    kind = type(getattr(settings, name))
+    return replace(settings, **{name: value == "true" if kind is bool else kind(value)})
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="the 20 deg movements only (a smoke run)")
     parser.add_argument("--setting", action="append", default=[], metavar="NAME=VALUE",
-                        help="a ClosedLoopSettings field for the closed loop (to compare variants)")
+                        help="a ClosedLoopSettings field for the closed loop (hold.<field> for its "
+                        "HoldGains; to compare variants)")
     args = parser.parse_args(argv)
     settings = ClosedLoopSettings()
     for item in args.setting:
-        name, value = item.split("=", 1)
-        kind = type(getattr(settings, name))
-        settings = replace(settings, **{name: value == "true" if kind is bool else kind(value)})
+        settings = with_setting(settings, *item.split("=", 1))
     rows = [(label, name, p0, pf, duration) for label, p0, pf, duration in movements(args.quick)
             for name in PLANTS]
     rows += [(label, "nominal", p0, pf, duration) for amplitude, duration in

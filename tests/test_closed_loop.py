@@ -110,6 +110,28 @@ def test_the_closed_loop_reaches_pf_on_mismatched_plants(movement, case):
     assert np.all((run.theta >= NOMINAL.theta_min) & (run.theta <= NOMINAL.theta_max))
 
 
+#: Matrix cases (benchmarks/bench_closed_loop.py) whose residual predicted miss lay between the
+#: targets' 0.5 deg and the former 1 deg replan threshold: the hold pulled it in after the end
+#: and rang 0.42-0.79 deg peak-to-peak.
+RESIDUAL_MISSES = {"flexion 70 -> 110 deg, inertia +50 %": (70.0, 110.0, 0.4, "inertia +50 %"),
+                   "extension 110 -> 70 deg, inertia +50 %": (110.0, 70.0, 0.4, "inertia +50 %"),
+                   "flexion 70 -> 130 deg, flexor -30 %": (70.0, 130.0, 0.6, "flexor -30 %"),
+                   "flexion 70 -> 110 deg, 100 ms push": (70.0, 110.0, 0.4,
+                                                           "push 2 N*m for 100 ms")}
+
+
+@pytest.mark.parametrize("case", RESIDUAL_MISSES.values(), ids=RESIDUAL_MISSES)
+def test_a_predicted_miss_beyond_the_target_is_replanned_and_the_hold_meets_the_targets(case):
+    p0, pf, duration, name = case
+    plant, push = MISMATCHES[name]
+    run = simulate(Goal(D(pf), 1.0, duration, True), NOMINAL, plant, theta0=D(p0), push=push,
+                   extra_time=3.5)
+    assert run.outcome is not None and run.outcome.status == "succeeded", run.outcome
+    final, overshoot, p2p = _judge(run, (p0, pf, duration))
+    assert final <= REACHED, math.degrees(final)
+    assert overshoot <= D(2.0), math.degrees(overshoot)
+    assert p2p <= D(0.3), (math.degrees(p2p), run.events)
+
 def test_a_limb_pushed_beyond_what_a_plan_can_start_from_is_held_not_left_to_the_end_stop():
     """A sustained 2 N*m push along a 60 deg flexion drives the limb more than 1/r ahead of
     beta (constraint (10)): no replan can start there; the damped hold takes over at once

@@ -66,11 +66,11 @@ class ClosedLoopSettings:
     Attributes:
         deviation_threshold: |theta - theta_planned| that triggers a replan [rad] (2 deg).
         predicted_error_threshold: |theta(end) - Pf| predicted by the estimated model for the
-            running program that triggers a replan [rad] (1 deg); confirm_prediction: only
-            when two successive estimates predict it (off: on the closed-loop matrix,
-            benchmarks/bench_closed_loop.py --setting confirm_prediction=true, it met 40 of 54
-            cases against 31 but raised the tested 80 -> 116 deg push cases' overshoot from
-            3.1 to 5.8 deg and left one goal unfinished).
+            running program that triggers a replan [rad] (0.5 deg, the matrix's target on the
+            final error: on benchmarks/bench_closed_loop.py 1 deg left 23 of 54 cases missing
+            a target, 0.5 deg 19); confirm_prediction: only when two successive estimates
+            predict it (off: on the matrix it meets 40 of 54 cases against 35 but raises the
+            overshoot of a 100 ms push on 20 deg from 2.8 to 9.5 deg).
         min_replan_interval: plant time between two replans at least [s].
         max_replans: replans per goal at most.
         min_window: shortest duration of a replanned movement [s].
@@ -111,7 +111,7 @@ class ClosedLoopSettings:
     """
 
     deviation_threshold: float = math.radians(2.0)
-    predicted_error_threshold: float = math.radians(1.0)
+    predicted_error_threshold: float = math.radians(0.5)
     confirm_prediction: bool = False
     min_replan_interval: float = 0.05
     max_replans: int = 20
