@@ -30,9 +30,10 @@ $(STAMP_VENV): requirements/venv.txt requirements/constraints.txt
 
 $(STAMP_BUILD): $(STAMP_VENV) package.xml setup.py setup.cfg $(shell find msg_defs config launch elbow_motor_program -type f -not -name '*.pyc')
 	ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) tools/build_ros.sh
-	# the planner's NLP functions compiled for the default grid (kept in ~/.cache when unchanged);
+	# the planner's NLP functions compiled for the default grid (kept in ~/.cache when unchanged;
+	# its windowed variant for the planner's second start);
 	# without them (no gcc) the planner evaluates on CasADi's virtual machine
-	$(RUN) python -m elbow_motor_program.apps.cli compile || echo "make: no compiled NLP functions (see above); the planner runs without them"
+	$(RUN) python -m elbow_motor_program.apps.cli compile --variants rest stop || echo "make: no compiled NLP functions (see above); the planner runs without them"
 	# and the closed loop's small grid: replans and planned stops (ClosedLoopSettings)
 	$(RUN) python -m elbow_motor_program.apps.cli compile --intervals 40 --variants rest stop || echo "make: no compiled NLP functions for the closed loop's grid"
 	touch $@

@@ -24,6 +24,7 @@ motor_program:
     max_iterations: 1000  # the solver's iteration limit
     max_wall_time: 30.0  # IPOPT wall-time limit per solve [s]
     solver: "ipopt"  # NLP solver
+    second_start: 0.008726646259971648  # a cold plan from rest that leaves [P0, Pf] by more than this is solved again from a windowed start, the lower J kept (0: off, the first local optimum) [rad]
     warm_start: false  # warm-start each solve from the last successful program on the same grid (faster for neighbouring requests; off: every answer is reproducible)
     joint_name: "elbow"  # joint the programs move (their joint_name; the plant's joint_states name) (read-only)
     service_introspection: "off"  # Jazzy service introspection of ~/plan on ~/plan/_service_event (for `ros2 service echo`); recorders use ~/plan/request and ~/plan/response (docs/logging.md) (read-only)

@@ -217,6 +217,22 @@ def test_the_closed_loop_reaches_pf_on_a_weaker_flexor(ros_context):
         assert abs(theta[-1] - D(70)) < REACHED and np.ptp(theta[t > end]) < D(0.3)
 
 
+@pytest.mark.parametrize("p0, pf", [(80.0, 120.0), (120.0, 80.0)], ids=["flexion", "extension"])
+def test_a_slow_movement_reaches_pf_without_swinging_past_it(ros_context, p0, pf):
+    """40 deg in 0.8 s (a rehabilitation speed) with replan, judged on theta(t): the planner's
+    second start gives the plan inside [P0, Pf] (its first local optimum swings 4 deg past
+    Pf); the goal succeeds, theta stays within the issue's 2 deg of overshoot."""
+    with chain(ros_context, [Parameter("initial_position", value=D(p0))]) as c:
+        handle, _ = c.send(pf=pf, duration=0.8, replan=True)
+        assert handle.accepted
+        response = c.result(handle)
+        assert response.status == GoalStatus.STATUS_SUCCEEDED, response.result.message
+        t, theta = c.motion()
+        sign = 1.0 if pf > p0 else -1.0
+        assert np.max(sign * (theta - D(pf))) <= D(2.0), math.degrees(np.max(sign * (theta - D(pf))))
+        assert abs(theta[-1] - D(pf)) < REACHED
+
+
 def test_a_service_program_takes_over_from_the_hold(ros_context):
     """After a goal the damped hold runs; an execute=true request of the service is a program
     of another source: the hold stands down and the plant executes the service's program."""

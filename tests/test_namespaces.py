@@ -39,7 +39,10 @@ def test_two_namespaced_chains_move_their_arms_independently(ros_context):
     arms = {"/left_arm": 116.0, "/right_arm": 60.0}
     nodes, final = [], {}
     for namespace in arms:
-        nodes.append(MotorProgramNode(context=ros_context, namespace=namespace))
+        # the plant runs 5 x real time: the default execute_lead (0.05 s of plant time) is 10 ms
+        # of real time, and a program delivered 25 ms late on busy cores was stale on arrival
+        nodes.append(MotorProgramNode(context=ros_context, namespace=namespace,
+                                      parameter_overrides=[Parameter("execute_lead", value=0.5)]))
         nodes.append(SpinalPlantNode(context=ros_context, namespace=namespace,
                                      parameter_overrides=FAST))
     client_node = Node("two_arm_client", context=ros_context)

@@ -9,6 +9,7 @@ from elbow_motor_program import InvalidInputError
 from elbow_motor_program import ModelParameters
 from elbow_motor_program import MotorProgramPlanner
 from elbow_motor_program import MovementRequest
+from elbow_motor_program import SolverOptions
 from elbow_motor_program.core.model import dynamics as model
 from elbow_motor_program.reproduction.analysis import runs
 
@@ -166,3 +167,50 @@ def test_bad_requests_are_named(planner, request_fields, text):
 def test_bad_interval_counts_are_named(intervals):
     with pytest.raises(InvalidInputError, match=f"intervals = {intervals:g} is outside the allowed range"):
         MotorProgramPlanner(intervals)
+
+
+def _excursion(program):
+    low, high = sorted((program.request.p0, program.request.pf))
+    return max(0.0, program.theta.max() - high, low - program.theta.min())
+
+
+@pytest.mark.parametrize("p0, pf", [(70.0, 110.0), (110.0, 70.0)], ids=["flexion", "extension"])
+def test_a_plan_that_swings_past_pf_is_solved_again_from_a_second_start(planner, p0, pf):
+    """40 deg in 0.8 s: from the minimum-jerk guess IPOPT settles in a local optimum 4.1 deg
+    past Pf (J = 10.6); the second start finds the same OCP's lower optimum inside [P0, Pf]."""
+    request = MovementRequest(D(p0), D(pf), 1.0, 0.8)
+    first = MotorProgramPlanner(100, SolverOptions(second_start=0.0)).plan(request)
+    second = planner.plan(request)
+    assert first.success and _excursion(first) > D(3.0), first.message
+    assert second.success, second.message  # verified by the independent re-simulation
+    assert second.request == request.validated(second.parameters)  # the paper's OCP, no window
+    assert _excursion(second) <= D(0.5)
+    assert second.cost < 0.5 * first.cost, (first.cost, second.cost)
+    assert "Second start" in second.message
+    # a warm start of the paper's OCP from it stays there: a local optimum of that OCP
+    again = planner.plan(request, warm_start=second)
+    assert again.cost == pytest.approx(second.cost, rel=1e-4)
+
+
+def test_a_second_start_that_finds_no_lower_cost_keeps_the_first_plan(planner):
+    """20 deg in 1.6 s: J is about 1e-3 (sigma near 0): the effort criterion hardly charges the
+    swing past Pf, and the windowed start's optimum costs more: the first plan stays."""
+    request = MovementRequest(D(70), D(90), 1.0, 1.6)
+    first = MotorProgramPlanner(100, SolverOptions(second_start=0.0)).plan(request)
+    kept = planner.plan(request)
+    assert _excursion(first) > D(0.5)
+    assert kept.cost == pytest.approx(first.cost, rel=1e-9)
+    assert "found no lower J" in kept.message
+
+
+def test_no_second_start_for_plans_within_p0_pf_or_warm_starts(planner, fig2):
+    assert _excursion(fig2) <= D(0.5) and "second start" not in fig2.message.lower()
+    request = MovementRequest(D(70), D(110), 1.0, 0.8)
+    swinging = MotorProgramPlanner(100, SolverOptions(second_start=0.0)).plan(request)
+    warm = planner.plan(request, warm_start=swinging)
+    assert "second start" not in warm.message.lower()
+
+
+def test_the_second_start_option_is_validated():
+    with pytest.raises(InvalidInputError, match="second_start"):
+        SolverOptions(second_start=-0.1)

@@ -78,6 +78,9 @@ def test_chain_is_recorded_completely(ros_context, tmp_path):
         "calibration_file", value=str(Path(__file__).resolve().parents[1] / "config"
                                       / "fes_calibration.yaml")),
         Parameter("armed", value=True),
+        # the heartbeat comes from a node of this process: on busy cores its executor starved
+        # 0.5 s once, the watchdog ramped the stimulation down (a current axis on the plot)
+        Parameter("watchdog_timeout", value=5.0),
         *LENIENT])
     probe = Node("probe", context=ros_context)
     command = probe.create_publisher(Float64MultiArray, "/spinal_plant/descending_command", 10)

@@ -27,6 +27,7 @@ on change, the README's table and ``config/motor_program.yaml`` come.
 """
 
 import collections
+import math
 import os
 import threading
 import time
@@ -77,6 +78,9 @@ SCHEMA = Schema("motor_program", [
     Entry("max_wall_time", SolverOptions.max_wall_time, "IPOPT wall-time limit per solve", "s",
           0.1, 600.0),
     Entry("solver", SolverOptions.solver, "NLP solver", choices=SOLVERS),
+    Entry("second_start", SolverOptions.second_start, "a cold plan from rest that leaves "
+          "[P0, Pf] by more than this is solved again from a windowed start, the lower J kept "
+          "(0: off, the first local optimum)", "rad", 0.0, math.pi),
     Entry("warm_start", False, "warm-start each solve from the last successful program on the "
           "same grid (faster for neighbouring requests; off: every answer is reproducible)"),
     Entry("joint_name", names.JOINT_NAME, "joint the programs move (their joint_name; the "
@@ -162,7 +166,8 @@ class MotorProgramNode(Node):
         return SolverOptions(tolerance=self._value("tolerance"),
                              max_iterations=self._value("max_iterations"),
                              max_wall_time=self._value("max_wall_time"),
-                             solver=self._value("solver"))
+                             solver=self._value("solver"),
+                             second_start=self._value("second_start"))
 
     def _configure_introspection(self, state):
         states = {"off": ServiceIntrospectionState.OFF,

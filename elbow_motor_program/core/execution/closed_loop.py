@@ -78,7 +78,9 @@ class ClosedLoopSettings:
             (a cold solve: a little longer) [s].
         start_lead: lead of a program planned from rest, after its plan is ready [s].
         first_lead_factor: a goal's first program is spliced this many times the latency of
-            the last goal's first plan ahead of the measurement it is planned from.
+            the last goal's first plan ahead of the measurement it is planned from, but not more
+            than max_first_lead [s] (1 s: a slow movement's first plan with the planner's
+            second start takes 0.3-0.9 s; the limb rests meanwhile).
         replan_intervals, stop_intervals: grids of replans and stops (precompiled by
             ``make build``); windows longer than ``small_grid_limit`` use the default grid.
         small_grid_limit: longest window planned on the small grids [s].
@@ -120,6 +122,7 @@ class ClosedLoopSettings:
     stop_lead: float = 0.06
     start_lead: float = 0.02
     first_lead_factor: float = 2.0
+    max_first_lead: float = 1.0
     replan_intervals: int = 40
     stop_intervals: int = 40
     small_grid_limit: float = 0.4
@@ -321,7 +324,8 @@ class ClosedLoopExecutor:
         t, x = self.tracker.state
         self.tracker.resync(t, float(x[0]), float(x[1]))
         self.tracker.restart_estimate()
-        self.first_lead = min(max(2.0 * self.first_lead, self.settings.start_lead), 0.5)
+        self.first_lead = min(max(2.0 * self.first_lead, self.settings.start_lead),
+                              self.settings.max_first_lead)
         self._event_log(f"planning the movement again from t = {t:.3f} s with a lead of "
                         f"{self.first_lead:.3f} s")
         self.phase, self.replans, self.cost = "planning", 0, math.nan
@@ -356,7 +360,7 @@ class ClosedLoopExecutor:
                 return self._finish(False, x[0], f"no program could be planned: {self._event}")
             now = self._now()
             self.first_lead = min(max(self.settings.first_lead_factor * (now - base),
-                                      self.settings.start_lead), 0.5)
+                                      self.settings.start_lead), self.settings.max_first_lead)
             if not program.success:
                 return self._finish(False, x[0], f"no program could be planned: {program.message}")
             if now > splice - 0.25 * self.settings.start_lead:

@@ -42,6 +42,7 @@ limit and no bound-relaxation switch (J < 0 on a 3 s movement). A failed Fatrop 
 repeated with IPOPT (``SolverOptions.fallback``).
 """
 
+from dataclasses import replace
 import math
 import time
 
@@ -64,6 +65,10 @@ MAX_INTERVALS = 2000
 #: gentle stop, so the window is kept wherever the limb can keep it and left by as little as it
 #: must (at peak velocity the model cannot stop within a few degrees: eqs. (5), (7) lag).
 STOP_EXCURSION_WEIGHT = 1e5
+#: A movement from a measured state at most this fast [rad/s] starts at rest for the second
+#: start (``SolverOptions.second_start``); from a moving state a swing past [P0, Pf] is expected.
+SECOND_START_REST_VELOCITY = 0.05
+
 
 class MotorProgramPlanner:
     """Builds the NLP once for a grid of ``intervals`` intervals and solves requests on it.
@@ -235,8 +240,53 @@ class MotorProgramPlanner:
         same grid (primal and dual solution, whichever solver produced it). A converged program
         is ``success`` if its independent re-simulation ends within 0.5 deg of Pf and never
         deviates more than that from the plan; with ``verify=False`` (sweeps, benchmarks) the
-        re-simulation is skipped and success means the solver converged."""
+        re-simulation is skipped and success means the solver converged. A cold solve of a
+        movement from rest whose theta leaves [P0, Pf] by more than
+        ``SolverOptions.second_start`` is solved again from a second start
+        (:meth:`_second_start`); the lower J of the two is returned."""
         request = request.validated(params)
+        program = self._solve(request, params, warm_start, verify)
+        if (warm_start is None and self.options.second_start > 0.0
+                and request.excursion_window is None and request.final_window is None
+                and (request.initial_state is None
+                     or abs(request.initial_state[1]) <= SECOND_START_REST_VELOCITY)
+                and program.solver.converged
+                and (self.options.solver != "fatrop" or self.options.fallback)
+                and _excursion(program) > self.options.second_start):
+            program = self._second_start(request, params, program, verify)
+        return program
+
+    def _second_start(self, request, params, first, verify):
+        """The OCP has local optima: from the minimum-jerk guess IPOPT can settle in one that
+        swings past Pf (40 deg in 0.8 s: J = 10.6, 4.1 deg past Pf), where the same problem has
+        a lower J without (1.98). The second start solves the OCP with a soft window of
+        ``second_start`` around [P0, Pf] (the planned stop's variant) from the same guess, then
+        the OCP itself warm-started from that solution: a solution of the paper's problem,
+        kept if its J is lower than the first's."""
+        low, high = sorted((request.p0, request.pf))
+        margin = self.options.second_start
+        windowed = self._solve(replace(request, excursion_window=(low - margin, high + margin)),
+                               params, None, verify=False)
+        if not windowed.solver.converged:
+            first.message += (" A second start within a window around [P0, Pf] did not converge "
+                              f"({windowed.solver.status}): this plan swings "
+                              f"{math.degrees(_excursion(first)):.1f} deg past it.")
+            return first
+        second = self._solve(request, params, windowed, verify)
+        wall = first.solver.wall_s + windowed.solver.wall_s
+        if second.solver.converged and second.cost < first.cost and (second.success
+                                                                      or not first.success):
+            second.solver.wall_s += wall
+            second.message += (f" Second start (the first, J = {first.cost:.4g}, swung "
+                               f"{math.degrees(_excursion(first)):.1f} deg past [P0, Pf]).")
+            return second
+        first.solver.wall_s += wall + second.solver.wall_s
+        first.message += (f" A second start within a window around [P0, Pf] found no lower J "
+                          f"({second.cost:.4g}).")
+        return first
+
+    def _solve(self, request, params, warm_start, verify):
+        """One solve of the validated ``request``."""
         n = self.intervals
         lbx, ubx, lbg, ubg = self.bounds(request, params)
         ends = request.variant
@@ -359,6 +409,12 @@ def _clip_to_bounds(decision, lbx, ubx, tolerance):
     ``tolerance`` (a solver-tolerance violation is clipped; a larger one is not a solution)."""
     violation = np.maximum(lbx - decision, decision - ubx)
     return np.clip(decision, lbx, ubx), bool(np.all(violation <= tolerance))
+
+
+def _excursion(program):
+    """How far theta leaves [P0, Pf] [rad] (0 inside)."""
+    low, high = sorted((program.request.p0, program.request.pf))
+    return max(0.0, float(np.max(program.theta)) - high, low - float(np.min(program.theta)))
 
 
 def initial_guess(request, params, n):

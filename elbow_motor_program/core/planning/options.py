@@ -58,12 +58,17 @@ class SolverOptions:
     #: The criterion minimised (:mod:`elbow_motor_program.core.planning.criteria`): "effort",
     #: the paper's J = integral of sigma beta_dot^2 (default), or a rival on the same plant.
     criterion: str = "effort"
+    #: A cold solve whose theta leaves [P0, Pf] by more than this [rad] is solved again from a
+    #: second start, a soft window this wide around [P0, Pf] (``MotorProgramPlanner.plan``); the
+    #: lower J is kept. 0: off (the first local optimum IPOPT finds, as before 2026-12-25).
+    second_start: float = math.radians(0.5)
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
             raise InvalidInputError(
                 f"solver = {self.solver!r} is not one of {', '.join(map(repr, SOLVERS))}")
         check_range("objective_scale", self.objective_scale, 0.0, math.inf, low_open=True)
+        check_range("second_start", self.second_start, 0.0, math.pi, unit="rad")
         if self.criterion not in CRITERIA:
             raise InvalidInputError(
                 f"criterion = {self.criterion!r} is not one of {', '.join(map(repr, CRITERIA))}")

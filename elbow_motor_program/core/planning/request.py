@@ -44,8 +44,8 @@ class MovementRequest:
             final rest posture is free within this part of the joint range, the optimisation
             chooses it (a planned stop: :meth:`stop`); ``pf`` must lie in it.
         excursion_window: None, or (low, high) [rad]: a soft window on theta(t) over the whole
-            movement, left only by as little as the limb must (a stop's overshoot limit; its
-            slack is weighed by ``ocp.STOP_EXCURSION_WEIGHT``). Only with ``final_window``.
+            movement, left only by as little as the limb must (a stop's overshoot limit, a
+            second start's window; its slack is weighed by ``ocp.STOP_EXCURSION_WEIGHT``).
     """
 
     p0: float
@@ -149,8 +149,6 @@ class MovementRequest:
                     f"{float(self.pf):.4g} rad")
         excursion = self.excursion_window
         if excursion is not None:
-            if window is None:
-                raise InvalidInputError("excursion_window is a stop's: it needs a final_window")
             excursion = tuple(check_range(f"excursion_window {side}", value, -math.inf, math.inf,
                                           unit="rad")
                               for side, value in zip(("low", "high"), excursion))
