@@ -40,6 +40,11 @@ SIGNAL_POLL = 0.02
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: A signal within this time of the first is a duplicate; a later one ends the process at once [s].
 REPEAT_GRACE = 0.5
+#: With ``exit_process`` the node's destruction and the context's shutdown may take this long
+#: [s]; longer, they are left to the process's end, which follows at once (logged). Fast DDS
+#: took 4 s to destroy the recorder's node in 2 of about 40 stops on busy cores (tests/
+#: test_stopping.py), its bag closed by then (``after_spin``).
+DESTROY_GRACE = 0.5
 
 
 def run_node(make_node, logger_name, args=None, threads=1, *, description=None,
@@ -62,7 +67,7 @@ def run_node(make_node, logger_name, args=None, threads=1, *, description=None,
     stop = _StopRequest()
     previous = {signum: signal.signal(signum, stop.handle) for signum in STOP_SIGNALS}
     try:
-        code = _run(make_node, logger_name, argv, threads, stop)
+        code = _run(make_node, logger_name, argv, threads, stop, exit_process)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
@@ -97,7 +102,7 @@ class _StopRequest:
             pass
 
 
-def _run(make_node, logger_name, argv, threads, stop):
+def _run(make_node, logger_name, argv, threads, stop, bounded=False):
     context = rclpy.context.Context()
     try:
         rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -143,13 +148,45 @@ def _run(make_node, logger_name, argv, threads, stop):
         return 1
     finally:
         if node is not None:
-            node.destroy_node()
-            context.try_shutdown()
-            context.destroy()  # the DDS participant leaves the graph now, not at interpreter exit
+            _after_spin(node, logger_name)
+            _teardown(node, context, logger_name, DESTROY_GRACE if bounded else None)
         elif executor is None:
             context.try_shutdown()
             context.destroy()
     return 0
+
+
+def _after_spin(node, logger_name):
+    """A node's ``after_spin()`` (if it has one): in the main thread once no callback runs,
+    before the destruction (the recorder closes its bag there); an exception is logged."""
+    hook = getattr(node, "after_spin", None)
+    if hook is None:
+        return
+    try:
+        hook()
+    except Exception as error:  # noqa: BLE001 - the stop must go on
+        rclpy.logging.get_logger(logger_name).error(
+            f"after_spin failed: {type(error).__name__}: {error}")
+
+
+def _teardown(node, context, logger_name, bound):
+    """Destroy the node, shut the context down and destroy it (the DDS participant leaves the
+    graph now, not at interpreter exit); with ``bound`` [s] in a thread of its own, left to
+    the process's end if it takes longer."""
+    def teardown():
+        node.destroy_node()
+        context.try_shutdown()
+        context.destroy()
+
+    if bound is None:
+        teardown()
+        return
+    worker = threading.Thread(target=teardown, daemon=True, name="teardown")
+    worker.start()
+    worker.join(bound)
+    if worker.is_alive():
+        rclpy.logging.get_logger(logger_name).warning(
+            f"the node's destruction took longer than {bound:g} s: left to the process's end")
 
 
 def _first_line(error):

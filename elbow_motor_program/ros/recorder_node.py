@@ -83,6 +83,7 @@ class RecorderNode(Node):
         # client is in the executor's wait set, which is rebuilt for every message received.
         self._parameter_nodes = nodes
         self._parameter_clients = {}
+        self._closed = None  # the bag's closing outcome (after_spin)
         self._snapshotted = set()
         self._unresolved = {}  # topic: advertised type without message class or definition
         self.create_timer(DISCOVERY_PERIOD, self._discover)
@@ -154,22 +155,31 @@ class RecorderNode(Node):
             new_parameters=[Parameter(name=n, value=v) for n, v in zip(names, result.values)]))
         self.get_logger().info(f"parameters of {name}: {len(names)} recorded")
 
+    def after_spin(self):
+        """Close the bag (summary, footer, metadata.yaml) and log the outcome, once: run_node
+        calls it as soon as the spin has ended, before the node's destruction (which it bounds
+        in time), so that a slow destruction never cuts a bag short."""
+        if self._closed is None:
+            began = time.monotonic()
+            try:
+                self.bag.close()
+                outcome = (f"closed {self.bag.path}: {self.bag.message_count} messages, "
+                           f"{self.bag.mcap_path.stat().st_size / 1e6:.2f} MB")
+            except (LogError, OSError) as error:
+                outcome = (f"bag {self.bag.path} not closed properly: {error}; "
+                           f"`elbow-motor-program reindex` recovers it")
+            self._closed = f"{outcome} (closing the bag took {time.monotonic() - began:.3f} s)"
+            # to the console: rosout may be gone by then
+            self.get_logger().info(self._closed)
+        return self._closed
+
     def destroy_node(self):
-        """Close the bag (summary, footer, metadata.yaml) and the node, then log the outcome
-        (to the console: rosout is gone by then)."""
+        """Close the bag (if :meth:`after_spin` has not), then the node."""
+        self.after_spin()
         began = time.monotonic()
-        try:
-            self.bag.close()
-            outcome = (f"closed {self.bag.path}: {self.bag.message_count} messages, "
-                       f"{self.bag.mcap_path.stat().st_size / 1e6:.2f} MB")
-        except (LogError, OSError) as error:
-            outcome = (f"bag {self.bag.path} not closed properly: {error}; "
-                       f"`elbow-motor-program reindex` recovers it")
-        closed = time.monotonic()
         result = super().destroy_node()
         # how long the stop's steps took (a stop must end within 2 s: tests/test_stopping.py)
-        self.get_logger().info(f"{outcome} (closing the bag took {closed - began:.3f} s, the "
-                               f"node {time.monotonic() - closed:.3f} s)")
+        self.get_logger().debug(f"node destroyed in {time.monotonic() - began:.3f} s")
         return result
 
 

@@ -259,7 +259,7 @@ class MotorProgramPlanner:
     def _second_start(self, request, params, first, verify):
         """The OCP has local optima: from the minimum-jerk guess IPOPT can settle in one that
         swings past Pf (40 deg in 0.8 s: J = 10.6, 4.1 deg past Pf), where the same problem has
-        a lower J without (1.98). The second start solves the OCP with a soft window of
+        a lower J without (1.97). The second start solves the OCP with a soft window of
         ``second_start`` around [P0, Pf] (the planned stop's variant) from the same guess, then
         the OCP itself warm-started from that solution: a solution of the paper's problem,
         kept if its J is lower than the first's."""
