@@ -69,7 +69,7 @@ class ClosedLoopSettings:
             running program that triggers a replan [rad] (0.5 deg, the matrix's target on the
             final error: on benchmarks/bench_closed_loop.py 1 deg left 23 of 54 cases missing
             a target, 0.5 deg 19); confirm_prediction: only when two successive estimates
-            predict it (off: on the matrix it meets 40 of 54 cases against 35 but raises the
+            predict it (off: on the matrix it meets 42 of 54 cases against 37 but raises the
             overshoot of a 100 ms push on 20 deg from 2.8 to 9.5 deg).
         min_replan_interval: plant time between two replans at least [s].
         max_replans: replans per goal at most.
