@@ -265,7 +265,7 @@ def test_a_slow_node_destruction_is_left_to_the_process_end():
     context = rclpy.context.Context()
     rclpy.init(context=context, domain_id=next_domain())
     node = Hanging()
-    ros_main._after_spin(node, "test")
+    ros_main._call_hook(node, "after_spin", "test")
     ros_main._teardown(node, context, "test", 0.05)  # returns with the destruction still running
     assert entered.is_set() and steps == ["after_spin"]
     release.set()

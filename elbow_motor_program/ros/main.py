@@ -130,7 +130,7 @@ def _run(make_node, logger_name, argv, threads, stop, bounded=False):
         spinner.start()
         stop.wait()
         deadline = time.monotonic() + STOP_GRACE
-        _last_words(node, logger_name)
+        _call_hook(node, "before_shutdown", logger_name)
         context.try_shutdown()  # ends the spin and tells the node's own loops (context.ok())
         spinner.join(max(0.0, deadline - time.monotonic()))
         executor.shutdown(timeout_sec=max(0.0, deadline - time.monotonic()))
@@ -148,25 +148,12 @@ def _run(make_node, logger_name, argv, threads, stop, bounded=False):
         return 1
     finally:
         if node is not None:
-            _after_spin(node, logger_name)
+            _call_hook(node, "after_spin", logger_name)
             _teardown(node, context, logger_name, DESTROY_GRACE if bounded else None)
         elif executor is None:
             context.try_shutdown()
             context.destroy()
     return 0
-
-
-def _after_spin(node, logger_name):
-    """A node's ``after_spin()`` (if it has one): in the main thread once no callback runs,
-    before the destruction (the recorder closes its bag there); an exception is logged."""
-    hook = getattr(node, "after_spin", None)
-    if hook is None:
-        return
-    try:
-        hook()
-    except Exception as error:  # noqa: BLE001 - the stop must go on
-        rclpy.logging.get_logger(logger_name).error(
-            f"after_spin failed: {type(error).__name__}: {error}")
 
 
 def _teardown(node, context, logger_name, bound):
@@ -200,19 +187,21 @@ def _fatal(logger_name, sentence):
     rclpy.logging.get_logger(logger_name).fatal(sentence)
 
 
-def _last_words(node, logger_name):
-    """A node's ``before_shutdown()`` (if it has one), in the main thread while its executor
-    still spins and its publishers still work: the last messages of every stop path (a signal,
-    a shutdown, an exception in a callback), such as the stimulation's zero command. It must
-    return within STOP_GRACE; an exception in it is logged, the stop goes on."""
-    hook = getattr(node, "before_shutdown", None)
+def _call_hook(node, name, logger_name):
+    """A node's hook ``name`` (if it has one), in the main thread; an exception is logged, the
+    stop goes on. ``before_shutdown()`` runs while the executor still spins and the publishers
+    still work: the last messages of every stop path (a signal, a shutdown, an exception in a
+    callback), such as the stimulation's zero command; it must return within STOP_GRACE.
+    ``after_spin()`` runs once no callback runs, before the node's destruction (the recorder
+    closes its bag there)."""
+    hook = getattr(node, name, None)
     if hook is None:
         return
     try:
         hook()
     except Exception as error:  # noqa: BLE001 - the stop must go on
         rclpy.logging.get_logger(logger_name).error(
-            f"before_shutdown failed: {type(error).__name__}: {error}")
+            f"{name} failed: {type(error).__name__}: {error}")
 
 
 def _spin(executor, stop, failure):

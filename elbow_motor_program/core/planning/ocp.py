@@ -366,7 +366,7 @@ class MotorProgramPlanner:
 
 
 #: The OCP's variants (request.variant): a movement between rest postures, equal free end
-#: co-activations, a planned stop.
+#: co-activations, a soft excursion window (a planned stop; the second start of a plan).
 VARIANTS = ("rest", "free_equal", "stop")
 
 
