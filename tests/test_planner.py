@@ -214,3 +214,19 @@ def test_no_second_start_for_plans_within_p0_pf_or_warm_starts(planner, fig2):
 def test_the_second_start_option_is_validated():
     with pytest.raises(InvalidInputError, match="second_start"):
         SolverOptions(second_start=-0.1)
+
+
+def test_no_second_start_from_a_moving_state_or_with_free_end_coactivations(planner):
+    """A replan from a moving limb may have to swing past [P0, Pf]; a request whose ends'
+    co-activation the optimisation chooses has no windowed variant (refused with a reason)."""
+    rest = model.rest_state(D(70), ModelParameters())
+    moving = tuple(rest + np.array([0.0, -1.0, 0.0, 0.0, 0.0, 0.0]))  # away from Pf
+    request = MovementRequest.from_state(moving, D(110), 1.0, 0.8)
+    program = planner.plan(request)
+    assert _excursion(program) > D(3.0)  # it swings 4.3 deg below P0, and must
+    assert "second start" not in program.message.lower()
+    free = planner.plan(MovementRequest(D(70), D(110), 1.0, 0.8, coactivation_ends="free_equal"))
+    assert "second start" not in free.message.lower()
+    with pytest.raises(InvalidInputError, match="excursion_window needs fixed end co-activations"):
+        MovementRequest(D(70), D(110), 1.0, 0.8, coactivation_ends="free_equal",
+                        excursion_window=(D(69), D(111))).validated(ModelParameters())

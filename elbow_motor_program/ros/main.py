@@ -146,6 +146,11 @@ def _run(make_node, logger_name, argv, threads, stop, bounded=False):
     except ElbowMotorProgramError as error:
         rclpy.logging.get_logger(logger_name).fatal(str(error))
         return 1
+    except BaseException:
+        # an unexpected error goes on to the interpreter's teardown: destroy the node first,
+        # whatever it takes (not in a thread the interpreter's end would cut short)
+        bounded = False
+        raise
     finally:
         if node is not None:
             _call_hook(node, "after_spin", logger_name)
@@ -161,14 +166,23 @@ def _teardown(node, context, logger_name, bound):
     graph now, not at interpreter exit); with ``bound`` [s] in a thread of its own, left to
     the process's end if it takes longer."""
     def teardown():
-        node.destroy_node()
-        context.try_shutdown()
-        context.destroy()
+        try:
+            node.destroy_node()
+        finally:
+            context.try_shutdown()
+            context.destroy()
+
+    def logged():
+        try:
+            teardown()
+        except Exception as error:  # noqa: BLE001 - in a thread of its own: said, not lost
+            rclpy.logging.get_logger(logger_name).error(
+                f"the node's destruction failed: {type(error).__name__}: {error}")
 
     if bound is None:
         teardown()
         return
-    worker = threading.Thread(target=teardown, daemon=True, name="teardown")
+    worker = threading.Thread(target=logged, daemon=True, name="teardown")
     worker.start()
     worker.join(bound)
     if worker.is_alive():

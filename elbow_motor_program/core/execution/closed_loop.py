@@ -80,7 +80,8 @@ class ClosedLoopSettings:
         first_lead_factor: a goal's first program is spliced this many times the latency of
             the last goal's first plan ahead of the measurement it is planned from, but not more
             than max_first_lead [s] (1 s: a slow movement's first plan with the planner's
-            second start takes 0.3-0.9 s; the limb rests meanwhile).
+            second start takes 0.3-0.9 s; the limb rests meanwhile, and a fast goal right after
+            such a goal starts as late, its own first plan then sets the next lead).
         replan_intervals, stop_intervals: grids of replans and stops (precompiled by
             ``make build``); windows longer than ``small_grid_limit`` use the default grid.
         small_grid_limit: longest window planned on the small grids [s].

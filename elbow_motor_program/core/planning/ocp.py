@@ -68,6 +68,9 @@ STOP_EXCURSION_WEIGHT = 1e5
 #: A movement from a measured state at most this fast [rad/s] starts at rest for the second
 #: start (``SolverOptions.second_start``); from a moving state a swing past [P0, Pf] is expected.
 SECOND_START_REST_VELOCITY = 0.05
+#: The second start's plan is kept if its J is lower than the first's by this fraction at least
+#: (not the same optimum found again).
+SECOND_START_GAIN = 1e-6
 
 
 class MotorProgramPlanner:
@@ -247,7 +250,7 @@ class MotorProgramPlanner:
         request = request.validated(params)
         program = self._solve(request, params, warm_start, verify)
         if (warm_start is None and self.options.second_start > 0.0
-                and request.excursion_window is None and request.final_window is None
+                and request.variant == "rest" and request.final_window is None
                 and (request.initial_state is None
                      or abs(request.initial_state[1]) <= SECOND_START_REST_VELOCITY)
                 and program.solver.converged
@@ -268,21 +271,24 @@ class MotorProgramPlanner:
         windowed = self._solve(replace(request, excursion_window=(low - margin, high + margin)),
                                params, None, verify=False)
         if not windowed.solver.converged:
+            first.solver.wall_s += windowed.solver.wall_s
             first.message += (" A second start within a window around [P0, Pf] did not converge "
                               f"({windowed.solver.status}): this plan swings "
                               f"{math.degrees(_excursion(first)):.1f} deg past it.")
             return first
         second = self._solve(request, params, windowed, verify)
         wall = first.solver.wall_s + windowed.solver.wall_s
-        if second.solver.converged and second.cost < first.cost and (second.success
-                                                                      or not first.success):
+        lower = second.cost < first.cost - SECOND_START_GAIN * max(abs(first.cost), 1e-12)
+        if second.solver.converged and lower and (second.success or not first.success):
             second.solver.wall_s += wall
             second.message += (f" Second start (the first, J = {first.cost:.4g}, swung "
                                f"{math.degrees(_excursion(first)):.1f} deg past [P0, Pf]).")
             return second
         first.solver.wall_s += wall + second.solver.wall_s
-        first.message += (f" A second start within a window around [P0, Pf] found no lower J "
-                          f"({second.cost:.4g}).")
+        found = (f"did not converge ({second.solver.status})" if not second.solver.converged
+                 else f"found no lower J ({second.cost:.4g})" if not lower
+                 else f"found J = {second.cost:.4g}, but not verified ({second.message})")
+        first.message += f" A second start within a window around [P0, Pf] {found}."
         return first
 
     def _solve(self, request, params, warm_start, verify):

@@ -149,6 +149,10 @@ class MovementRequest:
                     f"{float(self.pf):.4g} rad")
         excursion = self.excursion_window
         if excursion is not None:
+            if ends == "free_equal" or (not isinstance(ends, str) and ends[0] is None):
+                raise InvalidInputError(
+                    f"excursion_window needs fixed end co-activations: coactivation_ends = "
+                    f"{self.coactivation_ends!r} lets the optimisation choose one")
             excursion = tuple(check_range(f"excursion_window {side}", value, -math.inf, math.inf,
                                           unit="rad")
                               for side, value in zip(("low", "high"), excursion))

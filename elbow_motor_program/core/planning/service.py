@@ -138,7 +138,7 @@ class PlanningService:
         if library is None or params != library.params or intervals != library.intervals:
             return None
         request = request.validated(params, auto_duration=True)
-        if request.final_window is not None:
+        if request.final_window is not None or request.excursion_window is not None:
             return None
         if request.duration is None:
             if request.pf == request.p0:
