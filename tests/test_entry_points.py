@@ -240,35 +240,3 @@ def test_a_bad_parameter_at_start_is_one_sentence_and_exit_2(arguments, words, t
     lines = [line for line in (result.stdout + result.stderr).splitlines() if line.strip()]
     assert len(lines) == 1 and words in lines[0], lines
 
-
-def test_a_slow_node_destruction_is_left_to_the_process_end():
-    """An executable's stop is bounded: a node whose destruction hangs (Fast DDS once took 4 s
-    for the recorder's on busy cores) is left to the process's end after DESTROY_GRACE,
-    while its after_spin step (the recorder's bag) has run in full before."""
-    import threading
-
-    import rclpy
-
-    from elbow_motor_program.ros import main as ros_main
-
-    release, entered, steps = threading.Event(), threading.Event(), []
-
-    class Hanging:
-        def after_spin(self):
-            steps.append("after_spin")
-
-        def destroy_node(self):
-            entered.set()
-            release.wait(30.0)
-            steps.append("destroyed")
-
-    context = rclpy.context.Context()
-    rclpy.init(context=context, domain_id=next_domain())
-    node = Hanging()
-    ros_main._call_hook(node, "after_spin", "test")
-    ros_main._teardown(node, context, "test", 0.05)  # returns with the destruction still running
-    assert entered.is_set() and steps == ["after_spin"]
-    release.set()
-    assert wait_for(lambda: steps == ["after_spin", "destroyed"], 10.0)
-    # then the context's shutdown and destruction, in the same thread
-    assert wait_for(lambda: not any(t.name == "teardown" for t in threading.enumerate()), 10.0)

@@ -40,11 +40,6 @@ SIGNAL_POLL = 0.02
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: A signal within this time of the first is a duplicate; a later one ends the process at once [s].
 REPEAT_GRACE = 0.5
-#: With ``exit_process`` the node's destruction and the context's shutdown may take this long
-#: [s]; longer, they are left to the process's end, which follows at once (logged). Fast DDS
-#: took 4 s to destroy the recorder's node in 2 of about 40 stops on busy cores (tests/
-#: test_stopping.py), its bag closed by then (``after_spin``).
-DESTROY_GRACE = 0.5
 
 
 def run_node(make_node, logger_name, args=None, threads=1, *, description=None,
@@ -67,7 +62,7 @@ def run_node(make_node, logger_name, args=None, threads=1, *, description=None,
     stop = _StopRequest()
     previous = {signum: signal.signal(signum, stop.handle) for signum in STOP_SIGNALS}
     try:
-        code = _run(make_node, logger_name, argv, threads, stop, exit_process)
+        code = _run(make_node, logger_name, argv, threads, stop)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
@@ -102,7 +97,7 @@ class _StopRequest:
             pass
 
 
-def _run(make_node, logger_name, argv, threads, stop, bounded=False):
+def _run(make_node, logger_name, argv, threads, stop):
     context = rclpy.context.Context()
     try:
         rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -146,48 +141,16 @@ def _run(make_node, logger_name, argv, threads, stop, bounded=False):
     except ElbowMotorProgramError as error:
         rclpy.logging.get_logger(logger_name).fatal(str(error))
         return 1
-    except BaseException:
-        # an unexpected error goes on to the interpreter's teardown: destroy the node first,
-        # whatever it takes (not in a thread the interpreter's end would cut short)
-        bounded = False
-        raise
     finally:
         if node is not None:
             _call_hook(node, "after_spin", logger_name)
-            _teardown(node, context, logger_name, DESTROY_GRACE if bounded else None)
+            node.destroy_node()
+            context.try_shutdown()
+            context.destroy()  # the DDS participant leaves the graph now, not at interpreter exit
         elif executor is None:
             context.try_shutdown()
             context.destroy()
     return 0
-
-
-def _teardown(node, context, logger_name, bound):
-    """Destroy the node, shut the context down and destroy it (the DDS participant leaves the
-    graph now, not at interpreter exit); with ``bound`` [s] in a thread of its own, left to
-    the process's end if it takes longer."""
-    def teardown():
-        try:
-            node.destroy_node()
-        finally:
-            context.try_shutdown()
-            context.destroy()
-
-    def logged():
-        try:
-            teardown()
-        except Exception as error:  # noqa: BLE001 - in a thread of its own: said, not lost
-            rclpy.logging.get_logger(logger_name).error(
-                f"the node's destruction failed: {type(error).__name__}: {error}")
-
-    if bound is None:
-        teardown()
-        return
-    worker = threading.Thread(target=logged, daemon=True, name="teardown")
-    worker.start()
-    worker.join(bound)
-    if worker.is_alive():
-        rclpy.logging.get_logger(logger_name).warning(
-            f"the node's destruction took longer than {bound:g} s: left to the process's end")
 
 
 def _first_line(error):

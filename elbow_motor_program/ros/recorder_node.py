@@ -179,7 +179,7 @@ class RecorderNode(Node):
         began = time.monotonic()
         result = super().destroy_node()
         # how long the stop's steps took (a stop must end within 2 s: tests/test_stopping.py)
-        self.get_logger().debug(f"node destroyed in {time.monotonic() - began:.3f} s")
+        self.get_logger().info(f"node destroyed in {time.monotonic() - began:.3f} s")
         return result
 
 
