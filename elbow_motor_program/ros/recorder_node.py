@@ -157,8 +157,8 @@ class RecorderNode(Node):
 
     def after_spin(self):
         """Close the bag (summary, footer, metadata.yaml) and log the outcome, once: run_node
-        calls it as soon as the spin has ended, before the node's destruction (which it bounds
-        in time), so that a slow destruction never cuts a bag short."""
+        calls it as soon as the spin has ended, before the node's destruction (Fast DDS has
+        taken 3-4 s for that on busy cores), so the bag is complete and said so first."""
         if self._closed is None:
             began = time.monotonic()
             try:
